@@ -1,0 +1,322 @@
+//! The model contract: what an exported D2AH policy takes and gives, by name and shape.
+//!
+//! The trainer writes ONNX files to this contract and the bot refuses any file that
+//! departs from it. A JSON [`ModelCard`] travels inside the file's `metadata_props`
+//! under [`MODEL_CARD_KEY`].
+
+use crate::actions::ActionSpace;
+use crate::obs::HUD_VARIABLES;
+use crate::options::Worker;
+use crate::{Error, Result};
+use serde::{Deserialize, Serialize};
+use vizdoom::ScreenFormat;
+
+/// Version of this contract; bumped whenever a name, shape or meaning changes.
+pub const CONTRACT_VERSION: u32 = 1;
+
+/// Input: the screen, f32 `[N, 3, SCREEN_HEIGHT, SCREEN_WIDTH]`, RGB, values in [0, 1].
+pub const INPUT_SCREEN: &str = "screen";
+/// Input: HUD game variables a human sees, f32 `[N, HUD_DIM]`, normalised by `obs`.
+pub const INPUT_HUD: &str = "hud";
+
+/// Output: controller logits over the four workers, `[N, WORKER_COUNT]`.
+pub const OUTPUT_OPTION_LOGITS: &str = "option_logits";
+/// Output: each worker's factorized action logits, `[N, WORKER_COUNT, A]`, where A is the
+/// sum of the sub-space sizes of the action space in the model card; sub-space i takes
+/// a contiguous slice in action-space order.
+pub const OUTPUT_ACTION_LOGITS: &str = "action_logits";
+/// Output: values, `[N, 1 + WORKER_COUNT]`: the controller's, then one per worker.
+pub const OUTPUT_VALUES: &str = "values";
+/// Output: the learned depth-detection mask m(s) in [0, 1], `[N, MASK_HEIGHT, MASK_WIDTH]`.
+pub const OUTPUT_MASK: &str = "mask";
+/// Output: pixel-derived auxiliary logits, `[N, AUX_COUNT]`, in [`AuxHead`] order; the bot
+/// computes its action masks from these at play time.
+pub const OUTPUT_AUX_LOGITS: &str = "aux_logits";
+
+/// Key of the JSON model card in the ONNX `metadata_props`.
+pub const MODEL_CARD_KEY: &str = "d2ah.model_card";
+
+pub const SCREEN_CHANNELS: usize = 3;
+pub const SCREEN_HEIGHT: usize = 72;
+pub const SCREEN_WIDTH: usize = 128;
+pub const HUD_DIM: usize = 16;
+/// Per-sample shape of the `screen` input.
+pub const SCREEN_SHAPE: [usize; 3] = [SCREEN_CHANNELS, SCREEN_HEIGHT, SCREEN_WIDTH];
+pub const WORKER_COUNT: usize = 4;
+/// Spatial size of the encoder's last feature maps (and so of the mask): conv 32 8x8/4,
+/// 64 4x4/2, 64 3x3/1 on 72x128 give 64 x 5 x 12.
+pub const MASK_HEIGHT: usize = 5;
+pub const MASK_WIDTH: usize = 12;
+
+/// The pixel-derived heads, in output order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AuxHead {
+    /// An enemy is on screen.
+    EnemyVisible = 0,
+    /// A wall or obstacle is directly ahead, too close to walk into.
+    ObstacleAhead = 1,
+}
+
+pub const AUX_COUNT: usize = 2;
+
+/// Every input name the bot accepts; a model asking for anything else (depth, labels,
+/// automap) is refused, since the bot plays from pixels and HUD variables only.
+pub const ALLOWED_INPUTS: [&str; 2] = [INPUT_SCREEN, INPUT_HUD];
+
+/// Every output a conforming model has, in this order.
+pub const OUTPUTS: [&str; 5] = [
+    OUTPUT_OPTION_LOGITS,
+    OUTPUT_ACTION_LOGITS,
+    OUTPUT_VALUES,
+    OUTPUT_MASK,
+    OUTPUT_AUX_LOGITS,
+];
+
+/// The JSON card stored in every exported model: how to feed it and how to read its outputs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelCard {
+    pub contract_version: u32,
+    /// Version of the `d2ah-agent` crate that wrote the card.
+    pub version: String,
+    pub inputs: InputSpec,
+    /// Decodes `action_logits`; the bot sets the game's available buttons from it.
+    pub action_space: ActionSpace,
+    /// Worker names in `option_logits` order.
+    pub workers: Vec<String>,
+    /// Game variable names in `hud` input order.
+    pub hud_variables: Vec<String>,
+    pub training: TrainingRun,
+}
+
+/// The model's inputs and the engine settings its screen input was made from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct InputSpec {
+    pub tensors: Vec<TensorSpec>,
+    pub screen_source: ScreenSource,
+    /// Tics per agent step.
+    pub frame_skip: u32,
+}
+
+/// One input tensor: its name and per-sample shape (the batch dimension N comes first in
+/// the file and is left out here).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TensorSpec {
+    pub name: String,
+    pub shape: Vec<usize>,
+}
+
+/// The engine screen used in training, resized by `obs::screen_to_input`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScreenSource {
+    pub width: u32,
+    pub height: u32,
+    /// The engine's format name, e.g. `RGB24`.
+    pub format: String,
+}
+
+/// Where the model came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainingRun {
+    pub command: String,
+    pub frames: u64,
+    pub seed: u64,
+    pub maps: Vec<String>,
+    pub commit: String,
+    /// When training finished, as the trainer wrote it (RFC 3339).
+    pub created: String,
+}
+
+impl ModelCard {
+    /// A card for this contract: `screen` and `hud` inputs, the four workers, the HUD
+    /// variables of `obs`.
+    pub fn new(
+        action_space: ActionSpace,
+        screen_source: ScreenSource,
+        frame_skip: u32,
+        training: TrainingRun,
+    ) -> ModelCard {
+        ModelCard {
+            contract_version: CONTRACT_VERSION,
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            inputs: InputSpec {
+                tensors: vec![
+                    TensorSpec {
+                        name: INPUT_SCREEN.to_string(),
+                        shape: SCREEN_SHAPE.to_vec(),
+                    },
+                    TensorSpec {
+                        name: INPUT_HUD.to_string(),
+                        shape: vec![HUD_DIM],
+                    },
+                ],
+                screen_source,
+                frame_skip,
+            },
+            action_space,
+            workers: Worker::ALL.iter().map(|w| w.name().to_string()).collect(),
+            hud_variables: HUD_VARIABLES.iter().map(|v| v.name().to_string()).collect(),
+            training,
+        }
+    }
+
+    pub fn to_json(&self) -> Result<String> {
+        Ok(serde_json::to_string_pretty(self)?)
+    }
+
+    /// Parses a card; call [`ModelCard::validate`] before trusting it.
+    pub fn from_json(json: &str) -> Result<ModelCard> {
+        Ok(serde_json::from_str(json)?)
+    }
+
+    /// Refuses a card this build cannot play: another contract version, an input outside
+    /// [`ALLOWED_INPUTS`] (depth, labels, automap), wrong input shapes, a screen format
+    /// `obs` cannot read, a zero frame skip, an invalid action space, or workers and HUD
+    /// variables other than this build's, in this build's order.
+    pub fn validate(&self) -> Result<()> {
+        if self.contract_version != CONTRACT_VERSION {
+            return Err(Error::ContractVersion {
+                found: self.contract_version,
+                expected: CONTRACT_VERSION,
+            });
+        }
+        let bad = |why: String| Err(Error::BadCard(why));
+        let mut seen = Vec::new();
+        for tensor in &self.inputs.tensors {
+            let expected = match tensor.name.as_str() {
+                INPUT_SCREEN => SCREEN_SHAPE.to_vec(),
+                INPUT_HUD => vec![HUD_DIM],
+                other => return Err(Error::ForbiddenInput(other.to_string())),
+            };
+            if seen.contains(&tensor.name.as_str()) {
+                return bad(format!("input `{}` listed twice", tensor.name));
+            }
+            seen.push(tensor.name.as_str());
+            if tensor.shape != expected {
+                return bad(format!(
+                    "input `{}` has shape {:?}, the contract says {expected:?}",
+                    tensor.name, tensor.shape
+                ));
+            }
+        }
+        if !seen.contains(&INPUT_SCREEN) {
+            return bad(format!("no `{INPUT_SCREEN}` input"));
+        }
+        let source = &self.inputs.screen_source;
+        if source.width == 0 || source.height == 0 {
+            return bad(format!("screen source {}x{}", source.width, source.height));
+        }
+        match ScreenFormat::from_name(&source.format) {
+            Some(ScreenFormat::Rgb24 | ScreenFormat::Bgr24 | ScreenFormat::Gray8) => {}
+            _ => return bad(format!("screen format `{}` is not readable", source.format)),
+        }
+        if self.inputs.frame_skip == 0 {
+            return bad("frame skip 0".to_string());
+        }
+        self.action_space.validate()?;
+        let workers: Vec<&str> = Worker::ALL.iter().map(|w| w.name()).collect();
+        if self.workers != workers {
+            return bad(format!("workers {:?}, expected {workers:?}", self.workers));
+        }
+        let hud: Vec<&str> = HUD_VARIABLES.iter().map(|v| v.name()).collect();
+        if self.hud_variables != hud {
+            return bad(format!(
+                "HUD variables {:?}, expected {hud:?}",
+                self.hud_variables
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn card() -> ModelCard {
+        ModelCard::new(
+            ActionSpace::deathmatch(),
+            ScreenSource {
+                width: 160,
+                height: 120,
+                format: "RGB24".to_string(),
+            },
+            4,
+            TrainingRun {
+                command: "trainer train --frames 1000".to_string(),
+                frames: 1000,
+                seed: 7,
+                maps: vec!["MAP01".to_string()],
+                commit: "abc123".to_string(),
+                created: "2025-01-01T00:00:00Z".to_string(),
+            },
+        )
+    }
+
+    #[test]
+    fn a_fresh_card_is_valid_and_round_trips() {
+        let card = card();
+        card.validate().unwrap();
+        assert_eq!(card.workers[3], "tools_user");
+        assert_eq!(card.hud_variables[0], "HEALTH");
+        let json = card.to_json().unwrap();
+        assert!(json.contains("\"contract_version\": 1"));
+        let back = ModelCard::from_json(&json).unwrap();
+        assert_eq!(back, card);
+        back.validate().unwrap();
+        assert!(ModelCard::from_json("{\"contract_version\": 1}").is_err());
+    }
+
+    #[test]
+    fn privileged_inputs_are_refused() {
+        for name in ["depth", "labels", "automap"] {
+            let mut c = card();
+            c.inputs.tensors.push(TensorSpec {
+                name: name.to_string(),
+                shape: vec![1, 72, 128],
+            });
+            assert!(matches!(c.validate(), Err(Error::ForbiddenInput(n)) if n == name));
+        }
+    }
+
+    #[test]
+    fn departures_from_the_contract_are_refused() {
+        let mut old = card();
+        old.contract_version = 0;
+        assert!(matches!(
+            old.validate(),
+            Err(Error::ContractVersion { found: 0, .. })
+        ));
+
+        let mut shape = card();
+        shape.inputs.tensors[0].shape = vec![3, 120, 160];
+        assert!(matches!(shape.validate(), Err(Error::BadCard(_))));
+
+        let mut twice = card();
+        twice.inputs.tensors.push(twice.inputs.tensors[1].clone());
+        assert!(matches!(twice.validate(), Err(Error::BadCard(_))));
+
+        let mut blind = card();
+        blind.inputs.tensors.remove(0);
+        assert!(matches!(blind.validate(), Err(Error::BadCard(_))));
+
+        let mut format = card();
+        format.inputs.screen_source.format = "RGBA32".to_string();
+        assert!(matches!(format.validate(), Err(Error::BadCard(_))));
+
+        let mut skip = card();
+        skip.inputs.frame_skip = 0;
+        assert!(matches!(skip.validate(), Err(Error::BadCard(_))));
+
+        let mut workers = card();
+        workers.workers.swap(0, 1);
+        assert!(matches!(workers.validate(), Err(Error::BadCard(_))));
+
+        let mut hud = card();
+        hud.hud_variables.pop();
+        assert!(matches!(hud.validate(), Err(Error::BadCard(_))));
+
+        let mut actions = card();
+        actions.action_space.sub_spaces[0].choices.clear();
+        assert!(matches!(actions.validate(), Err(Error::EmptySubSpace(_))));
+    }
+}

@@ -1,0 +1,1 @@
+//! Shared D2AH agent logic.

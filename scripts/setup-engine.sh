@@ -1,0 +1,70 @@
+#!/usr/bin/env bash
+# Builds ViZDoom 1.3.2 from its PyPI source distribution into .deps/ (project-local,
+# git-ignored). Idempotent: each stage leaves a stamp and is skipped when present.
+set -euo pipefail
+root=$(cd "$(dirname "$0")/.." && pwd)
+deps="$root/.deps"
+ver=1.3.2
+mkdir -p "$deps"
+
+apt_pkgs="cmake build-essential pkg-config libboost-filesystem-dev libboost-thread-dev \
+libboost-system-dev libboost-date-time-dev libboost-chrono-dev libboost-regex-dev \
+libboost-iostreams-dev libboost-program-options-dev libsdl2-dev zlib1g-dev libjpeg-dev \
+libbz2-dev python3-venv"
+missing=""
+for p in $apt_pkgs; do
+  dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"
+done
+if [ -n "$missing" ]; then
+  echo "setup: installing Debian packages:$missing"
+  if [ "$(id -u)" = 0 ]; then sudo=""; else sudo="sudo"; fi
+  $sudo apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq $missing >/dev/null
+fi
+
+src="$deps/vizdoom-$ver"
+if [ ! -f "$src/CMakeLists.txt" ]; then
+  echo "setup: downloading vizdoom==$ver source distribution from PyPI"
+  dl="$deps/sdist"
+  mkdir -p "$dl"
+  # Reading the sdist's metadata needs `wheel`: keep it in a project-local venv.
+  venv="$deps/venv-build"
+  [ -x "$venv/bin/pip" ] || python3 -m venv "$venv"
+  "$venv/bin/pip" install -q wheel setuptools
+  "$venv/bin/pip" download -q --no-deps --no-binary :all: --no-build-isolation \
+    -d "$dl" "vizdoom==$ver"
+  tar -xzf "$dl/vizdoom-$ver.tar.gz" -C "$deps"
+fi
+
+# libvizdoom 1.3.2 dereferences a null game state in close() when the engine exits
+# while init() still waits for it (a host whose players never join), crashing the
+# caller. One null check fixes it; rebuild when the patch is new.
+controller="$src/src/lib/ViZDoomController.cpp"
+if grep -q 'if (this->gameState->DEMO_RECORDING)' "$controller"; then
+  echo "setup: patching ViZDoomController::close() (null game state during init)"
+  sed -i 's/if (this->gameState->DEMO_RECORDING)/if (this->gameState \&\& this->gameState->DEMO_RECORDING)/' "$controller"
+  rm -f "$deps/engine.stamp"
+fi
+
+build="$src/build"
+if [ ! -f "$deps/engine.stamp" ]; then
+  echo "setup: building the ViZDoom engine and libvizdoom (about 7 minutes on 2 cores)"
+  mkdir -p "$build"
+  (cd "$build" && cmake -DCMAKE_BUILD_TYPE=Release -DBUILD_PYTHON=OFF -DBUILD_ENGINE=ON \
+     -DNO_OPENAL=ON .. >"$deps/cmake.log" 2>&1 && make -j"$(nproc)" >"$deps/make.log" 2>&1) || {
+    echo "setup: engine build failed, see $deps/cmake.log and $deps/make.log" >&2
+    exit 1
+  }
+  touch "$deps/engine.stamp"
+fi
+
+# Runtime layout the Rust crates look for (no environment variable needed):
+# .deps/vizdoom/{vizdoom, vizdoom.pk3, freedoom2.wad, bots.cfg, scenarios/}
+rt="$deps/vizdoom"
+mkdir -p "$rt"
+cp -f "$build/bin/vizdoom" "$build/bin/vizdoom.pk3" "$rt/"
+cp -f "$src/src/freedoom2.wad" "$rt/" 2>/dev/null || cp -f "$(find "$src" -name freedoom2.wad | head -1)" "$rt/"
+cp -f "$(find "$src" -name bots.cfg | head -1)" "$rt/"
+rm -rf "$rt/scenarios"
+cp -r "$src/scenarios" "$rt/scenarios"
+echo "setup: engine ready in $rt"

@@ -1,0 +1,61 @@
+use d2ah_e2e::{engines_of, free_port, wait_gone, Peer};
+use std::time::{Duration, Instant};
+
+const PEER: &str = env!("CARGO_BIN_EXE_e2e-peer");
+
+/// The last JSON line a peer printed, as a map of player name to frags.
+fn frags(stdout: &str) -> serde_json::Map<String, serde_json::Value> {
+    let line = stdout.lines().rev().find(|l| l.starts_with('{')).unwrap_or_else(|| panic!("no JSON in {stdout:?}"));
+    serde_json::from_str::<serde_json::Value>(line).unwrap().as_object().unwrap().clone()
+}
+
+#[test]
+fn host_and_client_in_two_processes_finish_a_match_and_agree_on_frags() {
+    let port = free_port().to_string();
+    let host = Peer::spawn(PEER, &["host", &port, "1", "0.5", "10", "2"]);
+    std::thread::sleep(Duration::from_millis(300));
+    let client = Peer::spawn(PEER, &["join", &port, "Client", "10"]);
+    let (client_code, client_out, client_err) = client.finish(Duration::from_secs(120));
+    let (host_code, host_out, host_err) = host.finish(Duration::from_secs(30));
+    assert_eq!(host_code, Some(0), "host: {host_out} {host_err}");
+    assert_eq!(client_code, Some(0), "client: {client_out} {client_err}");
+    let (h, c) = (frags(&host_out), frags(&client_out));
+    assert_eq!(h, c, "both sides read the same per-player frags");
+    assert_eq!(h.len(), 4, "host, client and two bots: {h:?}");
+    assert!(h.contains_key("Host") && h.contains_key("Client"));
+}
+
+#[test]
+fn killing_one_peer_gives_the_other_a_timeout_and_leaves_no_engine() {
+    let port = free_port().to_string();
+    let host = Peer::spawn(PEER, &["host", &port, "1", "5", "3"]);
+    std::thread::sleep(Duration::from_millis(300));
+    let mut client = Peer::spawn(PEER, &["join", &port, "Victim", "3"]);
+    // Wait until the client is in the game and playing.
+    let mut line = String::new();
+    {
+        use std::io::BufRead;
+        let mut reader = std::io::BufReader::new(client.child.stdout.as_mut().unwrap());
+        reader.read_line(&mut line).unwrap();
+    }
+    assert!(line.starts_with("ready"), "client said {line:?}");
+    std::thread::sleep(Duration::from_millis(500));
+    let client_pid = client.pid();
+    let client_engines = engines_of(client_pid);
+    assert_eq!(client_engines.len(), 1, "the client runs one engine");
+    let host_pid = host.pid();
+    let host_engines = engines_of(host_pid);
+    assert_eq!(host_engines.len(), 1, "the host runs one engine");
+
+    let killed = Instant::now();
+    client.child.kill().unwrap(); // SIGKILL: no chance to clean up
+    let _ = client.child.wait();
+    let (code, out, err) = host.finish(Duration::from_secs(30));
+    let waited = killed.elapsed();
+    assert_eq!(code, Some(3), "host reports a timeout: {out} {err}");
+    assert!(out.contains("timeout"), "{out}");
+    assert!(waited < Duration::from_secs(12), "timeout came after {waited:?}");
+    for pid in client_engines.into_iter().chain(host_engines) {
+        assert!(wait_gone(pid, Duration::from_secs(5)), "engine {pid} outlived its controller");
+    }
+}

@@ -1,0 +1,105 @@
+//! Shared helpers for the end-to-end tests: ports, child processes, engine checks.
+use std::net::UdpSocket;
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+/// Ports handed out so far, so two tests never pick the same one.
+static PORTS: Mutex<Vec<u16>> = Mutex::new(Vec::new());
+
+/// A UDP port on 127.0.0.1 free right now and not given to another test.
+pub fn free_port() -> u16 {
+    let mut taken = PORTS.lock().unwrap();
+    loop {
+        let socket = UdpSocket::bind("127.0.0.1:0").expect("binding a UDP port on loopback");
+        let port = socket.local_addr().unwrap().port();
+        if !taken.contains(&port) {
+            taken.push(port);
+            return port;
+        }
+    }
+}
+
+/// A child process killed (SIGKILL) when dropped, so a failing test leaves none behind.
+pub struct Peer {
+    pub child: Child,
+}
+
+impl Peer {
+    pub fn spawn(program: &str, args: &[&str]) -> Peer {
+        let child = Command::new(program)
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawning {program}: {e}"));
+        Peer { child }
+    }
+
+    /// Waits up to `limit` for exit; returns (exit code, stdout, stderr).
+    pub fn finish(mut self, limit: Duration) -> (Option<i32>, String, String) {
+        let start = Instant::now();
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                let mut out = String::new();
+                let mut err = String::new();
+                use std::io::Read;
+                if let Some(mut s) = self.child.stdout.take() {
+                    s.read_to_string(&mut out).unwrap();
+                }
+                if let Some(mut s) = self.child.stderr.take() {
+                    s.read_to_string(&mut err).unwrap();
+                }
+                return (status.code(), out, err);
+            }
+            if start.elapsed() > limit {
+                let _ = self.child.kill();
+                panic!("process did not finish within {limit:?}");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    pub fn pid(&self) -> i32 {
+        self.child.id() as i32
+    }
+}
+
+impl Drop for Peer {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Engine processes whose parent is `pid`.
+pub fn engines_of(pid: i32) -> Vec<i32> {
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(child) = entry.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{child}/stat")) else {
+            continue;
+        };
+        let Some(close) = stat.rfind(')') else { continue };
+        let comm = &stat[stat.find('(').unwrap() + 1..close];
+        let fields: Vec<&str> = stat[close + 1..].split_whitespace().collect();
+        if comm == "vizdoom" && fields[0] != "Z" && fields[1].parse::<i32>().ok() == Some(pid) {
+            found.push(child);
+        }
+    }
+    found
+}
+
+/// Waits until `pid` is gone (or a zombie), up to `limit`.
+pub fn wait_gone(pid: i32, limit: Duration) -> bool {
+    let start = Instant::now();
+    while vizdoom::process::is_running(pid) {
+        if start.elapsed() > limit {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    true
+}

@@ -1,0 +1,65 @@
+use std::sync::Arc;
+use std::time::Duration;
+use vizdoom::{Game, ScreenFormat, ScreenResolution, VecEnv, VecEnvConfig};
+
+fn basic_factory() -> Arc<vizdoom::GameFactory> {
+    Arc::new(|index| {
+        let mut game = Game::new()?;
+        game.load_scenario("basic")?;
+        game.set_screen_resolution(ScreenResolution::Res160x120)?;
+        game.set_screen_format(ScreenFormat::Gray8)?;
+        game.set_seed(1000 + index as u32)?;
+        game.set_timeouts(vizdoom::Timeouts { init: Duration::from_secs(30), step: Duration::from_secs(5) });
+        game.init()?;
+        Ok(game)
+    })
+}
+
+/// Mean pixel value into out[0], the tic as the extra.
+fn mean_pixel() -> Arc<vizdoom::Observer<u32>> {
+    Arc::new(|state, out| {
+        out[0] = state.screen.iter().map(|v| *v as f32).sum::<f32>() / state.screen.len() as f32;
+        state.tic
+    })
+}
+
+#[test]
+fn two_engines_step_in_parallel_and_reset_themselves() {
+    let config = VecEnvConfig { envs: 2, frame_skip: 4, obs_len: 1, restart_attempts: 2 };
+    let mut env = VecEnv::new(config, basic_factory(), mean_pixel()).unwrap();
+    assert!(env.obs().iter().all(|v| *v > 0.0), "first observations written: {:?}", env.obs());
+    let mut episodes = 0;
+    for _ in 0..200 {
+        let steps = env.step(&[vec![0.0, 0.0, 1.0], vec![1.0, 0.0, 0.0]]).unwrap();
+        for step in &steps {
+            if let Some((ret, len)) = step.episode {
+                assert!(step.done);
+                assert!(len > 0 && ret != 0.0);
+                episodes += 1;
+            }
+        }
+    }
+    // Basic episodes last at most 300 tics = 75 steps: 200 steps end at least two each.
+    assert!(episodes >= 4, "{episodes} episodes");
+    assert_eq!(env.restarts(), 0);
+}
+
+#[test]
+fn an_engine_killed_mid_run_is_restarted_and_reported() {
+    let config = VecEnvConfig { envs: 2, frame_skip: 4, obs_len: 1, restart_attempts: 2 };
+    let mut env = VecEnv::new(config, basic_factory(), mean_pixel()).unwrap();
+    env.step(&[vec![0.0; 3], vec![0.0; 3]]).unwrap();
+    let victim = env.engine_pids()[1].expect("env 1 has an engine");
+    assert!(vizdoom::process::kill_hard(victim, Duration::from_secs(2)));
+    let steps = env.step(&[vec![0.0; 3], vec![0.0; 3]]).unwrap();
+    assert!(!steps[0].restarted);
+    assert!(steps[1].restarted && steps[1].done, "{:?}", steps[1]);
+    assert_eq!(env.restarts(), 1);
+    let replacement = env.engine_pids()[1].unwrap();
+    assert_ne!(replacement, victim);
+    // The replacement plays on.
+    for _ in 0..20 {
+        env.step(&[vec![0.0; 3], vec![0.0; 3]]).unwrap();
+    }
+    assert_eq!(env.restarts(), 1);
+}

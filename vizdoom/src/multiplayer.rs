@@ -1,0 +1,200 @@
+//! Multiplayer the way the Visual Doom AI Competition ran it: a host with the
+//! competition's server settings, players that join it by address, built-in bots.
+use crate::{Error, Game, Result};
+use std::time::Duration;
+
+/// The default port of ZDoom multiplayer.
+pub const DEFAULT_PORT: u16 = 5029;
+
+/// A deathmatch host with the competition's settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HostSettings {
+    /// Players that join over the network, not counting the host or built-in bots.
+    pub players: u32,
+    pub port: u16,
+    /// Match length in game minutes.
+    pub timelimit_minutes: f64,
+    /// Seconds a dead player waits before the forced respawn.
+    pub respawn_delay_s: u32,
+    /// The host only watches: it occupies a slot but does not play (as in 2017).
+    pub spectator: bool,
+    /// `+viz_nocheat 1`: no cheats, and depth/labels stay off for every player.
+    pub nocheat: bool,
+    /// Seconds the engine waits for the players to connect.
+    pub connect_timeout_s: u32,
+    /// Extra engine arguments, appended as given (e.g. `+sv_samelevel 1`).
+    pub extra_args: Vec<String>,
+}
+
+impl Default for HostSettings {
+    fn default() -> HostSettings {
+        HostSettings {
+            players: 1,
+            port: DEFAULT_PORT,
+            timelimit_minutes: 10.0,
+            respawn_delay_s: 10,
+            spectator: true,
+            nocheat: true,
+            connect_timeout_s: 60,
+            extra_args: Vec::new(),
+        }
+    }
+}
+
+impl HostSettings {
+    /// Engine arguments of the host, one setting each.
+    pub fn args(&self) -> Vec<String> {
+        // A spectating host still takes a slot in the server's player list.
+        let slots = self.players + u32::from(self.spectator);
+        let mut args: Vec<String> = [
+            // players the server waits for, itself included
+            format!("-host {slots}"),
+            format!("-port {}", self.port),
+            // every player against every other
+            "-deathmatch".to_string(),
+            format!("+timelimit {}", self.timelimit_minutes),
+            // a dead player comes back without pressing a key
+            "+sv_forcerespawn 1".to_string(),
+            // aiming is the agent's job
+            "+sv_noautoaim 1".to_string(),
+            // a few invulnerable moments after respawn
+            "+sv_respawnprotect 1".to_string(),
+            // respawn far from the other players
+            "+sv_spawnfarthest 1".to_string(),
+            "+sv_nocrouch 1".to_string(),
+            format!("+viz_respawn_delay {}", self.respawn_delay_s),
+            format!("+viz_nocheat {}", u8::from(self.nocheat)),
+            format!("+viz_connect_timeout {}", self.connect_timeout_s),
+        ]
+        .into_iter()
+        .collect();
+        if self.spectator {
+            args.push("+viz_spectator 1".to_string());
+        }
+        args.extend(self.extra_args.iter().cloned());
+        args
+    }
+
+    /// Applies these settings to a game before `init`.
+    pub fn apply(&self, game: &mut Game) {
+        game.add_game_args(&self.args().join(" "));
+    }
+
+    /// The wall time a host may wait in `init` for its players, plus slack.
+    pub fn init_timeout(&self) -> Duration {
+        Duration::from_secs(u64::from(self.connect_timeout_s) + 15)
+    }
+}
+
+/// A player joining a host.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct JoinSettings {
+    pub host: String,
+    pub port: u16,
+    pub name: String,
+    /// Player colour, 0-7 in the competition.
+    pub colorset: u32,
+}
+
+impl JoinSettings {
+    /// Parses `HOST` or `HOST:PORT`.
+    pub fn parse_address(address: &str) -> Result<(String, u16)> {
+        match address.rsplit_once(':') {
+            Some((host, port)) => {
+                let port = port.parse().map_err(|_| {
+                    Error::InvalidArgument(format!("bad port in address {address:?}"))
+                })?;
+                if host.is_empty() {
+                    return Err(Error::InvalidArgument(format!("no host in address {address:?}")));
+                }
+                Ok((host.to_string(), port))
+            }
+            None if !address.is_empty() => Ok((address.to_string(), DEFAULT_PORT)),
+            None => Err(Error::InvalidArgument("empty host address".into())),
+        }
+    }
+
+    pub fn args(&self) -> Vec<String> {
+        vec![
+            format!("-join {}", self.host),
+            format!("-port {}", self.port),
+            format!("+name {}", self.name),
+            format!("+colorset {}", self.colorset),
+        ]
+    }
+
+    pub fn apply(&self, game: &mut Game) -> Result<()> {
+        if self.name.contains(char::is_whitespace) || self.name.is_empty() {
+            return Err(Error::InvalidArgument(format!(
+                "player name must be one non-empty word: {:?}",
+                self.name
+            )));
+        }
+        game.add_game_args(&self.args().join(" "));
+        Ok(())
+    }
+}
+
+/// Replaces the built-in bots with `count` new ones; errors if the engine added fewer,
+/// which is what happens silently when it cannot find `bots.cfg`.
+pub fn add_bots(game: &mut Game, count: usize) -> Result<()> {
+    let bots_cfg = game.runtime().bots_cfg();
+    if !bots_cfg.exists() {
+        return Err(Error::NoBots(format!("{} is missing", bots_cfg.display())));
+    }
+    let before = game.server_state()?.players.len();
+    game.send_game_command("removebots")?;
+    for _ in 0..count {
+        game.send_game_command("addbot")?;
+    }
+    // Commands run on the next tic.
+    game.advance_action(1, true)?;
+    let bots = game.server_state()?.players.len().saturating_sub(before);
+    if count > 0 && bots < count {
+        return Err(Error::NoBots(format!(
+            "asked for {count} bots, the engine added {bots} (is bots.cfg beside the engine?)"
+        )));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn host_args_carry_the_competition_settings() {
+        let host = HostSettings { players: 2, port: 5100, timelimit_minutes: 2.0, ..Default::default() };
+        let args = host.args().join(" ");
+        for expected in [
+            "-host 3",
+            "-port 5100",
+            "-deathmatch",
+            "+timelimit 2",
+            "+sv_forcerespawn 1",
+            "+sv_noautoaim 1",
+            "+sv_respawnprotect 1",
+            "+sv_spawnfarthest 1",
+            "+sv_nocrouch 1",
+            "+viz_respawn_delay 10",
+            "+viz_nocheat 1",
+            "+viz_spectator 1",
+        ] {
+            assert!(args.contains(expected), "{expected} missing from {args}");
+        }
+        let playing = HostSettings { players: 2, spectator: false, ..Default::default() };
+        assert!(playing.args().join(" ").contains("-host 2"));
+        assert!(!playing.args().join(" ").contains("viz_spectator"));
+    }
+
+    #[test]
+    fn join_args_and_addresses() {
+        let join = JoinSettings { host: "127.0.0.1".into(), port: 5101, name: "D2AH".into(), colorset: 3 };
+        assert_eq!(join.args().join(" "), "-join 127.0.0.1 -port 5101 +name D2AH +colorset 3");
+        assert_eq!(JoinSettings::parse_address("127.0.0.1:6000").unwrap(), ("127.0.0.1".into(), 6000));
+        assert_eq!(JoinSettings::parse_address("localhost").unwrap(), ("localhost".into(), DEFAULT_PORT));
+        assert!(JoinSettings::parse_address("host:port").is_err());
+        assert!(JoinSettings::parse_address(":5029").is_err());
+        assert!(JoinSettings::parse_address("").is_err());
+    }
+}

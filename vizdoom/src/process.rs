@@ -1,0 +1,114 @@
+//! Finding and killing engine processes through `/proc`: libvizdoom does not tell us the
+//! pid of the engine it launched, so we find it among our children.
+use std::collections::HashSet;
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+/// Engine pids already owned by a `Game` of this process.
+static CLAIMED: Mutex<Option<HashSet<i32>>> = Mutex::new(None);
+
+/// The engine's process name (the guard execs into it, keeping its pid).
+const ENGINE_COMM: &str = "vizdoom";
+
+struct ProcStat {
+    pid: i32,
+    comm: String,
+    state: char,
+    ppid: i32,
+}
+
+fn read_stat(pid: i32) -> Option<ProcStat> {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // comm sits in parentheses and may contain spaces: split at the last ')'.
+    let open = text.find('(')?;
+    let close = text.rfind(')')?;
+    let comm = text[open + 1..close].to_string();
+    let mut rest = text[close + 1..].split_whitespace();
+    let state = rest.next()?.chars().next()?;
+    let ppid = rest.next()?.parse().ok()?;
+    Some(ProcStat { pid, comm, state, ppid })
+}
+
+fn all_pids() -> Vec<i32> {
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    dir.filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok())
+        .collect()
+}
+
+/// Live engine processes whose parent is this process.
+pub(crate) fn own_engines() -> Vec<i32> {
+    let me = std::process::id() as i32;
+    all_pids()
+        .into_iter()
+        .filter_map(read_stat)
+        .filter(|s| s.ppid == me && s.comm == ENGINE_COMM && s.state != 'Z')
+        .map(|s| s.pid)
+        .collect()
+}
+
+/// Our live engines that no `Game` has claimed yet.
+pub(crate) fn unclaimed_engines() -> Vec<i32> {
+    let claimed = CLAIMED.lock().unwrap_or_else(|e| e.into_inner());
+    let empty = HashSet::new();
+    let set = claimed.as_ref().unwrap_or(&empty);
+    own_engines().into_iter().filter(|p| !set.contains(p)).collect()
+}
+
+/// The engine started with `+viz_instance_id <id>`.
+pub(crate) fn engine_with_instance(id: &str) -> Option<i32> {
+    own_engines().into_iter().find(|pid| {
+        std::fs::read(format!("/proc/{pid}/cmdline"))
+            .map(|raw| {
+                let args: Vec<&[u8]> = raw.split(|b| *b == 0).collect();
+                args.windows(2)
+                    .any(|w| w[0] == b"+viz_instance_id" && w[1] == id.as_bytes())
+            })
+            .unwrap_or(false)
+    })
+}
+
+pub(crate) fn claim(pid: i32) {
+    let mut claimed = CLAIMED.lock().unwrap_or_else(|e| e.into_inner());
+    claimed.get_or_insert_with(HashSet::new).insert(pid);
+}
+
+pub(crate) fn release(pid: i32) {
+    let mut claimed = CLAIMED.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(set) = claimed.as_mut() {
+        set.remove(&pid);
+    }
+}
+
+/// Whether `pid` is alive and not a zombie.
+pub fn is_running(pid: i32) -> bool {
+    read_stat(pid).is_some_and(|s| s.state != 'Z')
+}
+
+/// SIGKILL (the engine ignores SIGTERM), then wait up to `wait` for it to be gone.
+pub fn kill_hard(pid: i32, wait: Duration) -> bool {
+    vizdoom_sys::kill_process(pid, libc_sigkill());
+    let start = Instant::now();
+    while is_running(pid) {
+        if start.elapsed() > wait {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    true
+}
+
+/// Every `vizdoom` process on the machine, ours or not (tests check none is left).
+pub fn all_engines() -> Vec<i32> {
+    all_pids()
+        .into_iter()
+        .filter_map(read_stat)
+        .filter(|s| s.comm == ENGINE_COMM && s.state != 'Z')
+        .map(|s| s.pid)
+        .collect()
+}
+
+const fn libc_sigkill() -> i32 {
+    9
+}
