@@ -1,7 +1,11 @@
 //! End-to-end tests: one binary, one module per area, all against the real engine.
 
+/// The pixels-only bot: joining a host, no privileged buffers, bad input.
+mod bot;
 /// The engine binding: episodes, buffers, labels, bots, errors.
 mod engine;
+/// `d2ah-bot match`: Table I reports, outside bots, forfeits.
+mod matches;
 /// Host and clients in separate processes over 127.0.0.1; a peer killed mid-match.
 mod multiplayer;
 /// N engines in parallel, auto-reset, an engine killed mid-run.

@@ -103,3 +103,42 @@ pub fn wait_gone(pid: i32, limit: Duration) -> bool {
     }
     true
 }
+
+/// A binary of the workspace, built beside this test (`make test` builds them first).
+pub fn workspace_bin(name: &str) -> std::path::PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    // target/<profile>/deps/e2e-<hash> -> target/<profile>/<name>
+    let path = exe.parent().and_then(|d| d.parent()).expect("target dir").join(name);
+    assert!(
+        path.exists(),
+        "{} is missing: build the workspace binaries first (`cargo build --release --workspace`, which `make test` does)",
+        path.display()
+    );
+    path
+}
+
+/// The project's Python venv with the PyPI vizdoom package (`make setup` makes it).
+pub fn venv_python() -> std::path::PathBuf {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf();
+    let python = root.join(".deps/venv-py/bin/python");
+    assert!(python.exists(), "{} is missing: run `make setup`", python.display());
+    python
+}
+
+/// Runs a workspace binary to completion; returns (exit code, stdout, stderr).
+pub fn run_bin(name: &str, args: &[&str], limit: Duration) -> (Option<i32>, String, String) {
+    let bin = workspace_bin(name);
+    Peer::spawn(bin.to_str().unwrap(), args).finish(limit)
+}
+
+/// A seeded, randomly initialised deathmatch policy written by `d2ah-train init`.
+pub fn random_model(dir: &std::path::Path, seed: u64) -> std::path::PathBuf {
+    let out = dir.join(format!("random-{seed}.onnx"));
+    let (code, stdout, stderr) = run_bin(
+        "d2ah-train",
+        &["init", "--out", out.to_str().unwrap(), "--seed", &seed.to_string()],
+        Duration::from_secs(120),
+    );
+    assert_eq!(code, Some(0), "d2ah-train init failed: {stdout} {stderr}");
+    out
+}

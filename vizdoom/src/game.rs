@@ -64,6 +64,9 @@ pub struct State<'a> {
     pub automap: Option<&'a [u8]>,
     /// The labels list; empty unless the labels buffer is on.
     pub labels: Vec<Label>,
+    /// Console messages (obituaries, pickups) of the last tics, one per line; empty
+    /// unless the notifications buffer is on.
+    pub notifications: std::borrow::Cow<'a, str>,
 }
 
 /// One player slot as the server sees it.
@@ -324,6 +327,12 @@ impl Game {
             self.raw.get_flag(query::LABELS_BUFFER)?,
             self.raw.get_flag(query::AUTOMAP_BUFFER)?,
         ))
+    }
+
+    /// Console messages in the state, covering the last `tics` tics.
+    pub fn set_notifications_buffer(&mut self, on: bool, tics: u32) -> Result<()> {
+        self.raw.set_flag(flag::NOTIFICATIONS_BUFFER, on)?;
+        Ok(self.raw.set_uint(uint::NOTIFICATIONS_BUFFER_TICS, tics)?)
     }
 
     pub fn set_objects_info_enabled(&mut self, on: bool) -> Result<()> {
@@ -639,6 +648,7 @@ impl Game {
             labels_buffer: b.labels,
             automap: b.automap,
             labels,
+            notifications: String::from_utf8_lossy(b.notifications),
         }))
     }
 

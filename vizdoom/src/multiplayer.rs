@@ -158,6 +158,86 @@ pub fn add_bots(game: &mut Game, count: usize) -> Result<()> {
     Ok(())
 }
 
+/// One death, read from an obituary line such as "A was mutilated by B's missile." or
+/// "A killed himself.".
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Obituary {
+    pub victim: String,
+    /// `None` for suicides and deaths by the world (falling, slime, crushing).
+    pub killer: Option<String>,
+}
+
+/// The longest known name `text` starts with.
+fn leading_name<'a>(text: &str, names: &'a [String]) -> Option<&'a String> {
+    names.iter().filter(|n| !n.is_empty() && text.starts_with(n.as_str())).max_by_key(|n| n.len())
+}
+
+/// Reads an obituary: every ZDoom obituary begins with the victim's name; a killer is
+/// another known name after it (the longest match, so "Bot" never shadows "Bot2").
+pub fn parse_obituary(line: &str, names: &[String]) -> Option<Obituary> {
+    let victim = leading_name(line, names)?;
+    let rest = &line[victim.len()..];
+    // Only obituaries: the first word after the victim is one of the verbs that open
+    // ZDoom's English obituaries (the OB_* strings of vizdoom.pk3's language lump).
+    const VERBS: [&str; 32] = [
+        "almost", "bowed", "can't", "chewed", "choked", "couldn't", "died", "fell", "felt", "got",
+        "gulped", "had", "killed", "let", "melted", "met", "mutated", "recieved", "received",
+        "rode", "should", "stood", "succumbed", "suicides", "tasted", "thought", "took", "tried",
+        "triggered", "was", "waved", "went",
+    ];
+    let first_word = rest.strip_prefix(' ')?.split([' ', '.']).next()?;
+    if !VERBS.contains(&first_word) {
+        return None;
+    }
+    let killer = names
+        .iter()
+        .filter(|n| !n.is_empty() && *n != victim)
+        .filter_map(|n| rest.find(n.as_str()).map(|at| (at, n)))
+        .min_by_key(|(at, n)| (*at, usize::MAX - n.len()))
+        .map(|(_, n)| n.clone());
+    Some(Obituary { victim: victim.clone(), killer })
+}
+
+/// A player's match record, counted from obituaries: frags are kills minus suicides.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct PlayerRecord {
+    pub kills: u32,
+    pub suicides: u32,
+    pub deaths: u32,
+}
+
+impl PlayerRecord {
+    pub fn frags(&self) -> i64 {
+        i64::from(self.kills) - i64::from(self.suicides)
+    }
+}
+
+/// Per-player records from the notifications of a whole match.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct FragLog {
+    records: std::collections::BTreeMap<String, PlayerRecord>,
+}
+
+impl FragLog {
+    /// Counts every obituary in `notifications` (one message per line).
+    pub fn record(&mut self, notifications: &str, names: &[String]) {
+        for line in notifications.lines() {
+            let Some(obituary) = parse_obituary(line.trim(), names) else {
+                continue;
+            };
+            self.records.entry(obituary.victim.clone()).or_default().deaths += 1;
+            match obituary.killer {
+                Some(killer) => self.records.entry(killer).or_default().kills += 1,
+                None => self.records.entry(obituary.victim).or_default().suicides += 1,
+            }
+        }
+    }
+
+    pub fn get(&self, name: &str) -> PlayerRecord {
+        self.records.get(name).cloned().unwrap_or_default()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -185,6 +265,35 @@ mod tests {
         let playing = HostSettings { players: 2, spectator: false, ..Default::default() };
         assert!(playing.args().join(" ").contains("-host 2"));
         assert!(!playing.args().join(" ").contains("viz_spectator"));
+    }
+
+    fn names() -> Vec<String> {
+        ["Bot", "Bot2", "Rambo", "D2AH"].iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn obituaries_name_victims_and_killers() {
+        let n = names();
+        let kill = parse_obituary("Rambo was mutilated by Bot2's missile.", &n).unwrap();
+        assert_eq!(kill, Obituary { victim: "Rambo".into(), killer: Some("Bot2".into()) });
+        let suicide = parse_obituary("Bot2 killed himself.", &n).unwrap();
+        assert_eq!(suicide, Obituary { victim: "Bot2".into(), killer: None });
+        assert_eq!(parse_obituary("D2AH fell too far.", &n).unwrap().killer, None);
+        assert!(parse_obituary("Rambo picked up a shotgun.", &n).is_none());
+        assert!(parse_obituary("You got the rocket launcher!", &n).is_none());
+    }
+
+    #[test]
+    fn frag_log_counts_kills_suicides_and_deaths() {
+        let n = names();
+        let mut log = FragLog::default();
+        log.record("Rambo was mutilated by D2AH's missile.\nD2AH killed himself.\n", &n);
+        log.record("Bot was splattered by D2AH's rocket.\n", &n);
+        let d2ah = log.get("D2AH");
+        assert_eq!(d2ah, PlayerRecord { kills: 2, suicides: 1, deaths: 1 });
+        assert_eq!(d2ah.frags(), 1);
+        assert_eq!(log.get("Rambo"), PlayerRecord { kills: 0, suicides: 0, deaths: 1 });
+        assert_eq!(log.get("Nobody"), PlayerRecord::default());
     }
 
     #[test]

@@ -99,6 +99,11 @@ pub fn kill_hard(pid: i32, wait: Duration) -> bool {
     true
 }
 
+/// SIGKILL to every process of group `pgid` (a child started in its own group).
+pub fn kill_group(pgid: i32) -> bool {
+    pgid > 1 && vizdoom_sys::kill_process(-pgid, libc_sigkill())
+}
+
 /// Every `vizdoom` process on the machine, ours or not (tests check none is left).
 pub fn all_engines() -> Vec<i32> {
     all_pids()

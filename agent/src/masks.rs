@@ -1,0 +1,276 @@
+//! Rule-based action masks (paper IV-D): plain FPS sense that rules choices out before the
+//! worker samples. Rules match sub-spaces and choices by name (see [`crate::actions`]), so
+//! they apply to any action space; sub-spaces a space lacks are simply not constrained.
+
+use crate::actions::{
+    choice_slot, ActionSpace, ACTIVATE_ITEM, ATTACK, DROP_ITEM, DROP_WEAPON, FIRE, FORWARD, MOVE,
+    TOOL, WEAPON,
+};
+use crate::obs::{Hud, FULL_HEALTH};
+use crate::options::Worker;
+use crate::perception::FrameInfo;
+
+/// What the rules look at. In training it comes from privileged perception; at play time
+/// from the model's auxiliary heads and the HUD.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MaskInfo {
+    pub enemy_visible: bool,
+    pub obstacle_ahead: bool,
+    pub hud: Hud,
+    /// Whether the selected inventory item can be activated; `None` when unknown (the game
+    /// variables do not tell), which leaves it to the other rules.
+    pub usable_item: Option<bool>,
+}
+
+impl MaskInfo {
+    /// The mask inputs from training-time perception.
+    pub fn privileged(frame: &FrameInfo, hud: Hud) -> MaskInfo {
+        MaskInfo {
+            enemy_visible: frame.enemy_visible(),
+            obstacle_ahead: frame.obstacle_ahead,
+            hud,
+            usable_item: None,
+        }
+    }
+}
+
+/// Logit given to ruled-out choices: `exp` of it underflows to exactly 0, yet unlike `-inf`
+/// it keeps softmax, log-probabilities and entropy finite (`0 * -inf` is NaN, and a sub-space
+/// masked entirely would be all NaN).
+pub const MASKED_LOGIT: f32 = -1e9;
+
+/// The allowed choices (`true`) over the whole space, in logit order, for `worker` now:
+/// 1. no walking forward into a wall or obstacle directly ahead;
+/// 2. no firing without a visible enemy;
+/// 3. no healing (activating the item) at full health, or when the item is known unusable;
+///    and only the Tools User may activate items (USE, for doors and switches, stays open to
+///    all, or navigation would stall at every door);
+/// 4. never drop a weapon or item, never select a weapon slot not owned, nor one out of ammo
+///    (the fist/chainsaw slot needs none).
+///
+/// The first choice of every sub-space (the no-op) is always allowed, so a sub-space can never
+/// be masked entirely.
+pub fn action_mask(space: &ActionSpace, worker: Worker, info: &MaskInfo) -> Vec<bool> {
+    let mut mask = Vec::with_capacity(space.total());
+    for sub in &space.sub_spaces {
+        let start = mask.len();
+        for (i, choice) in sub.choices.iter().enumerate() {
+            mask.push(i == 0 || allowed(&sub.name, &choice.name, worker, info));
+        }
+        debug_assert!(mask[start], "the no-op of `{}` must stay allowed", sub.name);
+    }
+    mask
+}
+
+fn allowed(sub_space: &str, choice: &str, worker: Worker, info: &MaskInfo) -> bool {
+    if choice == DROP_WEAPON || choice == DROP_ITEM {
+        return false;
+    }
+    match sub_space {
+        MOVE => choice != FORWARD || !info.obstacle_ahead,
+        ATTACK => choice != FIRE || info.enemy_visible,
+        TOOL => {
+            choice != ACTIVATE_ITEM
+                || (worker == Worker::ToolsUser
+                    && info.hud.health < FULL_HEALTH
+                    && info.usable_item != Some(false))
+        }
+        // Keep, next and previous weapon name no slot and stay allowed.
+        WEAPON => match choice_slot(choice) {
+            Some(slot) => weapon_ready(slot, &info.hud),
+            None => true,
+        },
+        _ => true,
+    }
+}
+
+/// A slot can be selected when a weapon is owned there with ammo left, or needing none.
+fn weapon_ready(slot: usize, hud: &Hud) -> bool {
+    let has_ammo = match hud.ammo_for_slot(slot) {
+        Some(ammo) => ammo > 0,
+        None => true,
+    };
+    hud.owns(slot) && has_ammo
+}
+
+/// Sets every ruled-out logit to [`MASKED_LOGIT`].
+pub fn apply_mask(logits: &mut [f32], mask: &[bool]) {
+    assert_eq!(logits.len(), mask.len(), "one mask entry per logit");
+    for (logit, &ok) in logits.iter_mut().zip(mask) {
+        if !ok {
+            *logit = MASKED_LOGIT;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::actions::{Choice, SubSpace};
+    use vizdoom::Button;
+
+    /// Fist, pistol with bullets, shotgun without shells; hurt; nothing in view.
+    fn info() -> MaskInfo {
+        MaskInfo {
+            enemy_visible: false,
+            obstacle_ahead: false,
+            hud: Hud {
+                health: 60,
+                armor: 0,
+                selected_weapon: 2,
+                selected_weapon_ammo: 30,
+                ammo: [30, 0, 0, 0],
+                weapons: [1, 1, 1, 0, 0, 0, 0],
+                frags: 0,
+            },
+            usable_item: None,
+        }
+    }
+
+    fn allowed_in(space: &ActionSpace, mask: &[bool], sub_space: &str, choice: &str) -> bool {
+        let at = space
+            .sub_spaces
+            .iter()
+            .position(|s| s.name == sub_space)
+            .unwrap();
+        let index = space.sub_spaces[at].choice_index(choice).unwrap();
+        mask[space.offsets()[at] + index]
+    }
+
+    #[test]
+    fn rule_1_no_walking_into_a_wall() {
+        let space = ActionSpace::deathmatch();
+        let mut i = info();
+        let open = action_mask(&space, Worker::EnemiesNavigator, &i);
+        assert!(allowed_in(&space, &open, MOVE, FORWARD));
+        i.obstacle_ahead = true;
+        let blocked = action_mask(&space, Worker::EnemiesNavigator, &i);
+        assert!(!allowed_in(&space, &blocked, MOVE, FORWARD));
+        assert!(allowed_in(&space, &blocked, MOVE, "backward"));
+        assert!(allowed_in(&space, &blocked, "strafe", "left"));
+    }
+
+    #[test]
+    fn rule_2_no_firing_without_an_enemy() {
+        let space = ActionSpace::deathmatch();
+        let mut i = info();
+        assert!(!allowed_in(
+            &space,
+            &action_mask(&space, Worker::Attacker, &i),
+            ATTACK,
+            FIRE
+        ));
+        i.enemy_visible = true;
+        assert!(allowed_in(
+            &space,
+            &action_mask(&space, Worker::Attacker, &i),
+            ATTACK,
+            FIRE
+        ));
+    }
+
+    #[test]
+    fn rule_3_healing_only_when_hurt_and_only_by_the_tools_user() {
+        let space = ActionSpace::deathmatch();
+        let mut i = info();
+        let tools = action_mask(&space, Worker::ToolsUser, &i);
+        assert!(allowed_in(&space, &tools, TOOL, ACTIVATE_ITEM));
+        for worker in [
+            Worker::Attacker,
+            Worker::ResourcesCollector,
+            Worker::EnemiesNavigator,
+        ] {
+            let mask = action_mask(&space, worker, &i);
+            assert!(
+                !allowed_in(&space, &mask, TOOL, ACTIVATE_ITEM),
+                "{worker:?}"
+            );
+            assert!(
+                allowed_in(&space, &mask, TOOL, "use"),
+                "{worker:?} opens doors"
+            );
+        }
+        i.usable_item = Some(false);
+        let nothing = action_mask(&space, Worker::ToolsUser, &i);
+        assert!(!allowed_in(&space, &nothing, TOOL, ACTIVATE_ITEM));
+        i.usable_item = Some(true);
+        i.hud.health = FULL_HEALTH;
+        let full = action_mask(&space, Worker::ToolsUser, &i);
+        assert!(!allowed_in(&space, &full, TOOL, ACTIVATE_ITEM));
+    }
+
+    #[test]
+    fn rule_4_weapons_owned_with_ammo_and_never_a_drop() {
+        let space = ActionSpace::deathmatch();
+        let mask = action_mask(&space, Worker::Attacker, &info());
+        let slots: Vec<bool> = (1..=7)
+            .map(|slot| allowed_in(&space, &mask, WEAPON, &format!("slot{slot}")))
+            .collect();
+        // Fist needs no ammo, pistol has bullets, shotgun has no shells, the rest not owned.
+        assert_eq!(slots, [true, true, false, false, false, false, false]);
+        assert!(allowed_in(&space, &mask, WEAPON, "keep"));
+
+        let droppy = ActionSpace::for_buttons(&[
+            Button::DropSelectedWeapon,
+            Button::DropSelectedItem,
+            Button::SelectNextWeapon,
+        ])
+        .unwrap();
+        let mask = action_mask(&droppy, Worker::ToolsUser, &info());
+        assert_eq!(mask, [true, false, false, true, true]);
+    }
+
+    #[test]
+    fn the_no_op_survives_even_when_named_like_a_banned_choice() {
+        let space = ActionSpace {
+            sub_spaces: vec![SubSpace {
+                name: ATTACK.to_string(),
+                choices: vec![
+                    Choice::new(FIRE, &[]),
+                    Choice::new("fire_for_real", &[(Button::Attack, 1.0)]),
+                ],
+            }],
+        };
+        space.validate().unwrap();
+        let mask = action_mask(&space, Worker::Attacker, &info());
+        assert_eq!(mask, [true, true]);
+        // Every sub-space of the full space keeps its no-op under the harshest conditions.
+        let mut harsh = info();
+        harsh.obstacle_ahead = true;
+        harsh.hud.weapons = [0; 7];
+        let full = ActionSpace::deathmatch();
+        let mask = action_mask(&full, Worker::Attacker, &harsh);
+        assert_eq!(mask.len(), full.total());
+        for at in full.offsets() {
+            assert!(mask[at]);
+        }
+    }
+
+    #[test]
+    fn masks_fit_scenario_spaces_by_name() {
+        let basic =
+            ActionSpace::for_buttons(&[Button::MoveLeft, Button::MoveRight, Button::Attack])
+                .unwrap();
+        let mask = action_mask(&basic, Worker::Attacker, &info());
+        assert_eq!(mask, [true, true, true, true, false]);
+    }
+
+    #[test]
+    fn masked_logits_become_a_large_finite_negative() {
+        let mut logits = [0.5, 2.0, -1.0];
+        apply_mask(&mut logits, &[true, false, true]);
+        assert_eq!(logits, [0.5, MASKED_LOGIT, -1.0]);
+        assert_eq!((MASKED_LOGIT - 0.5).exp(), 0.0);
+        assert!(MASKED_LOGIT.is_finite());
+    }
+
+    #[test]
+    fn privileged_info_copies_perception() {
+        let frame = FrameInfo {
+            obstacle_ahead: true,
+            ..FrameInfo::default()
+        };
+        let i = MaskInfo::privileged(&frame, info().hud);
+        assert!(i.obstacle_ahead && !i.enemy_visible && i.usable_item.is_none());
+    }
+}

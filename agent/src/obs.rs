@@ -1,0 +1,466 @@
+//! Observation preprocessing: the engine's screen buffer becomes the policy's `screen` input
+//! and the HUD game variables become its `hud` input.
+
+use crate::contract::{HUD_DIM, SCREEN_CHANNELS, SCREEN_HEIGHT, SCREEN_WIDTH};
+use crate::{Error, Result};
+use vizdoom::{GameVariable, ScreenFormat};
+
+/// Length of one policy screen: CHW f32, `3 x 72 x 128`.
+pub const SCREEN_LEN: usize = SCREEN_CHANNELS * SCREEN_HEIGHT * SCREEN_WIDTH;
+const PLANE: usize = SCREEN_HEIGHT * SCREEN_WIDTH;
+
+/// Source pixels one output pixel covers along one axis. Interior pixels count fully, the two
+/// edge pixels by the fraction of them inside the output pixel's footprint.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Span {
+    first: usize,
+    last: usize,
+    first_weight: f32,
+    last_weight: f32,
+}
+
+impl Span {
+    fn weight(&self, index: usize) -> f32 {
+        if index == self.first {
+            self.first_weight
+        } else if index == self.last {
+            self.last_weight
+        } else {
+            1.0
+        }
+    }
+}
+
+/// Footprints of `N` output pixels over `source` input pixels; weights are in source pixels,
+/// so each span's weights sum to `source / N`.
+fn spans<const N: usize>(source: usize) -> [Span; N] {
+    let mut out = [Span::default(); N];
+    for (i, span) in out.iter_mut().enumerate() {
+        // Integer products first, so integer ratios (256 -> 128) are exact.
+        let start = (i * source) as f64 / N as f64;
+        let end = ((i + 1) * source) as f64 / N as f64;
+        let first = (start.floor() as usize).min(source - 1);
+        let last = (end.ceil() as usize)
+            .saturating_sub(1)
+            .clamp(first, source - 1);
+        *span = if first == last {
+            Span {
+                first,
+                last,
+                first_weight: (end - start) as f32,
+                last_weight: (end - start) as f32,
+            }
+        } else {
+            Span {
+                first,
+                last,
+                first_weight: ((first + 1) as f64 - start) as f32,
+                last_weight: (end - last as f64) as f32,
+            }
+        };
+    }
+    out
+}
+
+/// Area-average resampling of an interleaved 8-bit image, separably: each source row is
+/// averaged horizontally into a 128-wide line on the stack, which is then added into the
+/// output rows whose footprints cover it. `STRIDE` bytes per pixel and the byte offsets of
+/// red, green and blue are constants so each format gets its own tight loop.
+fn resample<const STRIDE: usize, const R: usize, const G: usize, const B: usize>(
+    pixels: &[u8],
+    width: usize,
+    height: usize,
+    out: &mut [f32],
+) {
+    let cols = spans::<SCREEN_WIDTH>(width);
+    let rows = spans::<SCREEN_HEIGHT>(height);
+    // Weights are in source pixels: scale back to a mean, and bytes to [0, 1].
+    let norm = (SCREEN_WIDTH * SCREEN_HEIGHT) as f32 / (width * height) as f32 / 255.0;
+    out.fill(0.0);
+    let mut line = [[0f32; SCREEN_WIDTH]; 3];
+    let mut first_row = 0;
+    for (sy, row) in pixels.chunks_exact(width * STRIDE).enumerate() {
+        for (x, span) in cols.iter().enumerate() {
+            let rgb = |i: usize| {
+                let px = &row[i * STRIDE..(i + 1) * STRIDE];
+                [f32::from(px[R]), f32::from(px[G]), f32::from(px[B])]
+            };
+            let edge = rgb(span.first);
+            let mut sum = edge.map(|v| v * span.first_weight);
+            if span.last > span.first {
+                for i in span.first + 1..span.last {
+                    let inner = rgb(i);
+                    for c in 0..3 {
+                        sum[c] += inner[c];
+                    }
+                }
+                let edge = rgb(span.last);
+                for c in 0..3 {
+                    sum[c] += edge[c] * span.last_weight;
+                }
+            }
+            for c in 0..3 {
+                line[c][x] = sum[c];
+            }
+        }
+        while rows[first_row].last < sy {
+            first_row += 1;
+        }
+        for (oy, span) in rows.iter().enumerate().skip(first_row) {
+            if span.first > sy {
+                break;
+            }
+            let weight = span.weight(sy) * norm;
+            for (c, plane) in line.iter().enumerate() {
+                let start = c * PLANE + oy * SCREEN_WIDTH;
+                for (o, &v) in out[start..start + SCREEN_WIDTH].iter_mut().zip(plane) {
+                    *o += weight * v;
+                }
+            }
+        }
+    }
+}
+
+/// Writes the policy's screen input (RGB, CHW, `[0, 1]`, 128x72) for one engine screen buffer.
+///
+/// Resizing is an exact area average (box filter with fractional edge coverage): each output
+/// pixel is the mean of the source area it covers, so thin details (a far enemy) are blended in
+/// rather than skipped when shrinking the usual 160x120 to 128x72. The aspect ratio is not
+/// kept: the whole view is squeezed, the same way in training and play. About 50 us per
+/// 160x120 frame on one core.
+/// Accepts interleaved RGB24 and BGR24, and GRAY8 (copied to all three channels).
+/// Allocates nothing: it runs once per environment step.
+pub fn screen_to_input(
+    pixels: &[u8],
+    width: usize,
+    height: usize,
+    format: ScreenFormat,
+    out: &mut [f32],
+) -> Result<()> {
+    if width == 0 || height == 0 {
+        return Err(Error::EmptyScreen { width, height });
+    }
+    let channels = match format {
+        ScreenFormat::Rgb24 | ScreenFormat::Bgr24 | ScreenFormat::Gray8 => format.channels(),
+        other => return Err(Error::UnsupportedFormat(other.name().to_string())),
+    };
+    check_len("screen buffer", width * height * channels, pixels.len())?;
+    check_len("screen input", SCREEN_LEN, out.len())?;
+    match format {
+        ScreenFormat::Rgb24 => resample::<3, 0, 1, 2>(pixels, width, height, out),
+        ScreenFormat::Bgr24 => resample::<3, 2, 1, 0>(pixels, width, height, out),
+        _ => resample::<1, 0, 0, 0>(pixels, width, height, out),
+    }
+    Ok(())
+}
+
+fn check_len(what: &'static str, expected: usize, actual: usize) -> Result<()> {
+    if expected == actual {
+        Ok(())
+    } else {
+        Err(Error::BufferSize {
+            what,
+            expected,
+            actual,
+        })
+    }
+}
+
+/// The game variables shown on Doom's deathmatch status bar, in `hud` input order.
+///
+/// ViZDoom's `AMMOn` is the ammo of the first weapon in slot n (ViZDoom's `VIZ_CheckSlotAmmo`),
+/// and Doom's slots are 1 fist/chainsaw, 2 pistol, 3 shotgun/super shotgun, 4 chaingun,
+/// 5 rocket launcher, 6 plasma rifle, 7 BFG. So bullets are AMMO2 (AMMO4 repeats them), shells
+/// AMMO3, rockets AMMO5 and cells AMMO6 (AMMO7 repeats them). `WEAPONn` counts the weapons
+/// owned in slot n. The 16th entry is the frag count, which Doom's deathmatch status bar shows
+/// in place of the single-player ARMS panel.
+pub const HUD_VARIABLES: [GameVariable; HUD_DIM] = [
+    GameVariable::Health,
+    GameVariable::Armor,
+    GameVariable::SelectedWeapon,
+    GameVariable::SelectedWeaponAmmo,
+    GameVariable::Ammo2,
+    GameVariable::Ammo3,
+    GameVariable::Ammo5,
+    GameVariable::Ammo6,
+    GameVariable::Weapon1,
+    GameVariable::Weapon2,
+    GameVariable::Weapon3,
+    GameVariable::Weapon4,
+    GameVariable::Weapon5,
+    GameVariable::Weapon6,
+    GameVariable::Weapon7,
+    GameVariable::Fragcount,
+];
+
+/// Health at or above which healing is wasted (Doom's normal maximum).
+pub const FULL_HEALTH: i32 = 100;
+/// Doom's ammo capacities without a backpack: bullets, shells, rockets, cells.
+pub const AMMO_CAPACITY: [i32; 4] = [200, 50, 50, 300];
+/// Frags that map to a feature of 1; the feature is clamped to [-1, 1].
+pub const FRAG_SCALE: f32 = 100.0;
+/// Weapon slots a player can own (`SELECT_WEAPON1..7`).
+pub const WEAPON_SLOTS: usize = 7;
+
+/// The four ammo types of Doom, in [`AMMO_CAPACITY`] order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AmmoKind {
+    Bullets = 0,
+    Shells = 1,
+    Rockets = 2,
+    Cells = 3,
+}
+
+impl AmmoKind {
+    /// The ammo a weapon slot fires; `None` for the fist/chainsaw slot and unknown slots.
+    pub fn for_slot(slot: usize) -> Option<AmmoKind> {
+        match slot {
+            2 | 4 => Some(AmmoKind::Bullets),
+            3 => Some(AmmoKind::Shells),
+            5 => Some(AmmoKind::Rockets),
+            6 | 7 => Some(AmmoKind::Cells),
+            _ => None,
+        }
+    }
+
+    pub fn capacity(self) -> i32 {
+        AMMO_CAPACITY[self as usize]
+    }
+}
+
+/// The status bar, parsed from game variables in [`HUD_VARIABLES`] order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Hud {
+    pub health: i32,
+    pub armor: i32,
+    /// Slot of the weapon in hand, -1 when none.
+    pub selected_weapon: i32,
+    pub selected_weapon_ammo: i32,
+    /// Bullets, shells, rockets, cells, in [`AmmoKind`] order.
+    pub ammo: [i32; 4],
+    /// Weapons owned in slots 1..=7 (index 0 is slot 1).
+    pub weapons: [i32; WEAPON_SLOTS],
+    pub frags: i32,
+}
+
+impl Hud {
+    /// Parses game variable values given in [`HUD_VARIABLES`] order.
+    pub fn from_values(values: &[f64]) -> Result<Hud> {
+        check_len("HUD variables", HUD_VARIABLES.len(), values.len())?;
+        // Game variables are integers the engine hands over as doubles.
+        let at = |i: usize| values[i].round() as i32;
+        let mut weapons = [0; WEAPON_SLOTS];
+        for (slot, owned) in weapons.iter_mut().enumerate() {
+            *owned = at(8 + slot);
+        }
+        Ok(Hud {
+            health: at(0),
+            armor: at(1),
+            selected_weapon: at(2),
+            selected_weapon_ammo: at(3),
+            ammo: [at(4), at(5), at(6), at(7)],
+            weapons,
+            frags: at(15),
+        })
+    }
+
+    /// Whether a weapon is owned in `slot` (1..=7).
+    pub fn owns(&self, slot: usize) -> bool {
+        (1..=WEAPON_SLOTS).contains(&slot) && self.weapons[slot - 1] > 0
+    }
+
+    /// Ammo left for the weapon in `slot`; `None` when the slot needs none (fist, chainsaw).
+    pub fn ammo_for_slot(&self, slot: usize) -> Option<i32> {
+        AmmoKind::for_slot(slot).map(|kind| self.ammo[kind as usize])
+    }
+
+    /// The policy's `hud` input, in [`HUD_VARIABLES`] order: health and armor per 100 (clamped
+    /// to [0, 2]), selected slot per 7, ammo per capacity of its type (clamped to [0, 2]; the
+    /// selected weapon's ammo by its own type, 0 for the fist), owned weapons as 0/1, frags per
+    /// [`FRAG_SCALE`] (clamped to [-1, 1]).
+    pub fn features(&self) -> [f32; HUD_DIM] {
+        let ratio = |value: i32, scale: i32| (value as f32 / scale as f32).clamp(0.0, 2.0);
+        let slot = usize::try_from(self.selected_weapon).unwrap_or(0);
+        let mut out = [0f32; HUD_DIM];
+        out[0] = ratio(self.health, FULL_HEALTH);
+        out[1] = ratio(self.armor, 100);
+        out[2] = (self.selected_weapon as f32 / WEAPON_SLOTS as f32).clamp(0.0, 1.0);
+        out[3] = AmmoKind::for_slot(slot).map_or(0.0, |kind| {
+            ratio(self.selected_weapon_ammo, kind.capacity())
+        });
+        for (i, (&count, &capacity)) in self.ammo.iter().zip(&AMMO_CAPACITY).enumerate() {
+            out[4 + i] = ratio(count, capacity);
+        }
+        for (i, &owned) in self.weapons.iter().enumerate() {
+            out[8 + i] = if owned > 0 { 1.0 } else { 0.0 };
+        }
+        out[15] = (self.frags as f32 / FRAG_SCALE).clamp(-1.0, 1.0);
+        out
+    }
+}
+
+/// The policy's `hud` input straight from game variable values in [`HUD_VARIABLES`] order.
+pub fn hud_features(values: &[f64]) -> Result<[f32; HUD_DIM]> {
+    Ok(Hud::from_values(values)?.features())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: f32, b: f32) -> bool {
+        (a - b).abs() < 1e-5
+    }
+
+    fn at(out: &[f32], channel: usize, y: usize, x: usize) -> f32 {
+        out[channel * PLANE + y * SCREEN_WIDTH + x]
+    }
+
+    #[test]
+    fn spans_cover_fractional_footprints() {
+        // 5 source pixels onto 4: footprints [0,1.25) [1.25,2.5) [2.5,3.75) [3.75,5).
+        let s = spans::<4>(5);
+        assert_eq!((s[0].first, s[0].last), (0, 1));
+        assert!(close(s[0].first_weight, 1.0) && close(s[0].last_weight, 0.25));
+        assert_eq!((s[1].first, s[1].last), (1, 2));
+        assert!(close(s[1].first_weight, 0.75) && close(s[1].last_weight, 0.5));
+        assert_eq!((s[3].first, s[3].last), (3, 4));
+        assert!(close(s[3].first_weight, 0.25) && close(s[3].last_weight, 1.0));
+        // Upscaling: 2 source pixels onto 4, each output inside one source pixel.
+        let up = spans::<4>(2);
+        assert_eq!((up[1].first, up[1].last), (0, 0));
+        assert_eq!((up[2].first, up[2].last), (1, 1));
+        assert!(close(up[2].first_weight, 0.5));
+    }
+
+    #[test]
+    fn same_size_rgb_is_a_plain_transpose_to_chw() {
+        let (w, h) = (SCREEN_WIDTH, SCREEN_HEIGHT);
+        let mut pixels = vec![0u8; w * h * 3];
+        // Pixel (x=5, y=7) is (255, 51, 0); everything else black.
+        let p = (7 * w + 5) * 3;
+        pixels[p] = 255;
+        pixels[p + 1] = 51;
+        let mut out = vec![9.0; SCREEN_LEN];
+        screen_to_input(&pixels, w, h, ScreenFormat::Rgb24, &mut out).unwrap();
+        assert!(close(at(&out, 0, 7, 5), 1.0));
+        assert!(close(at(&out, 1, 7, 5), 0.2));
+        assert!(close(at(&out, 2, 7, 5), 0.0));
+        assert!(close(at(&out, 0, 7, 6), 0.0));
+        assert!(close(out.iter().sum::<f32>(), 1.2));
+    }
+
+    #[test]
+    fn halving_averages_two_by_two_blocks_and_bgr_swaps_channels() {
+        let (w, h) = (SCREEN_WIDTH * 2, SCREEN_HEIGHT * 2);
+        let mut pixels = vec![0u8; w * h * 3];
+        // The top-left 2x2 block holds blue values 0, 100, 200, 100 (BGR order: byte 0).
+        for (i, value) in [(0usize, 0u8), (1, 100), (w, 200), (w + 1, 100)] {
+            pixels[i * 3] = value;
+        }
+        let mut out = vec![0.0; SCREEN_LEN];
+        screen_to_input(&pixels, w, h, ScreenFormat::Bgr24, &mut out).unwrap();
+        assert!(close(at(&out, 2, 0, 0), 100.0 / 255.0));
+        assert!(close(at(&out, 0, 0, 0), 0.0));
+        assert!(close(at(&out, 2, 0, 1), 0.0));
+    }
+
+    #[test]
+    fn engine_sized_gray_frame_keeps_means_and_a_flat_field() {
+        let (w, h) = (160, 120);
+        let flat = vec![51u8; w * h];
+        let mut out = vec![0.0; SCREEN_LEN];
+        screen_to_input(&flat, w, h, ScreenFormat::Gray8, &mut out).unwrap();
+        assert!(out.iter().all(|&v| close(v, 0.2)));
+
+        // Left half white, right half black: the mean survives the area average and the edge
+        // stays sharp, since source column 80 starts output column 64 exactly (80 / 1.25).
+        let mut half = vec![0u8; w * h];
+        for row in half.chunks_mut(w) {
+            row[..80].fill(255);
+        }
+        screen_to_input(&half, w, h, ScreenFormat::Gray8, &mut out).unwrap();
+        let mean = out.iter().sum::<f32>() / SCREEN_LEN as f32;
+        assert!(close(mean, 0.5));
+        assert!(close(at(&out, 1, 30, 63), 1.0));
+        assert!(close(at(&out, 2, 30, 64), 0.0));
+    }
+
+    #[test]
+    fn wrong_sizes_and_formats_are_refused() {
+        let mut out = vec![0.0; SCREEN_LEN];
+        let pixels = vec![0u8; 160 * 120 * 3];
+        assert!(matches!(
+            screen_to_input(&pixels[1..], 160, 120, ScreenFormat::Rgb24, &mut out),
+            Err(Error::BufferSize { .. })
+        ));
+        assert!(matches!(
+            screen_to_input(&pixels, 160, 120, ScreenFormat::Rgb24, &mut out[1..]),
+            Err(Error::BufferSize { .. })
+        ));
+        assert!(matches!(
+            screen_to_input(&pixels, 160, 90, ScreenFormat::Rgba32, &mut out),
+            Err(Error::UnsupportedFormat(_))
+        ));
+        assert!(matches!(
+            screen_to_input(&[], 0, 120, ScreenFormat::Rgb24, &mut out),
+            Err(Error::EmptyScreen { .. })
+        ));
+    }
+
+    fn values() -> Vec<f64> {
+        // health 50, armor 150, shotgun (slot 3) with 25 shells, 100 bullets, 25 shells,
+        // 0 rockets, 600 cells; fist, pistol and shotgun owned; -3 frags.
+        vec![
+            50.0, 150.0, 3.0, 25.0, 100.0, 25.0, 0.0, 600.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0,
+            -3.0,
+        ]
+    }
+
+    #[test]
+    fn hud_parses_named_fields_and_slot_ammo() {
+        let hud = Hud::from_values(&values()).unwrap();
+        assert_eq!(hud.health, 50);
+        assert_eq!(hud.selected_weapon, 3);
+        assert_eq!(hud.ammo, [100, 25, 0, 600]);
+        assert!(hud.owns(1) && hud.owns(3) && !hud.owns(4) && !hud.owns(0) && !hud.owns(8));
+        assert_eq!(hud.ammo_for_slot(1), None);
+        assert_eq!(hud.ammo_for_slot(4), Some(100));
+        assert_eq!(hud.ammo_for_slot(5), Some(0));
+        assert_eq!(hud.ammo_for_slot(7), Some(600));
+        assert_eq!(hud.frags, -3);
+        assert!(Hud::from_values(&values()[1..]).is_err());
+    }
+
+    #[test]
+    fn hud_features_are_normalised_per_variable() {
+        let f = hud_features(&values()).unwrap();
+        let expected = [
+            0.5,
+            1.5,
+            3.0 / 7.0,
+            0.5, // 25 of 50 shells
+            0.5,
+            0.5,
+            0.0,
+            2.0, // 600 cells of 300, clamped at 2
+            1.0,
+            1.0,
+            1.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            -0.03,
+        ];
+        for (i, (got, want)) in f.iter().zip(expected).enumerate() {
+            assert!(close(*got, want), "feature {i}: {got} != {want}");
+        }
+        // No weapon in hand and negative health (gibbed) stay in range.
+        let mut dead = values();
+        dead[0] = -40.0;
+        dead[2] = -1.0;
+        let f = hud_features(&dead).unwrap();
+        assert_eq!((f[0], f[2], f[3]), (0.0, 0.0, 0.0));
+    }
+}

@@ -1,0 +1,542 @@
+//! Privileged perception, for training only: what the depth and labels buffers say about the
+//! frame (enemies, resources, walls ahead) and the depth-detection map D(s) (paper IV-B).
+//!
+//! The bot never sees these buffers; at play time it relies on the model's learned mask and
+//! auxiliary heads instead.
+
+use crate::contract::{SCREEN_HEIGHT, SCREEN_WIDTH};
+use crate::{Error, Result};
+
+/// One entry of the engine's labels list, in plain terms.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SeenObject {
+    pub object_id: u32,
+    /// The actor's class name, e.g. `DoomPlayer`, `Medikit`, `DeadDoomPlayer`.
+    pub name: String,
+    /// ViZDoom's category for it (`Monster`, `Player`, `Self`, `Ammo`, `Gore`...), or empty
+    /// when unknown.
+    pub category: String,
+    /// The value this object's pixels carry in the labels buffer.
+    pub label_value: u8,
+    /// Screen bounding box in pixels.
+    pub x: u32,
+    pub y: u32,
+    pub width: u32,
+    pub height: u32,
+    /// Map position.
+    pub position: [f64; 3],
+}
+
+/// One frame's privileged buffers: 8-bit depth (higher is farther) and labels, both
+/// `width * height`, row-major, plus the labels list and who we are.
+#[derive(Debug, Clone, Copy)]
+pub struct Frame<'a> {
+    pub width: usize,
+    pub height: usize,
+    pub depth: &'a [u8],
+    pub labels: &'a [u8],
+    pub objects: &'a [SeenObject],
+    /// Our own actor's id, when known.
+    pub player_id: Option<u32>,
+    /// Our own map position (POSITION_X/Y/Z), when known.
+    pub own_position: Option<[f64; 3]>,
+}
+
+/// What an object on screen matters as.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ObjectClass {
+    Enemy,
+    Weapon,
+    Ammo,
+    Health,
+    Armor,
+    Other,
+}
+
+impl ObjectClass {
+    /// Things the Resources Collector goes for.
+    pub fn is_resource(self) -> bool {
+        matches!(
+            self,
+            ObjectClass::Weapon | ObjectClass::Ammo | ObjectClass::Health | ObjectClass::Armor
+        )
+    }
+}
+
+const WEAPONS: &[&str] = &[
+    "Chainsaw",
+    "Pistol",
+    "Shotgun",
+    "SuperShotgun",
+    "Chaingun",
+    "RocketLauncher",
+    "PlasmaRifle",
+    "BFG9000",
+];
+const AMMO: &[&str] = &[
+    "Clip",
+    "ClipBox",
+    "Shell",
+    "ShellBox",
+    "RocketAmmo",
+    "RocketBox",
+    "Cell",
+    "CellPack",
+    "Backpack",
+];
+// Megasphere gives armor too, but it is mostly health (up to 200).
+const HEALTH: &[&str] = &[
+    "Stimpack",
+    "Medikit",
+    "HealthBonus",
+    "Soulsphere",
+    "Megasphere",
+    "Berserk",
+];
+const ARMOR: &[&str] = &["ArmorBonus", "GreenArmor", "BlueArmor"];
+// Other players, and Doom's monsters for the single-player scenarios.
+const ENEMIES: &[&str] = &[
+    "DoomPlayer",
+    "ZombieMan",
+    "ShotgunGuy",
+    "ChaingunGuy",
+    "WolfensteinSS",
+    "DoomImp",
+    "Demon",
+    "Spectre",
+    "LostSoul",
+    "Cacodemon",
+    "HellKnight",
+    "BaronOfHell",
+    "Arachnotron",
+    "PainElemental",
+    "Revenant",
+    "Fatso",
+    "Archvile",
+    "SpiderMastermind",
+    "Cyberdemon",
+];
+
+/// The class of a ViZDoom label from its object name (case-insensitive) and category. The
+/// category `Self` (our own player) and `Gore` (the engine names killed actors `Dead<Class>`)
+/// are [`ObjectClass::Other`]; known Doom names come next; a name not in the tables falls
+/// back to its category, which covers custom actors such as `deathmatch.wad`'s
+/// `MarineChainsawVzd` (a `Monster`).
+pub fn classify(name: &str, category: &str) -> ObjectClass {
+    if category == "Self" || category == "Gore" || name.starts_with("Dead") {
+        return ObjectClass::Other;
+    }
+    let is = |list: &[&str]| list.iter().any(|n| n.eq_ignore_ascii_case(name));
+    if is(ENEMIES) {
+        ObjectClass::Enemy
+    } else if is(WEAPONS) {
+        ObjectClass::Weapon
+    } else if is(AMMO) {
+        ObjectClass::Ammo
+    } else if is(HEALTH) {
+        ObjectClass::Health
+    } else if is(ARMOR) {
+        ObjectClass::Armor
+    } else {
+        match category {
+            "Monster" | "Player" => ObjectClass::Enemy,
+            "Weapon" => ObjectClass::Weapon,
+            "Ammo" => ObjectClass::Ammo,
+            "Health" => ObjectClass::Health,
+            "Armor" => ObjectClass::Armor,
+            _ => ObjectClass::Other,
+        }
+    }
+}
+
+/// An enemy or resource in view.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sighting {
+    pub object_id: u32,
+    pub class: ObjectClass,
+    /// Pixels from the screen centre (the crosshair) to the bounding box centre, divided by
+    /// the screen diagonal: 0 on the crosshair, about 0.5 in a corner.
+    pub crosshair_distance: f32,
+    /// Lower median of the depth buffer over the object's own pixels (labels buffer equal to
+    /// its label value, inside its box): robust to the odd pixel of a neighbour's edge.
+    pub depth: u8,
+    /// How many pixels of it are visible.
+    pub pixels: usize,
+}
+
+/// Everything the option machinery, intrinsic rewards and masks need from one frame.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FrameInfo {
+    pub enemies: Vec<Sighting>,
+    pub resources: Vec<Sighting>,
+    pub obstacle_ahead: bool,
+}
+
+impl FrameInfo {
+    pub fn enemy_visible(&self) -> bool {
+        !self.enemies.is_empty()
+    }
+
+    /// Whether a resource of `class` is in view.
+    pub fn sees(&self, class: ObjectClass) -> bool {
+        self.resources.iter().any(|s| s.class == class)
+    }
+}
+
+/// Depth (of 255) under which the strip ahead counts as a wall. Measured by walking into the
+/// walls of `deathmatch.wad`: a wall reads about `1 + 0.13 * d`, with `d` the map units left
+/// before the player bumps into it, the same at 160x120 and 320x240. So under 5 means about
+/// 30 units, one walking step at frame skip 4.
+pub const OBSTACLE_DEPTH: u8 = 5;
+
+/// Players are 16 map units in radius, so another actor this close is ourselves.
+pub const OWN_POSITION_TOLERANCE: f64 = 1.0;
+
+/// Smallest D(s) weight of a crucial pixel, at [`DETECTION_RANGE`] and beyond, so far things
+/// stay visible.
+pub const DETECTION_FLOOR: f32 = 0.25;
+/// Depth from which D(s) no longer falls: about 500 map units (see [`OBSTACLE_DEPTH`] for the
+/// scale). Labelled sprites in `deathmatch.wad` never read above 63, however far, so a fall
+/// over all 255 would leave far and near items almost alike.
+pub const DETECTION_RANGE: u8 = 64;
+
+/// D(s) weight of a crucial pixel at `depth`: 1 at depth 0, falling linearly to
+/// [`DETECTION_FLOOR`] at [`DETECTION_RANGE`].
+pub fn detection_weight(depth: u8) -> f32 {
+    let far = f32::from(depth.min(DETECTION_RANGE)) / f32::from(DETECTION_RANGE);
+    1.0 - (1.0 - DETECTION_FLOOR) * far
+}
+
+impl Frame<'_> {
+    fn check(&self) -> Result<()> {
+        let len = self.width * self.height;
+        if len == 0 {
+            return Err(Error::EmptyScreen {
+                width: self.width,
+                height: self.height,
+            });
+        }
+        for (what, actual) in [
+            ("depth buffer", self.depth.len()),
+            ("labels buffer", self.labels.len()),
+        ] {
+            if actual != len {
+                return Err(Error::BufferSize {
+                    what,
+                    expected: len,
+                    actual,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn is_self(&self, object: &SeenObject) -> bool {
+        self.player_id == Some(object.object_id)
+            || self.own_position.is_some_and(|own| {
+                own.iter()
+                    .zip(&object.position)
+                    .all(|(a, b)| (a - b).abs() <= OWN_POSITION_TOLERANCE)
+            })
+    }
+
+    /// The class of `object` here: ourselves are never an enemy or a resource.
+    fn class_of(&self, object: &SeenObject) -> ObjectClass {
+        if self.is_self(object) {
+            ObjectClass::Other
+        } else {
+            classify(&object.name, &object.category)
+        }
+    }
+
+    /// Pixel count and lower median depth of the object's labelled pixels inside its box.
+    fn depth_of(&self, object: &SeenObject) -> Option<(usize, u8)> {
+        let x0 = (object.x as usize).min(self.width);
+        let y0 = (object.y as usize).min(self.height);
+        let x1 = (x0 + object.width as usize).min(self.width);
+        let y1 = (y0 + object.height as usize).min(self.height);
+        let mut histogram = [0usize; 256];
+        for y in y0..y1 {
+            let row = y * self.width;
+            for x in x0..x1 {
+                if self.labels[row + x] == object.label_value {
+                    histogram[self.depth[row + x] as usize] += 1;
+                }
+            }
+        }
+        lower_median(&histogram).map(|depth| (histogram.iter().sum(), depth))
+    }
+
+    /// Lower median depth of the strip just below the crosshair: the middle quarter of the
+    /// columns, the eighth of the rows under the centre line (lower still, the floor is near).
+    fn strip_depth(&self) -> Option<u8> {
+        let (w, h) = (self.width, self.height);
+        let (x0, x1) = (w * 3 / 8, (w * 5 / 8).max(w * 3 / 8 + 1));
+        let (y0, y1) = (h / 2, h / 2 + (h / 8).max(1));
+        let mut histogram = [0usize; 256];
+        for y in y0..y1.min(h) {
+            for &d in &self.depth[y * w + x0..y * w + x1.min(w)] {
+                histogram[d as usize] += 1;
+            }
+        }
+        lower_median(&histogram)
+    }
+}
+
+fn lower_median(histogram: &[usize; 256]) -> Option<u8> {
+    let count: usize = histogram.iter().sum();
+    if count == 0 {
+        return None;
+    }
+    let rank = (count - 1) / 2;
+    let mut seen = 0;
+    for (value, &n) in histogram.iter().enumerate() {
+        seen += n;
+        if seen > rank {
+            return Some(value as u8);
+        }
+    }
+    None
+}
+
+/// Reads one frame: enemies and resources in view (labels list order) and whether a wall is
+/// directly ahead (strip depth under [`OBSTACLE_DEPTH`]). Objects with no visible pixel in
+/// the labels buffer are not in view and are left out.
+pub fn perceive(frame: &Frame) -> Result<FrameInfo> {
+    frame.check()?;
+    let centre = (frame.width as f32 / 2.0, frame.height as f32 / 2.0);
+    let diagonal = (frame.width as f32).hypot(frame.height as f32);
+    let mut info = FrameInfo {
+        obstacle_ahead: frame.strip_depth().is_some_and(|d| d < OBSTACLE_DEPTH),
+        ..FrameInfo::default()
+    };
+    for object in frame.objects {
+        let class = frame.class_of(object);
+        if class == ObjectClass::Other {
+            continue;
+        }
+        let Some((pixels, depth)) = frame.depth_of(object) else {
+            continue;
+        };
+        let bx = object.x as f32 + object.width as f32 / 2.0;
+        let by = object.y as f32 + object.height as f32 / 2.0;
+        let sighting = Sighting {
+            object_id: object.object_id,
+            class,
+            crosshair_distance: (bx - centre.0).hypot(by - centre.1) / diagonal,
+            depth,
+            pixels,
+        };
+        if class == ObjectClass::Enemy {
+            info.enemies.push(sighting);
+        } else {
+            info.resources.push(sighting);
+        }
+    }
+    Ok(info)
+}
+
+/// Writes D(s) at the policy's resolution (`SCREEN_HEIGHT x SCREEN_WIDTH`, row-major), so the
+/// trainer can form D(s)·s on the policy's screen input. A pixel of an enemy, weapon, ammo,
+/// health or armor weighs [`detection_weight`] of its depth (closer matters more); every other
+/// pixel weighs 0. Each output pixel samples the source
+/// pixel under its centre (nearest neighbour), which keeps labels crisp.
+pub fn depth_detection_map(frame: &Frame, out: &mut [f32]) -> Result<()> {
+    frame.check()?;
+    if out.len() != SCREEN_HEIGHT * SCREEN_WIDTH {
+        return Err(Error::BufferSize {
+            what: "depth-detection map",
+            expected: SCREEN_HEIGHT * SCREEN_WIDTH,
+            actual: out.len(),
+        });
+    }
+    let mut crucial = [false; 256];
+    for object in frame.objects {
+        if frame.class_of(object) != ObjectClass::Other {
+            crucial[object.label_value as usize] = true;
+        }
+    }
+    for (oy, row) in out.chunks_exact_mut(SCREEN_WIDTH).enumerate() {
+        let sy = (2 * oy + 1) * frame.height / (2 * SCREEN_HEIGHT);
+        for (ox, weight) in row.iter_mut().enumerate() {
+            let sx = (2 * ox + 1) * frame.width / (2 * SCREEN_WIDTH);
+            let at = sy * frame.width + sx;
+            *weight = if crucial[frame.labels[at] as usize] {
+                detection_weight(frame.depth[at])
+            } else {
+                0.0
+            };
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const W: usize = 8;
+    const H: usize = 6;
+
+    fn object(id: u32, name: &str, value: u8, bbox: [u32; 4]) -> SeenObject {
+        SeenObject {
+            object_id: id,
+            name: name.to_string(),
+            category: String::new(),
+            label_value: value,
+            x: bbox[0],
+            y: bbox[1],
+            width: bbox[2],
+            height: bbox[3],
+            position: [id as f64 * 100.0, 0.0, 0.0],
+        }
+    }
+
+    /// An 8x6 frame: an enemy (label 1) in a 2x2 box at (1,1) with depths 10, 20, 30, 200; a
+    /// medikit (label 2) at (6,4) depth 50; ourselves (label 3) at (5,0); a corpse (label 4)
+    /// at (0,5); a clip listed but hidden (label 5, no pixels). Everything else is depth 255.
+    struct Scene {
+        depth: Vec<u8>,
+        labels: Vec<u8>,
+        objects: Vec<SeenObject>,
+    }
+
+    fn scene() -> Scene {
+        let mut depth = vec![255u8; W * H];
+        let mut labels = vec![0u8; W * H];
+        for (x, y, d) in [(1, 1, 10), (2, 1, 20), (1, 2, 30), (2, 2, 200)] {
+            depth[y * W + x] = d;
+            labels[y * W + x] = 1;
+        }
+        depth[4 * W + 6] = 50;
+        labels[4 * W + 6] = 2;
+        labels[5] = 3;
+        depth[5] = 5;
+        labels[5 * W] = 4;
+        let objects = vec![
+            object(7, "DoomPlayer", 1, [1, 1, 2, 2]),
+            object(8, "Medikit", 2, [6, 4, 1, 1]),
+            object(9, "DoomPlayer", 3, [5, 0, 1, 1]),
+            object(10, "DeadDoomPlayer", 4, [0, 5, 1, 1]),
+            object(11, "Clip", 5, [3, 3, 1, 1]),
+        ];
+        Scene {
+            depth,
+            labels,
+            objects,
+        }
+    }
+
+    fn frame(scene: &Scene) -> Frame<'_> {
+        Frame {
+            width: W,
+            height: H,
+            depth: &scene.depth,
+            labels: &scene.labels,
+            objects: &scene.objects,
+            player_id: Some(9),
+            own_position: None,
+        }
+    }
+
+    #[test]
+    fn names_classify_into_game_roles() {
+        assert_eq!(classify("DoomPlayer", ""), ObjectClass::Enemy);
+        assert_eq!(classify("cacodemon", ""), ObjectClass::Enemy);
+        assert_eq!(classify("SuperShotgun", ""), ObjectClass::Weapon);
+        assert_eq!(classify("BFG9000", ""), ObjectClass::Weapon);
+        assert_eq!(classify("CellPack", ""), ObjectClass::Ammo);
+        assert_eq!(classify("Backpack", ""), ObjectClass::Ammo);
+        assert_eq!(classify("Stimpack", ""), ObjectClass::Health);
+        assert_eq!(classify("Soulsphere", ""), ObjectClass::Health);
+        assert_eq!(classify("GreenArmor", ""), ObjectClass::Armor);
+        assert_eq!(classify("DeadDoomPlayer", ""), ObjectClass::Other);
+        assert_eq!(classify("BulletPuff", ""), ObjectClass::Other);
+        // Categories: ourselves and corpses are never enemies; unknown names fall back.
+        assert_eq!(classify("DoomPlayer", "Self"), ObjectClass::Other);
+        assert_eq!(classify("Medikit", "Gore"), ObjectClass::Other);
+        assert_eq!(classify("MarineChainsawVzd", "Monster"), ObjectClass::Enemy);
+        assert_eq!(classify("CustomMedikit", "Health"), ObjectClass::Health);
+        assert_eq!(classify("TechLamp", "LightSource"), ObjectClass::Other);
+        assert!(ObjectClass::Ammo.is_resource() && !ObjectClass::Enemy.is_resource());
+    }
+
+    #[test]
+    fn perceive_finds_enemies_and_resources_but_not_ourselves() {
+        let s = scene();
+        let info = perceive(&frame(&s)).unwrap();
+        assert_eq!(info.enemies.len(), 1);
+        let enemy = info.enemies[0];
+        assert_eq!((enemy.object_id, enemy.pixels), (7, 4));
+        // Lower median of 10, 20, 30, 200.
+        assert_eq!(enemy.depth, 20);
+        // Box centre (2, 2), screen centre (4, 3): sqrt(5) / sqrt(100).
+        assert!((enemy.crosshair_distance - 5f32.sqrt() / 10.0).abs() < 1e-6);
+        assert_eq!(info.resources.len(), 1, "the hidden clip is not in view");
+        assert_eq!(info.resources[0].class, ObjectClass::Health);
+        assert_eq!(info.resources[0].depth, 50);
+        assert!(info.enemy_visible() && info.sees(ObjectClass::Health));
+        assert!(!info.sees(ObjectClass::Ammo));
+        assert!(!info.obstacle_ahead);
+    }
+
+    #[test]
+    fn own_player_is_recognised_by_position_too() {
+        let s = scene();
+        let mut f = frame(&s);
+        f.player_id = None;
+        assert_eq!(perceive(&f).unwrap().enemies.len(), 2);
+        f.own_position = Some([900.0, 0.5, 0.0]);
+        assert_eq!(perceive(&f).unwrap().enemies.len(), 1);
+    }
+
+    #[test]
+    fn a_near_wall_in_the_strip_ahead_is_an_obstacle() {
+        // The strip of an 8x6 frame is columns 3..5 of row 3.
+        let mut s = scene();
+        s.depth[3 * W + 3] = OBSTACLE_DEPTH - 1;
+        s.depth[3 * W + 4] = OBSTACLE_DEPTH - 1;
+        assert!(perceive(&frame(&s)).unwrap().obstacle_ahead);
+        s.depth[3 * W + 4] = OBSTACLE_DEPTH;
+        // The lower median of one pixel under and one at the threshold is under: blocked.
+        assert!(perceive(&frame(&s)).unwrap().obstacle_ahead);
+        s.depth[3 * W + 3] = OBSTACLE_DEPTH;
+        assert!(!perceive(&frame(&s)).unwrap().obstacle_ahead);
+    }
+
+    #[test]
+    fn detection_map_weights_crucial_pixels_by_nearness() {
+        let s = scene();
+        let mut map = vec![-1.0; SCREEN_HEIGHT * SCREEN_WIDTH];
+        depth_detection_map(&frame(&s), &mut map).unwrap();
+        // 8x6 -> 128x72: source x = (2ox+1)*8/256, y = (2oy+1)*6/144, so source pixel (1,1)
+        // covers outputs x 16..32, y 12..24.
+        let at = |ox: usize, oy: usize| map[oy * SCREEN_WIDTH + ox];
+        assert!((at(16, 12) - (1.0 - 0.75 * 10.0 / 64.0)).abs() < 1e-6);
+        assert_eq!(at(47, 35), DETECTION_FLOOR, "depth 200 is past the range");
+        assert!((at(100, 50) - (1.0 - 0.75 * 50.0 / 64.0)).abs() < 1e-6);
+        assert_eq!(at(90, 5), 0.0, "ourselves");
+        assert_eq!(at(5, 65), 0.0, "a corpse");
+        assert_eq!(at(64, 40), 0.0, "background");
+        let lit = map.iter().filter(|&&v| v > 0.0).count();
+        assert_eq!(lit, 5 * 16 * 12);
+    }
+
+    #[test]
+    fn detection_weight_falls_with_depth_to_its_floor() {
+        assert_eq!(detection_weight(0), 1.0);
+        assert!((detection_weight(32) - 0.625).abs() < 1e-6);
+        assert_eq!(detection_weight(DETECTION_RANGE), DETECTION_FLOOR);
+        assert_eq!(detection_weight(255), DETECTION_FLOOR);
+    }
+
+    #[test]
+    fn mismatched_buffers_are_refused() {
+        let s = scene();
+        let mut f = frame(&s);
+        f.depth = &s.depth[1..];
+        assert!(matches!(perceive(&f), Err(Error::BufferSize { .. })));
+        let mut small = vec![0.0; 10];
+        assert!(depth_detection_map(&frame(&s), &mut small).is_err());
+    }
+}

@@ -1,0 +1,145 @@
+//! The hierarchy at play time: the controller picks a worker when the running option
+//! ends, the worker acts in the factorized space under rule-based masks computed from
+//! the model's own pixel-derived heads and the HUD (no depth, no labels).
+use crate::policy::{Policy, PolicyOutput};
+use crate::Result;
+use d2ah_agent::actions::{masked_argmax, masked_sample};
+use d2ah_agent::contract::AuxHead;
+use d2ah_agent::masks::{action_mask, MaskInfo};
+use d2ah_agent::obs::Hud;
+use d2ah_agent::options::{Situation, Termination, Worker};
+use d2ah_agent::perception::{FrameInfo, ObjectClass, Sighting};
+
+/// How choices are drawn from the policy's distributions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Sampling {
+    /// The most likely allowed choice (deterministic).
+    Greedy,
+    /// A draw from the masked distribution, seeded.
+    Stochastic { seed: u64 },
+}
+
+/// What the bot decided this step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decision {
+    pub worker: Worker,
+    pub joint: Vec<usize>,
+    /// Engine button values for the action space's buttons.
+    pub buttons: Vec<f64>,
+}
+
+/// SplitMix64: a few lines of seeded randomness, no dependency.
+#[derive(Debug, Clone)]
+struct Rng(u64);
+
+impl Rng {
+    fn uniform(&mut self) -> f32 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        (z >> 40) as f32 / (1u64 << 24) as f32
+    }
+}
+
+/// Stands in for privileged perception at play time: the aux heads tell whether an enemy
+/// is in view; resources cannot be seen by any head, so one is assumed present and the
+/// Collector's option ends on a pickup or its time limit instead.
+pub fn pixel_frame(out: &PolicyOutput) -> FrameInfo {
+    let p = |head: AuxHead| 1.0 / (1.0 + (-out.aux_logits[head as usize]).exp());
+    let unseen = |class| Sighting { object_id: 0, class, crosshair_distance: 0.0, depth: 0, pixels: 0 };
+    FrameInfo {
+        enemies: if p(AuxHead::EnemyVisible) > 0.5 { vec![unseen(ObjectClass::Enemy)] } else { vec![] },
+        resources: vec![unseen(ObjectClass::Ammo)],
+        obstacle_ahead: p(AuxHead::ObstacleAhead) > 0.5,
+    }
+}
+
+/// Play-time controller + workers over a loaded policy.
+pub struct Brain {
+    policy: Policy,
+    termination: Termination,
+    sampling: Sampling,
+    rng: Rng,
+    /// Whether the rule-based masks apply (the w/o RBAM ablation turns them off).
+    masks: bool,
+    option: Option<(Worker, u32)>,
+    last: Option<(FrameInfo, Hud)>,
+}
+
+impl Brain {
+    pub fn new(policy: Policy, sampling: Sampling, masks: bool) -> Brain {
+        let seed = match sampling {
+            Sampling::Greedy => 0,
+            Sampling::Stochastic { seed } => seed,
+        };
+        Brain {
+            policy,
+            termination: Termination::default(),
+            sampling,
+            rng: Rng(seed),
+            masks,
+            option: None,
+            last: None,
+        }
+    }
+
+    pub fn policy(&self) -> &Policy {
+        &self.policy
+    }
+
+    fn pick(&mut self, logits: &[f32], allowed: &[bool]) -> usize {
+        match self.sampling {
+            Sampling::Greedy => masked_argmax(logits, allowed),
+            Sampling::Stochastic { .. } => {
+                let u = self.rng.uniform();
+                masked_sample(logits, allowed, u)
+            }
+        }
+    }
+
+    /// Decides one step from the policy input (`screen` in [0, 1], HUD features) and the
+    /// parsed HUD.
+    pub fn decide(&mut self, screen: &[f32], hud_features: &[f32], hud: Hud) -> Result<Decision> {
+        let out = self.policy.run(screen, hud_features)?;
+        let frame = pixel_frame(&out);
+        let ends = match (&self.option, &self.last) {
+            (Some((worker, steps)), Some((last_frame, last_hud))) => self.termination.option_ends(
+                *worker,
+                *steps,
+                Situation { frame: last_frame, hud: last_hud },
+                Situation { frame: &frame, hud: &hud },
+            ),
+            _ => true,
+        };
+        if ends {
+            let all = [true; d2ah_agent::contract::WORKER_COUNT];
+            let index = self.pick(&out.option_logits.clone(), &all);
+            let worker = Worker::from_index(index).expect("option index within the worker count");
+            self.option = Some((worker, 0));
+        }
+        let (worker, steps) = self.option.expect("an option is running");
+        self.option = Some((worker, steps + 1));
+
+        let space = self.policy.card().action_space.clone();
+        let total = space.total();
+        let logits = &out.action_logits[worker.index() * total..(worker.index() + 1) * total];
+        let info = MaskInfo { enemy_visible: frame.enemy_visible(), obstacle_ahead: frame.obstacle_ahead, hud, usable_item: None };
+        let allowed = if self.masks { action_mask(&space, worker, &info) } else { vec![true; total] };
+        let mut joint = Vec::with_capacity(space.sub_spaces.len());
+        for (sub, start) in space.sub_spaces.iter().zip(space.offsets()) {
+            let end = start + sub.choices.len();
+            joint.push(self.pick(&logits[start..end], &allowed[start..end]));
+        }
+        let buttons = space.decode(&joint)?;
+        self.last = Some((frame, hud));
+        Ok(Decision { worker, joint, buttons })
+    }
+
+    /// Forgets the running option (after a death or a new episode).
+    pub fn reset(&mut self) {
+        self.option = None;
+        self.last = None;
+    }
+}

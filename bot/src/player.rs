@@ -1,0 +1,178 @@
+//! `d2ah-bot play`: one bot in one game, local or joined to a host, until the match or
+//! the episodes end.
+use crate::brain::{Brain, Sampling};
+use crate::policy::Policy;
+use crate::setup::{pixel_game, use_map, MapRef, Timing};
+use crate::{BotError, Result};
+use d2ah_agent::contract::{SCREEN_CHANNELS, SCREEN_HEIGHT, SCREEN_WIDTH};
+use d2ah_agent::obs::{screen_to_input, Hud};
+use serde::Serialize;
+use std::path::PathBuf;
+use std::time::Duration;
+use vizdoom::multiplayer::{add_bots, FragLog, HostSettings, JoinSettings};
+use vizdoom::{Game, Timeouts};
+
+/// Where the bot plays.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Arena {
+    /// Join a host at this address.
+    Join { host: String, port: u16 },
+    /// Host a local deathmatch on `map` against `bots` built-in bots.
+    Deathmatch { map: MapRef, bots: usize, timelimit_minutes: f64 },
+    /// Play `episodes` episodes of a single-player scenario (`.cfg`).
+    Scenario { config: PathBuf, episodes: usize },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlayConfig {
+    pub model: PathBuf,
+    pub arena: Arena,
+    pub name: String,
+    pub colorset: u32,
+    pub timing: Timing,
+    /// Tics per decision; the model card's frame skip by default.
+    pub frame_skip: Option<u32>,
+    pub sampling: Sampling,
+    pub seed: Option<u32>,
+    /// Seconds a join may wait for the host and a step for the peers.
+    pub join_timeout_s: u64,
+    pub step_timeout_s: u64,
+    /// The rule-based action masks at play time.
+    pub masks: bool,
+}
+
+/// The bot's score: frags = kills - suicides, as the competition counted.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Score {
+    pub name: String,
+    pub frags: i64,
+    pub kills: u32,
+    pub suicides: u32,
+    pub deaths: u32,
+    /// The engine's own frag counter, as a cross-check of the obituary count.
+    pub engine_frags: i64,
+    /// Single-player scenarios: return of each episode.
+    pub episode_returns: Vec<f64>,
+    pub decisions: u64,
+}
+
+impl Score {
+    pub fn mean_return(&self) -> Option<f64> {
+        let n = self.episode_returns.len();
+        (n > 0).then(|| self.episode_returns.iter().sum::<f64>() / n as f64)
+    }
+
+    pub fn std_return(&self) -> Option<f64> {
+        let mean = self.mean_return()?;
+        let n = self.episode_returns.len() as f64;
+        Some((self.episode_returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt())
+    }
+}
+
+fn start(config: &PlayConfig, brain: &Brain) -> Result<Game> {
+    let card = brain.policy().card();
+    let scenario = match &config.arena {
+        Arena::Scenario { config, .. } => Some(config.as_path()),
+        _ => None,
+    };
+    let mut game = pixel_game(card, scenario, config.timing)?;
+    if let Some(seed) = config.seed {
+        game.set_seed(seed)?;
+    }
+    let step = Duration::from_secs(config.step_timeout_s);
+    match &config.arena {
+        Arena::Join { host, port } => {
+            let join = JoinSettings { host: host.clone(), port: *port, name: config.name.clone(), colorset: config.colorset };
+            join.apply(&mut game)?;
+            game.set_timeouts(Timeouts { init: Duration::from_secs(config.join_timeout_s), step });
+            game.init().map_err(|e| match e {
+                vizdoom::Error::Timeout { .. } | vizdoom::Error::EngineExited(_) => BotError::Unreachable {
+                    address: format!("{host}:{port}"),
+                    why: "no host answered, or it is full or already playing".into(),
+                },
+                other => other.into(),
+            })?;
+        }
+        Arena::Deathmatch { map, bots, timelimit_minutes } => {
+            use_map(&mut game, map)?;
+            let host = HostSettings {
+                players: 1,
+                spectator: false,
+                timelimit_minutes: *timelimit_minutes,
+                port: crate::local_port(),
+                ..Default::default()
+            };
+            host.apply(&mut game);
+            game.add_game_args(&format!("+name {} +colorset {}", config.name, config.colorset));
+            game.set_timeouts(Timeouts { init: Duration::from_secs(60), step });
+            game.init()?;
+            add_bots(&mut game, *bots)?;
+        }
+        Arena::Scenario { .. } => {
+            game.set_timeouts(Timeouts { init: Duration::from_secs(60), step });
+            game.init()?;
+        }
+    }
+    Ok(game)
+}
+
+/// Plays until the match ends (multiplayer) or the episodes are done, and scores it.
+pub fn play(config: &PlayConfig) -> Result<Score> {
+    let policy = Policy::load(&config.model)?;
+    let mut brain = Brain::new(policy, config.sampling, config.masks);
+    let frame_skip = config.frame_skip.unwrap_or(brain.policy().card().inputs.frame_skip).max(1);
+    let mut game = start(config, &brain)?;
+    let multiplayer = !matches!(config.arena, Arena::Scenario { .. });
+    let episodes = match config.arena {
+        Arena::Scenario { episodes, .. } => episodes,
+        _ => 1,
+    };
+    let (width, height, _) = game.screen_shape()?;
+    let format = game.screen_format()?;
+    let mut screen = vec![0f32; SCREEN_CHANNELS * SCREEN_HEIGHT * SCREEN_WIDTH];
+    let mut log = FragLog::default();
+    let mut score = Score { name: config.name.clone(), ..Score::default() };
+
+    loop {
+        if game.is_episode_finished()? {
+            if !multiplayer {
+                score.episode_returns.push(game.total_reward()?);
+                if score.episode_returns.len() >= episodes {
+                    break;
+                }
+                game.new_episode()?;
+                brain.reset();
+                continue;
+            }
+            break;
+        }
+        if game.is_player_dead()? {
+            game.respawn_player()?;
+            brain.reset();
+            continue;
+        }
+        let Some(state) = game.state()? else { continue };
+        screen_to_input(state.screen, width, height, format, &mut screen)?;
+        let hud = Hud::from_values(state.game_variables)?;
+        let notes = state.notifications.into_owned();
+        if multiplayer && !notes.is_empty() {
+            // Names change as players join; read them only when there is news.
+            let names: Vec<String> = game.server_state()?.players.into_iter().map(|p| p.name).collect();
+            log.record(&notes, &names);
+        }
+        let features = hud.features();
+        let decision = brain.decide(&screen, &features, hud)?;
+        game.make_action(&decision.buttons, frame_skip)?;
+        score.decisions += 1;
+    }
+    if multiplayer {
+        let record = log.get(&config.name);
+        score.kills = record.kills;
+        score.suicides = record.suicides;
+        score.deaths = record.deaths;
+        score.frags = record.frags();
+        score.engine_frags = game.game_variable(vizdoom::GameVariable::Fragcount)? as i64;
+    }
+    game.close()?;
+    Ok(score)
+}

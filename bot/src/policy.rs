@@ -1,0 +1,128 @@
+//! The exported policy, loaded with tract and checked against the model contract.
+use crate::{BotError, Result};
+use d2ah_agent::contract::{
+    ModelCard, AUX_COUNT, HUD_DIM, INPUT_HUD, INPUT_SCREEN, MODEL_CARD_KEY, OUTPUTS, SCREEN_SHAPE,
+    WORKER_COUNT,
+};
+use std::path::Path;
+use tract_onnx::prelude::*;
+
+/// What the policy says about one observation (batch of one).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PolicyOutput {
+    pub option_logits: Vec<f32>,
+    /// `[WORKER_COUNT * A]`, worker-major.
+    pub action_logits: Vec<f32>,
+    pub values: Vec<f32>,
+    pub mask: Vec<f32>,
+    pub aux_logits: Vec<f32>,
+}
+
+/// A loaded, optimised policy for batch-1 decisions.
+pub struct Policy {
+    plan: std::sync::Arc<TypedRunnableModel>,
+    card: ModelCard,
+    action_total: usize,
+}
+
+impl Policy {
+    /// Loads `path`, refusing anything that is not a D2AH policy this build can play.
+    pub fn load(path: &Path) -> Result<Policy> {
+        let bad = |why: String| BotError::Model { path: path.to_path_buf(), why };
+        let bytes = std::fs::read(path).map_err(|e| bad(format!("cannot read: {e}")))?;
+        let proto = tract_onnx::onnx()
+            .proto_model_for_read(&mut bytes.as_slice())
+            .map_err(|e| bad(format!("not a readable ONNX file ({})", root_cause(&e))))?;
+        let card_json = proto
+            .metadata_props
+            .iter()
+            .find(|p| p.key == MODEL_CARD_KEY)
+            .map(|p| p.value.clone())
+            .ok_or_else(|| bad(format!("no model card ({MODEL_CARD_KEY} metadata): not a D2AH policy")))?;
+        let card = ModelCard::from_json(&card_json).map_err(|e| bad(format!("model card: {e}")))?;
+        card.validate().map_err(|e| bad(e.to_string()))?;
+
+        let graph = proto.graph.as_ref().ok_or_else(|| bad("the file has no graph".into()))?;
+        let inputs: Vec<&str> = graph
+            .input
+            .iter()
+            .map(|i| i.name.as_str())
+            .filter(|name| !graph.initializer.iter().any(|t| t.name == *name))
+            .collect();
+        if inputs != [INPUT_SCREEN, INPUT_HUD] {
+            return Err(bad(format!(
+                "inputs are {inputs:?}; the bot feeds only [{INPUT_SCREEN:?}, {INPUT_HUD:?}] (pixels and HUD)"
+            )));
+        }
+        let outputs: Vec<&str> = graph.output.iter().map(|o| o.name.as_str()).collect();
+        if outputs != OUTPUTS {
+            return Err(bad(format!("outputs are {outputs:?}, the contract says {OUTPUTS:?}")));
+        }
+
+        let [c, h, w] = SCREEN_SHAPE;
+        let plan = tract_onnx::onnx()
+            .model_for_proto_model(&proto)
+            .and_then(|m| m.with_input_fact(0, f32::fact([1, c, h, w]).into()))
+            .and_then(|m| m.with_input_fact(1, f32::fact([1, HUD_DIM]).into()))
+            .and_then(|m| m.into_optimized())
+            .and_then(|m| m.into_runnable())
+            .map_err(|e| bad(format!("graph does not fit the contract ({})", root_cause(&e))))?;
+        let action_total = card.action_space.total();
+        let policy = Policy { plan, card, action_total };
+        // One dry run proves every output has its contract shape.
+        let probe = policy
+            .run(&vec![0.0; c * h * w], &[0.0; HUD_DIM])
+            .map_err(|e| bad(format!("dry run failed: {e}")))?;
+        policy.check_shapes(&probe).map_err(bad)?;
+        Ok(policy)
+    }
+
+    pub fn card(&self) -> &ModelCard {
+        &self.card
+    }
+
+    fn check_shapes(&self, out: &PolicyOutput) -> std::result::Result<(), String> {
+        let expect = [
+            ("option_logits", out.option_logits.len(), WORKER_COUNT),
+            ("action_logits", out.action_logits.len(), WORKER_COUNT * self.action_total),
+            ("values", out.values.len(), 1 + WORKER_COUNT),
+            ("aux_logits", out.aux_logits.len(), AUX_COUNT),
+        ];
+        for (name, got, want) in expect {
+            if got != want {
+                return Err(format!(
+                    "output {name} has {got} values, the model card's action space implies {want}"
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// One decision's forward pass: `screen` is `[3, 72, 128]` in [0, 1], `hud` the
+    /// normalised HUD features.
+    pub fn run(&self, screen: &[f32], hud: &[f32]) -> Result<PolicyOutput> {
+        let [c, h, w] = SCREEN_SHAPE;
+        let screen = Tensor::from_shape(&[1, c, h, w], screen).map_err(inference)?;
+        let hud = Tensor::from_shape(&[1, HUD_DIM], hud).map_err(inference)?;
+        let outs = self.plan.run(tvec!(screen.into(), hud.into())).map_err(inference)?;
+        let flat = |i: usize| -> Result<Vec<f32>> {
+            Ok(outs[i].try_as_plain_ram().map_err(inference)?.as_slice::<f32>().map_err(inference)?.to_vec())
+        };
+        Ok(PolicyOutput {
+            option_logits: flat(0)?,
+            action_logits: flat(1)?,
+            values: flat(2)?,
+            mask: flat(3)?,
+            aux_logits: flat(4)?,
+        })
+    }
+}
+
+fn inference(e: impl std::fmt::Display) -> BotError {
+    BotError::Inference(e.to_string())
+}
+
+/// The innermost message of an error chain: tract wraps the useful part deep inside.
+fn root_cause(e: &TractError) -> String {
+    e.root_cause().to_string()
+}

@@ -1,0 +1,105 @@
+//! Engine settings for a bot that plays from pixels only.
+//!
+//! There is deliberately no way here to turn on the depth, labels or automap buffers:
+//! whatever a config file says, they are switched off before the engine starts.
+use crate::{BotError, Result};
+use d2ah_agent::contract::ModelCard;
+use d2ah_agent::obs::HUD_VARIABLES;
+use std::path::{Path, PathBuf};
+use vizdoom::{Game, Mode, Runtime, ScreenFormat, ScreenResolution};
+
+/// A map to play: a WAD (a path, or a standard scenario WAD such as `cig.wad`) and a map
+/// lump inside it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MapRef {
+    pub wad: PathBuf,
+    pub map: String,
+}
+
+impl MapRef {
+    /// Parses `WAD[:MAPNN]` (map01 when no map is given).
+    pub fn parse(text: &str, runtime: &Runtime) -> Result<MapRef> {
+        let (wad, map) = match text.rsplit_once(':') {
+            Some((wad, map)) if !map.contains('/') => (wad, map.to_ascii_lowercase()),
+            _ => (text, "map01".to_string()),
+        };
+        let direct = PathBuf::from(wad);
+        let path = if direct.exists() {
+            direct
+        } else {
+            let scenario = runtime.dir().join("scenarios").join(wad);
+            if !scenario.exists() {
+                return Err(BotError::Map(format!(
+                    "no WAD {wad:?}: not a file and not a standard scenario in {}",
+                    runtime.dir().join("scenarios").display()
+                )));
+            }
+            scenario
+        };
+        Ok(MapRef { wad: path, map })
+    }
+
+    /// `name.wad:map01`, for reports.
+    pub fn label(&self) -> String {
+        let name = self.wad.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        format!("{name}:{}", self.map)
+    }
+}
+
+/// Sync (lock-step, faster than real time) or async (35 tics/s, as in the competition).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Timing {
+    Sync,
+    Async,
+}
+
+impl Timing {
+    pub fn player_mode(self) -> Mode {
+        match self {
+            Timing::Sync => Mode::Player,
+            Timing::Async => Mode::AsyncPlayer,
+        }
+    }
+}
+
+/// A game configured as the model was trained: its screen source, its buttons, the HUD
+/// variables, and no privileged buffers. `config` is a `.cfg` to start from (scenario,
+/// rewards, timeout); the model's settings override its screen and buttons.
+pub fn pixel_game(card: &ModelCard, config: Option<&Path>, timing: Timing) -> Result<Game> {
+    let mut game = Game::new()?;
+    if let Some(config) = config {
+        game.load_config(config)?;
+    }
+    let source = &card.inputs.screen_source;
+    let resolution = ScreenResolution::from_size(source.width, source.height).ok_or_else(|| {
+        BotError::Contract(format!("the engine has no {}x{} resolution", source.width, source.height))
+    })?;
+    let format = ScreenFormat::from_name(&source.format)
+        .ok_or_else(|| BotError::Contract(format!("unknown screen format {}", source.format)))?;
+    game.set_screen_resolution(resolution)?;
+    game.set_screen_format(format)?;
+    game.set_available_buttons(&card.action_space.buttons())?;
+    game.set_available_game_variables(&HUD_VARIABLES)?;
+    game.set_mode(timing.player_mode())?;
+    game.set_window_visible(false)?;
+    // Obituaries are on-screen messages a human reads too; they give the bot its score.
+    game.set_notifications_buffer(true, card.inputs.frame_skip)?;
+    forbid_privileged(&mut game)?;
+    Ok(game)
+}
+
+/// Turns off every buffer a human player does not see.
+fn forbid_privileged(game: &mut Game) -> Result<()> {
+    game.set_depth_buffer_enabled(false)?;
+    game.set_labels_buffer_enabled(false)?;
+    game.set_automap_buffer_enabled(false)?;
+    game.set_objects_info_enabled(false)?;
+    Ok(())
+}
+
+/// Selects a map of a WAD for the next `init`.
+pub fn use_map(game: &mut Game, map: &MapRef) -> Result<()> {
+    game.set_doom_scenario_path(&map.wad)?;
+    game.set_doom_map(&map.map)?;
+    Ok(())
+}

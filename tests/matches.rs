@@ -1,0 +1,120 @@
+use d2ah_e2e::{random_model, run_bin, venv_python};
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+fn report(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+fn rows(report: &serde_json::Value) -> &Vec<serde_json::Value> {
+    report["players"].as_array().unwrap()
+}
+
+fn assert_frags_are_kills_minus_suicides(report: &serde_json::Value) {
+    for m in report["matches"].as_array().unwrap() {
+        for p in m["players"].as_array().unwrap() {
+            let f = |k: &str| p[k].as_f64().unwrap();
+            assert_eq!(f("frags"), f("kills") - f("suicides"), "{p}");
+        }
+    }
+}
+
+fn outside_bot(extra: &str) -> String {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("outside_bot.py");
+    format!(
+        "{} {} --host {{host}} --port {{port}} --name {{name}} --colorset {{colorset}} {extra}",
+        venv_python().display(),
+        script.display()
+    )
+}
+
+#[test]
+fn a_one_minute_match_of_two_bots_and_two_builtin_bots_reports_four_rows() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path(), 11);
+    let json = dir.path().join("report.json");
+    let csv = dir.path().join("report.csv");
+    let start = Instant::now();
+    let (code, out, err) = run_bin(
+        "d2ah-bot",
+        &["match", "--model", model.to_str().unwrap(), "--copies", "2", "--map", "cig.wad:map01", "--bots", "2", "--timelimit", "1", "--json", json.to_str().unwrap(), "--csv", csv.to_str().unwrap()],
+        Duration::from_secs(240),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    let report = report(&json);
+    assert_eq!(rows(&report).len(), 4, "{report}");
+    assert!(rows(&report).iter().all(|r| !r["forfeit"].as_bool().unwrap()), "{report}");
+    assert!(rows(&report).iter().any(|r| r["name"] == "D2AH1") && rows(&report).iter().any(|r| r["name"] == "D2AH2"));
+    assert_eq!(report["matches"][0]["status"], "completed");
+    assert_frags_are_kills_minus_suicides(&report);
+    assert!(out.contains("F/D ratio"), "the table is printed: {out}");
+    assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 5);
+    assert!(start.elapsed() < Duration::from_secs(120), "a sync minute took {:?}", start.elapsed());
+}
+
+#[test]
+fn an_outside_python_bot_joins_through_agent_and_appears_in_the_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path(), 12);
+    let json = dir.path().join("report.json");
+    let agent = format!("Rando={}", outside_bot(""));
+    let (code, out, err) = run_bin(
+        "d2ah-bot",
+        &["match", "--model", model.to_str().unwrap(), "--agent", &agent, "--map", "cig.wad:map01", "--bots", "1", "--timelimit", "0.5", "--json", json.to_str().unwrap()],
+        Duration::from_secs(240),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    let report = report(&json);
+    let rando = rows(&report).iter().find(|r| r["name"] == "Rando").unwrap_or_else(|| panic!("Rando missing: {report}"));
+    assert!(!rando["forfeit"].as_bool().unwrap(), "{report}");
+    assert_eq!(rows(&report).len(), 3);
+    assert_frags_are_kills_minus_suicides(&report);
+}
+
+#[test]
+fn a_player_killed_mid_match_is_a_forfeit_and_nothing_hangs() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path(), 13);
+    let json = dir.path().join("report.json");
+    let agent = format!("Doomed={}", outside_bot("--die-after 150"));
+    let start = Instant::now();
+    let (code, out, err) = run_bin(
+        "d2ah-bot",
+        &["match", "--model", model.to_str().unwrap(), "--agent", &agent, "--map", "cig.wad:map01", "--bots", "1", "--timelimit", "3", "--json", json.to_str().unwrap()],
+        Duration::from_secs(240),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    let report = report(&json);
+    let doomed = rows(&report).iter().find(|r| r["name"] == "Doomed").unwrap_or_else(|| panic!("{report}"));
+    assert!(doomed["forfeit"].as_bool().unwrap(), "{report}");
+    let d2ah = rows(&report).iter().find(|r| r["name"] == "D2AH").unwrap();
+    assert!(!d2ah["forfeit"].as_bool().unwrap());
+    assert_eq!(report["matches"][0]["status"], "aborted", "{report}");
+    // Called off by the host's 10 s step watchdog, long before 3 game minutes.
+    assert!(start.elapsed() < Duration::from_secs(90), "took {:?}", start.elapsed());
+    assert!(vizdoom::process::all_engines().iter().all(|pid| !is_python_engine(*pid)), "the crashed bot's engine was reaped");
+}
+
+/// Engines whose parent is gone or is not one of our tests' processes.
+fn is_python_engine(pid: i32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/cmdline")).map(|c| c.contains("site-packages")).unwrap_or(false)
+}
+
+#[test]
+fn a_player_that_never_joins_forfeits_and_the_match_ends_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path(), 14);
+    let json = dir.path().join("report.json");
+    let (code, out, err) = run_bin(
+        "d2ah-bot",
+        &["match", "--model", model.to_str().unwrap(), "--agent", "Ghost=sleep 30", "--map", "cig.wad:map01", "--bots", "1", "--timelimit", "1", "--join-timeout", "5", "--json", json.to_str().unwrap()],
+        Duration::from_secs(120),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    let report = report(&json);
+    assert_eq!(report["matches"][0]["status"], "not_started", "{report}");
+    let ghost = rows(&report).iter().find(|r| r["name"] == "Ghost").unwrap();
+    assert!(ghost["forfeit"].as_bool().unwrap());
+    let d2ah = rows(&report).iter().find(|r| r["name"] == "D2AH").unwrap();
+    assert!(!d2ah["forfeit"].as_bool().unwrap(), "D2AH joined: {report}");
+}
