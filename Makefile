@@ -22,7 +22,9 @@ run: setup
 	$(CARGO) build --release -p d2ah-bot
 	target/release/d2ah-bot match --model models/d2ah_deathmatch.onnx --map cig.wad:map01 --bots 7 --timelimit 2
 
+# The end-to-end tests run the workspace's binaries (d2ah-bot, d2ah-train): build them first.
 test: setup
+	$(CARGO) build --release --workspace
 	$(CARGO) test --workspace --release
 	@$(MAKE) --no-print-directory no-engines-left
 

@@ -4,6 +4,8 @@
 mod bot;
 /// The engine binding: episodes, buffers, labels, bots, errors.
 mod engine;
+/// The committed deathmatch maps: manifest, starts, pickups, 1-minute bot matches.
+mod maps;
 /// `d2ah-bot match`: Table I reports, outside bots, forfeits.
 mod matches;
 /// Host and clients in separate processes over 127.0.0.1; a peer killed mid-match.

@@ -86,6 +86,18 @@ pub struct ModelCard {
     /// Game variable names in `hud` input order.
     pub hud_variables: Vec<String>,
     pub training: TrainingRun,
+    /// Whether the controller's `option_logits` pick the worker. A flat policy (trained by
+    /// plain PPO) has `false`: its first worker, the Attacker, always acts.
+    #[serde(default = "yes")]
+    pub controller: bool,
+    /// Whether the rule-based action masks apply at play time (from the aux heads and the
+    /// HUD). Off for policies trained without masks, whose aux heads never learned.
+    #[serde(default = "yes")]
+    pub action_masks: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// The model's inputs and the engine settings its screen input was made from.
@@ -156,6 +168,8 @@ impl ModelCard {
             workers: Worker::ALL.iter().map(|w| w.name().to_string()).collect(),
             hud_variables: HUD_VARIABLES.iter().map(|v| v.name().to_string()).collect(),
             training,
+            controller: true,
+            action_masks: true,
         }
     }
 

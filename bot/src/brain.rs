@@ -62,8 +62,9 @@ pub struct Brain {
     termination: Termination,
     sampling: Sampling,
     rng: Rng,
-    /// Whether the rule-based masks apply (the w/o RBAM ablation turns them off).
+    /// Whether the rule-based masks apply: asked for by the caller and by the model card.
     masks: bool,
+    space: d2ah_agent::actions::ActionSpace,
     option: Option<(Worker, u32)>,
     last: Option<(FrameInfo, Hud)>,
 }
@@ -74,12 +75,15 @@ impl Brain {
             Sampling::Greedy => 0,
             Sampling::Stochastic { seed } => seed,
         };
+        let masks = masks && policy.card().action_masks;
+        let space = policy.card().action_space.clone();
         Brain {
             policy,
             termination: Termination::default(),
             sampling,
             rng: Rng(seed),
             masks,
+            space,
             option: None,
             last: None,
         }
@@ -114,25 +118,26 @@ impl Brain {
             _ => true,
         };
         if ends {
-            let all = [true; d2ah_agent::contract::WORKER_COUNT];
-            let index = self.pick(&out.option_logits.clone(), &all);
-            let worker = Worker::from_index(index).expect("option index within the worker count");
+            let worker = if self.policy.card().controller {
+                let all = [true; d2ah_agent::contract::WORKER_COUNT];
+                let index = self.pick(&out.option_logits, &all);
+                Worker::from_index(index).expect("option index within the worker count")
+            } else {
+                Worker::Attacker
+            };
             self.option = Some((worker, 0));
         }
         let (worker, steps) = self.option.expect("an option is running");
         self.option = Some((worker, steps + 1));
 
-        let space = self.policy.card().action_space.clone();
-        let total = space.total();
+        let total = self.space.total();
         let logits = &out.action_logits[worker.index() * total..(worker.index() + 1) * total];
         let info = MaskInfo { enemy_visible: frame.enemy_visible(), obstacle_ahead: frame.obstacle_ahead, hud, usable_item: None };
-        let allowed = if self.masks { action_mask(&space, worker, &info) } else { vec![true; total] };
-        let mut joint = Vec::with_capacity(space.sub_spaces.len());
-        for (sub, start) in space.sub_spaces.iter().zip(space.offsets()) {
-            let end = start + sub.choices.len();
-            joint.push(self.pick(&logits[start..end], &allowed[start..end]));
-        }
-        let buttons = space.decode(&joint)?;
+        let allowed = if self.masks { action_mask(&self.space, worker, &info) } else { vec![true; total] };
+        let ranges: Vec<(usize, usize)> =
+            self.space.sub_spaces.iter().zip(self.space.offsets()).map(|(sub, start)| (start, start + sub.choices.len())).collect();
+        let joint: Vec<usize> = ranges.iter().map(|&(start, end)| self.pick(&logits[start..end], &allowed[start..end])).collect();
+        let buttons = self.space.decode(&joint)?;
         self.last = Some((frame, hud));
         Ok(Decision { worker, joint, buttons })
     }

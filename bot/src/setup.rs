@@ -82,6 +82,14 @@ pub fn pixel_game(card: &ModelCard, config: Option<&Path>, timing: Timing) -> Re
     game.set_available_game_variables(&HUD_VARIABLES)?;
     game.set_mode(timing.player_mode())?;
     game.set_window_visible(false)?;
+    // The same picture in training and at play: no HUD (its numbers come as the `hud`
+    // input), crosshair and weapon shown, no clutter.
+    game.set_render_hud(false)?;
+    game.set_render_crosshair(true)?;
+    game.set_render_weapon(true)?;
+    game.set_render_decals(false)?;
+    game.set_render_particles(false)?;
+    game.set_render_messages(false)?;
     // Obituaries are on-screen messages a human reads too; they give the bot its score.
     game.set_notifications_buffer(true, card.inputs.frame_skip)?;
     forbid_privileged(&mut game)?;

@@ -265,6 +265,7 @@ int vzd_set_uint(vzd_game *game, int which, uint32_t value) {
             case VZD_UINT_SCREEN_FORMAT: g.setScreenFormat(static_cast<ScreenFormat>(value)); break;
             case VZD_UINT_DOOM_SKILL: g.setDoomSkill(static_cast<int>(value)); break;
             case VZD_UINT_AUTOMAP_MODE: g.setAutomapMode(static_cast<AutomapMode>(value)); break;
+            case VZD_UINT_NOTIFICATIONS_BUFFER_TICS: g.setNotificationsBufferSize(static_cast<int>(value)); break;
             default: return fail(VZD_ERR_INVALID_ARGUMENT, "unknown setting " + std::to_string(which));
         }
         return VZD_OK;
@@ -404,6 +405,8 @@ int vzd_update_state(vzd_game *game, vzd_buffers *out) {
         buffer(s.labelsBuffer, &out->labels, &out->labels_len);
         buffer(s.automapBuffer, &out->automap, &out->automap_len);
         out->labels_count = s.labels.size();
+        out->notifications = s.notificationsBuffer.c_str();
+        out->notifications_len = s.notificationsBuffer.size();
         return VZD_OK;
     });
 }

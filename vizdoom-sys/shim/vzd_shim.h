@@ -70,6 +70,9 @@ typedef struct vzd_buffers {
     const uint8_t *automap;
     size_t automap_len;
     size_t labels_count;
+    /* Console messages of the last tics (obituaries, pickups), when enabled. */
+    const char *notifications;
+    size_t notifications_len;
 } vzd_buffers;
 
 /* Which boolean setter vzd_set_flag calls. */
@@ -157,6 +160,7 @@ enum vzd_uint {
     VZD_UINT_SCREEN_FORMAT = 6,
     VZD_UINT_DOOM_SKILL = 7,
     VZD_UINT_AUTOMAP_MODE = 8,
+    VZD_UINT_NOTIFICATIONS_BUFFER_TICS = 9,
 };
 
 /* Which unsigned getter vzd_get_uint reads. */

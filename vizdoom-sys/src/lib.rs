@@ -122,6 +122,7 @@ pub mod uint {
     pub const SCREEN_FORMAT: c_int = 6;
     pub const DOOM_SKILL: c_int = 7;
     pub const AUTOMAP_MODE: c_int = 8;
+    pub const NOTIFICATIONS_BUFFER_TICS: c_int = 9;
 }
 
 /// Unsigned getters (`vzd_get_uint`).
@@ -187,6 +188,8 @@ pub struct vzd_buffers {
     pub automap: *const u8,
     pub automap_len: usize,
     pub labels_count: usize,
+    pub notifications: *const c_char,
+    pub notifications_len: usize,
 }
 
 extern "C" {

@@ -79,6 +79,8 @@ pub struct RawBuffers<'a> {
     pub labels: Option<&'a [u8]>,
     pub automap: Option<&'a [u8]>,
     pub labels_count: usize,
+    /// Console messages of the last tics; empty unless the notifications buffer is on.
+    pub notifications: &'a [u8],
 }
 
 /// Owns one `DoomGame`; dropping it closes the engine.
@@ -277,6 +279,7 @@ impl RawGame {
                 labels: slice(b.labels, b.labels_len),
                 automap: slice(b.automap, b.automap_len),
                 labels_count: b.labels_count,
+                notifications: slice(b.notifications as *const u8, b.notifications_len).unwrap_or(&[]),
             }
         };
         Ok(Some((buffers, labels)))

@@ -1,0 +1,191 @@
+//! Training environments: the bot's pixel setup, plus (for D2AH) the depth and labels
+//! buffers that only the trainer sees, turned into privileged perception and the
+//! depth-detection target D(s)·s in each env's own thread.
+use d2ah_agent::contract::{ModelCard, HUD_DIM, SCREEN_HEIGHT, SCREEN_WIDTH};
+use d2ah_agent::obs::{screen_to_input, Hud, HUD_VARIABLES, SCREEN_LEN};
+use d2ah_agent::perception::{depth_detection_map, perceive, Frame, FrameInfo, SeenObject};
+use d2ah_agent::rewards::EXTRINSIC_VARIABLES;
+use d2ah_bot::setup::{pixel_game, use_map, MapRef, Timing};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+use vizdoom::multiplayer::{add_bots, HostSettings};
+use vizdoom::{Game, GameVariable, Timeouts, VecEnv, VecEnvConfig};
+
+/// Where the agent trains.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Arena {
+    /// A single-player scenario `.cfg`; its own reward is the extrinsic reward.
+    Scenario(PathBuf),
+    /// Deathmatch against built-in bots, env i on map `i % maps.len()`.
+    Deathmatch { maps: Vec<MapRef>, bots: usize, timelimit_minutes: f64, bots_cfg: Option<PathBuf> },
+}
+
+/// Everything an env's thread reports about its state besides the observation.
+#[derive(Debug, Clone, Default)]
+pub struct Extra {
+    pub hud: Hud,
+    /// Privileged perception (D2AH runs only).
+    pub frame: Option<FrameInfo>,
+    /// [`EXTRINSIC_VARIABLES`] values, for the deathmatch reward table.
+    pub extrinsic: Vec<f64>,
+}
+
+/// Layout of one env's observation in the batch buffer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ObsLayout {
+    pub privileged: bool,
+}
+
+impl ObsLayout {
+    pub const SCREEN: usize = 0;
+    pub const HUD: usize = SCREEN_LEN;
+    /// D(s)·s, the target screen of Eq 4 and 7, after the HUD.
+    pub const DSCREEN: usize = SCREEN_LEN + HUD_DIM;
+
+    pub fn len(self) -> usize {
+        if self.privileged {
+            2 * SCREEN_LEN + HUD_DIM
+        } else {
+            SCREEN_LEN + HUD_DIM
+        }
+    }
+}
+
+/// The game variables the trainer reads: the HUD's, the reward table's and the position,
+/// each once (the engine drops repeats).
+fn variables() -> Vec<GameVariable> {
+    let mut vars: Vec<GameVariable> = Vec::new();
+    let wanted = HUD_VARIABLES.iter().chain(&EXTRINSIC_VARIABLES).chain(&POSITION);
+    for var in wanted {
+        if !vars.contains(var) {
+            vars.push(*var);
+        }
+    }
+    vars
+}
+
+const POSITION: [GameVariable; 3] = [GameVariable::PositionX, GameVariable::PositionY, GameVariable::PositionZ];
+
+/// Where each of `wanted` sits in [`variables`].
+fn positions(wanted: &[GameVariable]) -> Vec<usize> {
+    let all = variables();
+    wanted.iter().map(|v| all.iter().position(|a| a == v).expect("every wanted variable is read")).collect()
+}
+
+/// Starts the vector env for `arena`.
+pub fn vector_env(
+    card: &ModelCard,
+    arena: &Arena,
+    envs: usize,
+    privileged: bool,
+    seed: u32,
+) -> vizdoom::Result<VecEnv<Extra>> {
+    let factory_card = card.clone();
+    let arena = arena.clone();
+    let factory: Arc<vizdoom::GameFactory> = Arc::new(move |index| make_game(&factory_card, &arena, index, privileged, seed));
+    let layout = ObsLayout { privileged };
+    let hud_at = positions(&HUD_VARIABLES);
+    let extrinsic_at = positions(&EXTRINSIC_VARIABLES);
+    let position_at = positions(&POSITION);
+    let source = &card.inputs.screen_source;
+    let (w, h) = (source.width as usize, source.height as usize);
+    let format = vizdoom::ScreenFormat::from_name(&source.format).unwrap_or(vizdoom::ScreenFormat::Rgb24);
+    let frame_skip = card.inputs.frame_skip;
+    let observer: Arc<vizdoom::Observer<Extra>> = Arc::new(move |state, out| {
+        let screen = &mut out[ObsLayout::SCREEN..ObsLayout::SCREEN + SCREEN_LEN];
+        screen_to_input(state.screen, w, h, format, screen).expect("the engine screen has the card's size");
+        let vars = state.game_variables;
+        let pick = |at: &[usize]| -> Vec<f64> { at.iter().map(|&i| vars[i]).collect() };
+        let hud = Hud::from_values(&pick(&hud_at)).expect("one value per HUD variable");
+        out[ObsLayout::HUD..ObsLayout::HUD + HUD_DIM].copy_from_slice(&hud.features());
+        let extrinsic = pick(&extrinsic_at);
+        let mut frame_info = None;
+        if layout.privileged {
+            if let (Some(depth), Some(labels)) = (state.depth, state.labels_buffer) {
+                let objects: Vec<SeenObject> = state
+                    .labels
+                    .iter()
+                    .map(|l| SeenObject {
+                        object_id: l.object_id,
+                        name: l.object_name.clone(),
+                        category: l.object_category.clone(),
+                        label_value: l.value,
+                        x: l.x,
+                        y: l.y,
+                        width: l.width,
+                        height: l.height,
+                        position: l.position,
+                    })
+                    .collect();
+                let own = pick(&position_at);
+                let frame = Frame {
+                    width: w,
+                    height: h,
+                    depth,
+                    labels,
+                    objects: &objects,
+                    player_id: None,
+                    own_position: Some([own[0], own[1], own[2]]),
+                };
+                frame_info = perceive(&frame).ok();
+                let mut weights = vec![0f32; SCREEN_HEIGHT * SCREEN_WIDTH];
+                if depth_detection_map(&frame, &mut weights).is_ok() {
+                    let (screen, rest) = out.split_at_mut(ObsLayout::DSCREEN);
+                    let target = &mut rest[..SCREEN_LEN];
+                    for c in 0..3 {
+                        let plane = c * SCREEN_HEIGHT * SCREEN_WIDTH;
+                        for (i, weight) in weights.iter().enumerate() {
+                            target[plane + i] = screen[plane + i] * weight;
+                        }
+                    }
+                }
+            }
+        }
+        Extra { hud, frame: frame_info, extrinsic }
+    });
+    let config = VecEnvConfig { envs, frame_skip, obs_len: layout.len(), restart_attempts: 3 };
+    VecEnv::new(config, factory, observer)
+}
+
+fn make_game(card: &ModelCard, arena: &Arena, index: usize, privileged: bool, seed: u32) -> vizdoom::Result<Game> {
+    let to_engine = |e: d2ah_bot::BotError| match e {
+        d2ah_bot::BotError::Engine(e) => e,
+        other => vizdoom::Error::InvalidArgument(other.to_string()),
+    };
+    let config = match arena {
+        Arena::Scenario(path) => Some(path.as_path()),
+        Arena::Deathmatch { .. } => None,
+    };
+    let mut game = pixel_game(card, config, Timing::Sync).map_err(to_engine)?;
+    game.set_available_game_variables(&variables())?;
+    game.set_seed(seed.wrapping_add(index as u32 * 7919))?;
+    if privileged {
+        game.set_depth_buffer_enabled(true)?;
+        game.set_labels_buffer_enabled(true)?;
+    }
+    game.set_timeouts(Timeouts { init: Duration::from_secs(60), step: Duration::from_secs(20) });
+    if let Arena::Deathmatch { maps, bots, timelimit_minutes, bots_cfg } = arena {
+        let map = &maps[index % maps.len()];
+        use_map(&mut game, map).map_err(to_engine)?;
+        let host = HostSettings {
+            players: 1,
+            spectator: false,
+            nocheat: false,
+            timelimit_minutes: *timelimit_minutes,
+            port: d2ah_bot::local_port(),
+            respawn_delay_s: 0,
+            ..Default::default()
+        };
+        host.apply(&mut game);
+        game.add_game_args("+name D2AH");
+        if let Some(path) = bots_cfg {
+            game.add_game_args(&format!("+viz_bots_path {}", path.display()));
+        }
+        game.init()?;
+        add_bots(&mut game, *bots)?;
+    } else {
+        game.init()?;
+    }
+    Ok(game)
+}

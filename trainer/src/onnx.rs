@@ -1,0 +1,277 @@
+//! ONNX export of a [`Policy`] to the model contract, from the protobuf types tract-onnx
+//! exposes (no protoc, no Python).
+//!
+//! The graph is laid out for tract's speed (see the measured facts): Conv nodes carry
+//! their bias; the mask's 1x1 conv is exported with its one filter replicated to all 64
+//! feature channels, so (1+m)⊙f is a scalar Add and a same-shape Mul instead of a
+//! channel-broadcast Mul; the `mask` output is channel 0 of that map. Dense layers are
+//! Gemm(transB=1) on candle's `[out, in]` weights. The projection g_psi is training-only and
+//! not exported.
+
+use std::path::Path;
+
+use candle_core::Tensor;
+use d2ah_agent::contract;
+use prost::Message;
+use tract_onnx::pb::{
+    attribute_proto::AttributeType, tensor_proto::DataType, tensor_shape_proto, type_proto,
+    AttributeProto, GraphProto, ModelProto, NodeProto, OperatorSetIdProto, StringStringEntryProto,
+    TensorProto, TensorShapeProto, TypeProto, ValueInfoProto,
+};
+
+use crate::kernels::Activation;
+use crate::policy::{Conv, Dense, Policy, PolicyConfig, FEATURE_CHANNELS};
+
+/// Default-domain opset of exported models.
+pub const OPSET_VERSION: i64 = 17;
+/// The IR version that goes with opset 17.
+pub const IR_VERSION: i64 = 8;
+/// Name of the symbolic batch dimension of every input and output.
+pub const BATCH_DIM: &str = "N";
+
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+    #[error("model card is not valid JSON: {0}")]
+    Card(serde_json::Error),
+    #[error("the contract fixes hud at {want} values; this policy takes {found}")]
+    HudDim { found: usize, want: usize },
+    #[error("writing {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+}
+
+/// A minimal model card for a policy when no real one is given.
+pub fn minimal_card(config: &PolicyConfig) -> String {
+    serde_json::json!({
+        "contract_version": contract::CONTRACT_VERSION,
+        "action_total": config.action_total,
+        "hud_dim": config.hud_dim,
+        "seed": config.seed,
+        "producer": "d2ah-trainer",
+    })
+    .to_string()
+}
+
+/// The ONNX model of `policy`, with `card_json` under `contract::MODEL_CARD_KEY`.
+pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, ExportError> {
+    serde_json::from_str::<serde_json::Value>(card_json).map_err(ExportError::Card)?;
+    let cfg = policy.config();
+    if cfg.hud_dim != contract::HUD_DIM {
+        return Err(ExportError::HudDim {
+            found: cfg.hud_dim,
+            want: contract::HUD_DIM,
+        });
+    }
+    let mut g = Graph::default();
+    let mut x = contract::INPUT_SCREEN.to_string();
+    for conv in &policy.encoder {
+        x = g.conv(conv, &conv.w, &conv.b, &x)?;
+    }
+    let features = x;
+    let [hidden, to_mask] = &policy.mask_net;
+    let m = g.conv(hidden, &hidden.w, &hidden.b, &features)?;
+    // One filter, replicated to every feature channel: see the module docs.
+    let w64 = to_mask.w.repeat((FEATURE_CHANNELS, 1, 1, 1))?;
+    let b64 = to_mask.b.repeat(FEATURE_CHANNELS)?;
+    let mask64 = g.conv(to_mask, &w64, &b64, &m)?;
+    let zero = g.int64_init("mask.channel", &[], &[0]);
+    g.node("Gather", &[&mask64, &zero], contract::OUTPUT_MASK, vec![attr_int("axis", 1)]);
+    let one = g.float_init("mask.one", &[], &[1.0]);
+    let one_plus = g.node("Add", &[&mask64, &one], "mask.one_plus", vec![]);
+    let gated = g.node("Mul", &[&features, &one_plus], "gated", vec![]);
+    let flat = g.node("Flatten", &[&gated], "gated.flat", vec![attr_int("axis", 1)]);
+    let s = g.dense(&policy.screen_fc, &flat, None)?;
+    let h = g.dense(&policy.hud_fc, contract::INPUT_HUD, None)?;
+    let joined = g.node("Concat", &[&s, &h], "torso.joined", vec![attr_int("axis", 1)]);
+    let t = g.dense(&policy.trunk, &joined, None)?;
+    g.dense(&policy.option_head, &t, Some(contract::OUTPUT_OPTION_LOGITS))?;
+    let flat_actions = g.dense(&policy.action_head, &t, None)?;
+    let workers = contract::WORKER_COUNT;
+    let action_shape = [-1, workers as i64, cfg.action_total as i64];
+    let shape = g.int64_init("heads.action.shape", &[3], &action_shape);
+    g.node("Reshape", &[&flat_actions, &shape], contract::OUTPUT_ACTION_LOGITS, vec![]);
+    g.dense(&policy.value_head, &t, Some(contract::OUTPUT_VALUES))?;
+    g.dense(&policy.aux_head, &t, Some(contract::OUTPUT_AUX_LOGITS))?;
+
+    let screen = [
+        contract::SCREEN_CHANNELS,
+        contract::SCREEN_HEIGHT,
+        contract::SCREEN_WIDTH,
+    ];
+    let output_dims: [(&str, Vec<usize>); 5] = [
+        (contract::OUTPUT_OPTION_LOGITS, vec![workers]),
+        (contract::OUTPUT_ACTION_LOGITS, vec![workers, cfg.action_total]),
+        (contract::OUTPUT_VALUES, vec![1 + workers]),
+        (contract::OUTPUT_MASK, vec![contract::MASK_HEIGHT, contract::MASK_WIDTH]),
+        (contract::OUTPUT_AUX_LOGITS, vec![contract::AUX_COUNT]),
+    ];
+    debug_assert!(output_dims.iter().map(|o| o.0).eq(contract::OUTPUTS));
+    let graph = GraphProto {
+        name: "d2ah_policy".into(),
+        node: g.nodes,
+        initializer: g.inits,
+        input: vec![
+            batched_value(contract::INPUT_SCREEN, &screen),
+            batched_value(contract::INPUT_HUD, &[contract::HUD_DIM]),
+        ],
+        output: output_dims.iter().map(|(n, d)| batched_value(n, d)).collect(),
+        ..Default::default()
+    };
+    Ok(ModelProto {
+        ir_version: IR_VERSION,
+        opset_import: vec![OperatorSetIdProto {
+            domain: String::new(),
+            version: OPSET_VERSION,
+        }],
+        producer_name: "d2ah-trainer".into(),
+        producer_version: env!("CARGO_PKG_VERSION").into(),
+        doc_string: "D2AH-PPO policy (controller, four workers, depth-detection mask)".into(),
+        graph: Some(graph),
+        metadata_props: vec![StringStringEntryProto {
+            key: contract::MODEL_CARD_KEY.into(),
+            value: card_json.into(),
+        }],
+        ..Default::default()
+    })
+}
+
+/// The encoded ONNX file of `policy`.
+pub fn export_bytes(policy: &Policy, card_json: &str) -> Result<Vec<u8>, ExportError> {
+    Ok(export_model(policy, card_json)?.encode_to_vec())
+}
+
+/// Writes the ONNX file of `policy` to `path`.
+pub fn write_model(policy: &Policy, card_json: &str, path: &Path) -> Result<(), ExportError> {
+    let bytes = export_bytes(policy, card_json)?;
+    std::fs::write(path, bytes).map_err(|source| ExportError::Io {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+fn batched_value(name: &str, dims: &[usize]) -> ValueInfoProto {
+    use tensor_shape_proto::{dimension::Value, Dimension};
+    let dim = |value| Dimension {
+        value: Some(value),
+        ..Default::default()
+    };
+    let mut shape = vec![dim(Value::DimParam(BATCH_DIM.into()))];
+    shape.extend(dims.iter().map(|&d| dim(Value::DimValue(d as i64))));
+    ValueInfoProto {
+        name: name.into(),
+        r#type: Some(TypeProto {
+            value: Some(type_proto::Value::TensorType(type_proto::Tensor {
+                elem_type: DataType::Float as i32,
+                shape: Some(TensorShapeProto { dim: shape }),
+            })),
+            ..Default::default()
+        }),
+        ..Default::default()
+    }
+}
+
+fn attr_int(name: &str, i: i64) -> AttributeProto {
+    AttributeProto {
+        name: name.into(),
+        r#type: AttributeType::Int as i32,
+        i,
+        ..Default::default()
+    }
+}
+
+fn attr_ints(name: &str, ints: &[i64]) -> AttributeProto {
+    AttributeProto {
+        name: name.into(),
+        r#type: AttributeType::Ints as i32,
+        ints: ints.to_vec(),
+        ..Default::default()
+    }
+}
+
+#[derive(Default)]
+struct Graph {
+    nodes: Vec<NodeProto>,
+    inits: Vec<TensorProto>,
+}
+
+impl Graph {
+    fn node(&mut self, op: &str, inputs: &[&str], output: &str, attribute: Vec<AttributeProto>) -> String {
+        self.nodes.push(NodeProto {
+            name: format!("{output}.{op}"),
+            op_type: op.into(),
+            input: inputs.iter().map(|s| s.to_string()).collect(),
+            output: vec![output.into()],
+            attribute,
+            ..Default::default()
+        });
+        output.into()
+    }
+
+    fn raw_init(&mut self, name: &str, dims: &[usize], data_type: DataType, raw_data: Vec<u8>) -> String {
+        self.inits.push(TensorProto {
+            name: name.into(),
+            dims: dims.iter().map(|&d| d as i64).collect(),
+            data_type: data_type as i32,
+            raw_data,
+            ..Default::default()
+        });
+        name.into()
+    }
+
+    fn float_init(&mut self, name: &str, dims: &[usize], values: &[f32]) -> String {
+        let raw = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.raw_init(name, dims, DataType::Float, raw)
+    }
+
+    fn int64_init(&mut self, name: &str, dims: &[usize], values: &[i64]) -> String {
+        let raw = values.iter().flat_map(|v| v.to_le_bytes()).collect();
+        self.raw_init(name, dims, DataType::Int64, raw)
+    }
+
+    fn tensor_init(&mut self, name: &str, t: &Tensor) -> Result<String, ExportError> {
+        let values = t.flatten_all()?.to_vec1::<f32>()?;
+        Ok(self.float_init(name, t.dims(), &values))
+    }
+
+    fn activation(&mut self, act: Activation, x: String, name: &str) -> String {
+        match act {
+            Activation::Identity => x,
+            Activation::Relu => self.node("Relu", &[&x], &format!("{name}.relu"), vec![]),
+            Activation::Sigmoid => self.node("Sigmoid", &[&x], &format!("{name}.sigmoid"), vec![]),
+        }
+    }
+
+    /// Conv (with bias) and its activation, with the given weights (the layer's own, or
+    /// derived ones: their initializer names then say so).
+    fn conv(&mut self, conv: &Conv, w: &Tensor, b: &Tensor, x: &str) -> Result<String, ExportError> {
+        let derived = if w.dims() == conv.w.dims() { "" } else { ".replicated" };
+        let wn = self.tensor_init(&format!("{}.weight{derived}", conv.name), w)?;
+        let bn = self.tensor_init(&format!("{}.bias{derived}", conv.name), b)?;
+        let (kh, kw) = (w.dims()[2] as i64, w.dims()[3] as i64);
+        let (s, p) = (conv.params.stride as i64, conv.params.padding as i64);
+        let attrs = vec![
+            attr_ints("kernel_shape", &[kh, kw]),
+            attr_ints("strides", &[s, s]),
+            attr_ints("pads", &[p, p, p, p]),
+            attr_ints("dilations", &[1, 1]),
+            attr_int("group", 1),
+        ];
+        let y = self.node("Conv", &[x, &wn, &bn], &format!("{}.conv", conv.name), attrs);
+        Ok(self.activation(conv.act, y, &conv.name))
+    }
+
+    /// Gemm(transB=1) and its activation; `output` names the result when it is a graph
+    /// output (heads have no activation).
+    fn dense(&mut self, d: &Dense, x: &str, output: Option<&str>) -> Result<String, ExportError> {
+        debug_assert!(output.is_none() || d.act == Activation::Identity);
+        let wn = self.tensor_init(&format!("{}.weight", d.name), &d.w)?;
+        let bn = self.tensor_init(&format!("{}.bias", d.name), &d.b)?;
+        let name = output.map_or_else(|| format!("{}.gemm", d.name), str::to_string);
+        let y = self.node("Gemm", &[x, &wn, &bn], &name, vec![attr_int("transB", 1)]);
+        Ok(self.activation(d.act, y, &d.name))
+    }
+}

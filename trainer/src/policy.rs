@@ -1,0 +1,623 @@
+//! The D2AH policy network in candle.
+//!
+//! Encoder f(s): conv 32 8x8/4, conv 64 4x4/2, conv 64 3x3/1 (ReLU) on the 3x72x128 screen
+//! gives 64x5x12 feature maps. The mask net m(s) (conv 3x3 + ReLU, then a 1x1 conv and a
+//! sigmoid) gives one [0,1] map of the same 5x12, and the rest of the policy sees
+//! (1+m) ⊙ f (paper IV-B). Then dense 512 (ReLU) on the flattened maps, concatenated with a
+//! HUD embedding (dense 64, ReLU), a dense trunk (ReLU), and linear heads. The projection
+//! g_psi (paper Eq 4, 7) maps feature maps to feature maps; it is used in training only.
+//!
+//! Parameter names are the `VarBuilder` paths (`encoder.conv1.weight`, ...); checkpoints
+//! and the exported ONNX initializers use the same names.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use candle_core::{bail, DType, Device, Shape, Tensor, Var};
+use candle_nn::{Init, VarBuilder, VarMap};
+use d2ah_agent::contract;
+use serde::{Deserialize, Serialize};
+
+use crate::kernels::{self, Activation, ConvParams};
+use crate::rng::SplitMix64;
+
+/// Safetensors metadata key holding the [`PolicyConfig`] JSON of a checkpoint.
+pub const CONFIG_METADATA_KEY: &str = "d2ah.policy_config";
+
+/// Channels of the encoder's last feature maps.
+pub const FEATURE_CHANNELS: usize = 64;
+
+/// Sizes and seed of a policy; stored in every checkpoint.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PolicyConfig {
+    /// A: the sum of the action sub-space sizes (24 for the deathmatch space).
+    pub action_total: usize,
+    pub hud_dim: usize,
+    /// Seed of the initial weights.
+    pub seed: u64,
+    pub screen_hidden: usize,
+    pub hud_hidden: usize,
+    pub trunk_hidden: usize,
+    /// Channels of the mask net's hidden conv.
+    pub mask_hidden: usize,
+}
+
+impl PolicyConfig {
+    /// The default sizes for an action space of `action_total` logits.
+    pub fn new(action_total: usize, seed: u64) -> Self {
+        Self {
+            action_total,
+            hud_dim: contract::HUD_DIM,
+            seed,
+            screen_hidden: 512,
+            hud_hidden: 64,
+            trunk_hidden: 512,
+            mask_hidden: 32,
+        }
+    }
+}
+
+/// Which implementation runs the layers: this crate's kernels, or candle's stock ops (the
+/// benchmark's baseline and the tests' reference). Both compute the same function.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Backend {
+    Kernels,
+    Stock,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyError {
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+    #[error("checkpoint {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("checkpoint {path}: {source}")]
+    Safetensors {
+        path: String,
+        source: safetensors::SafeTensorError,
+    },
+    #[error("checkpoint {path} has no `{CONFIG_METADATA_KEY}` metadata")]
+    MissingConfig { path: String },
+    #[error("checkpoint {path}: bad policy config: {source}")]
+    BadConfig {
+        path: String,
+        source: serde_json::Error,
+    },
+    #[error("checkpoint {path} lacks tensor `{name}`")]
+    MissingTensor { path: String, name: String },
+    #[error("checkpoint {path}: tensor `{name}` has shape {found:?}, the policy wants {expected:?}")]
+    ShapeMismatch {
+        path: String,
+        name: String,
+        expected: Vec<usize>,
+        found: Vec<usize>,
+    },
+    #[error("checkpoint {path}: tensor `{name}` is {found:?}, the policy wants f32")]
+    WrongDType {
+        path: String,
+        name: String,
+        found: DType,
+    },
+    #[error("checkpoint {path} has tensor `{name}`, which the policy does not")]
+    UnexpectedTensor { path: String, name: String },
+}
+
+/// Everything one forward pass gives; shapes as in `contract`, plus the features.
+#[derive(Debug, Clone)]
+pub struct PolicyOutput {
+    /// `[N, WORKER_COUNT]`
+    pub option_logits: Tensor,
+    /// `[N, WORKER_COUNT, A]`
+    pub action_logits: Tensor,
+    /// `[N, 1 + WORKER_COUNT]`
+    pub values: Tensor,
+    /// m(s), `[N, MASK_HEIGHT, MASK_WIDTH]` in [0, 1] (`unsqueeze(1)` to gate features).
+    pub mask: Tensor,
+    /// `[N, AUX_COUNT]`
+    pub aux_logits: Tensor,
+    /// f(s), `[N, FEATURE_CHANNELS, MASK_HEIGHT, MASK_WIDTH]`, before the mask.
+    pub features: Tensor,
+}
+
+/// A convolution with bias and activation.
+#[derive(Debug, Clone)]
+pub(crate) struct Conv {
+    pub(crate) name: String,
+    pub(crate) w: Tensor,
+    pub(crate) b: Tensor,
+    pub(crate) params: ConvParams,
+    pub(crate) act: Activation,
+}
+
+/// A dense layer with bias and activation; weight `[out, in]`.
+#[derive(Debug, Clone)]
+pub(crate) struct Dense {
+    pub(crate) name: String,
+    pub(crate) w: Tensor,
+    pub(crate) b: Tensor,
+    pub(crate) act: Activation,
+}
+
+/// Uniform bound for a weight of fan-in `fan_in` feeding `act`: He for ReLU, LeCun
+/// otherwise, times `gain` (small for the policy heads, so the first policy is near uniform).
+fn init_bound(fan_in: usize, act: Activation, gain: f64) -> f64 {
+    let var_scale = if act == Activation::Relu { 6.0 } else { 3.0 };
+    gain * (var_scale / fan_in as f64).sqrt()
+}
+
+fn uniform(bound: f64) -> Init {
+    Init::Uniform {
+        lo: -bound,
+        up: bound,
+    }
+}
+
+impl Conv {
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        vb: &VarBuilder,
+        (cin, cout, k): (usize, usize, usize),
+        stride: usize,
+        padding: usize,
+        act: Activation,
+    ) -> candle_core::Result<Self> {
+        let bound = init_bound(cin * k * k, act, 1.0);
+        Ok(Self {
+            name: vb.prefix(),
+            w: vb.get_with_hints((cout, cin, k, k), "weight", uniform(bound))?,
+            b: vb.get_with_hints(cout, "bias", Init::Const(0.0))?,
+            params: ConvParams { stride, padding },
+            act,
+        })
+    }
+
+    fn forward(&self, x: &Tensor, backend: Backend) -> candle_core::Result<Tensor> {
+        match backend {
+            Backend::Kernels => kernels::conv2d(x, &self.w, &self.b, self.params, self.act),
+            Backend::Stock => kernels::stock::conv2d(x, &self.w, &self.b, self.params, self.act),
+        }
+    }
+}
+
+impl Dense {
+    fn new(
+        vb: &VarBuilder,
+        (fan_in, out): (usize, usize),
+        act: Activation,
+        gain: f64,
+    ) -> candle_core::Result<Self> {
+        Ok(Self {
+            name: vb.prefix(),
+            w: vb.get_with_hints((out, fan_in), "weight", uniform(init_bound(fan_in, act, gain)))?,
+            b: vb.get_with_hints(out, "bias", Init::Const(0.0))?,
+            act,
+        })
+    }
+
+    fn forward(&self, x: &Tensor, backend: Backend) -> candle_core::Result<Tensor> {
+        match backend {
+            Backend::Kernels => kernels::linear(x, &self.w, &self.b, self.act),
+            Backend::Stock => kernels::stock::linear(x, &self.w, &self.b, self.act),
+        }
+    }
+}
+
+/// A `VarMap` backend whose fresh variables are drawn from a generator seeded by the
+/// policy seed and the variable's name, so initial weights do not depend on creation order
+/// (candle's own CPU init is not seedable).
+struct SeededVars {
+    map: VarMap,
+    seed: u64,
+}
+
+impl candle_nn::var_builder::SimpleBackend for SeededVars {
+    fn get(
+        &self,
+        s: Shape,
+        name: &str,
+        init: Init,
+        dtype: DType,
+        dev: &Device,
+    ) -> candle_core::Result<Tensor> {
+        let mut data = self.map.data().lock().expect("var map lock");
+        if let Some(v) = data.get(name) {
+            bail!("parameter {name} created twice (shape {s:?}, existing {:?})", v.shape())
+        }
+        let n = s.elem_count();
+        let values = match init {
+            Init::Const(c) => vec![c as f32; n],
+            Init::Uniform { lo, up } => {
+                let mut rng = SplitMix64::for_name(self.seed, name);
+                (0..n).map(|_| lo as f32 + (up - lo) as f32 * rng.unit()).collect()
+            }
+            Init::Randn { .. } | Init::Kaiming { .. } => bail!("parameter {name}: only uniform and constant init are seeded"),
+        };
+        let var = Var::from_tensor(&Tensor::from_vec(values, s, dev)?.to_dtype(dtype)?)?;
+        let t = var.as_tensor().clone();
+        data.insert(name.to_string(), var);
+        Ok(t)
+    }
+
+    fn get_unchecked(&self, name: &str, _: DType, _: &Device) -> candle_core::Result<Tensor> {
+        bail!("parameter {name} requested without a shape")
+    }
+
+    fn contains_tensor(&self, name: &str) -> bool {
+        self.map.data().lock().expect("var map lock").contains_key(name)
+    }
+}
+
+/// The policy and its training-only projection, with their variables.
+pub struct Policy {
+    config: PolicyConfig,
+    varmap: VarMap,
+    backend: Backend,
+    pub(crate) encoder: [Conv; 3],
+    pub(crate) mask_net: [Conv; 2],
+    pub(crate) screen_fc: Dense,
+    pub(crate) hud_fc: Dense,
+    pub(crate) trunk: Dense,
+    pub(crate) option_head: Dense,
+    pub(crate) action_head: Dense,
+    pub(crate) value_head: Dense,
+    pub(crate) aux_head: Dense,
+    pub(crate) projection: [Conv; 2],
+}
+
+impl Policy {
+    /// A freshly initialised policy (seeded by `config.seed`), on the kernels backend.
+    pub fn new(config: PolicyConfig) -> candle_core::Result<Self> {
+        if config.action_total == 0 || config.hud_dim == 0 {
+            bail!("policy config needs action_total > 0 and hud_dim > 0: {config:?}")
+        }
+        let varmap = VarMap::new();
+        let backend = SeededVars {
+            map: varmap.clone(),
+            seed: config.seed,
+        };
+        let vb = VarBuilder::from_backend(Box::new(backend), DType::F32, Device::Cpu);
+        let (relu, id, sig) = (Activation::Relu, Activation::Identity, Activation::Sigmoid);
+        let c = FEATURE_CHANNELS;
+        let enc = vb.pp("encoder");
+        let encoder = [
+            Conv::new(&enc.pp("conv1"), (contract::SCREEN_CHANNELS, 32, 8), 4, 0, relu)?,
+            Conv::new(&enc.pp("conv2"), (32, 64, 4), 2, 0, relu)?,
+            Conv::new(&enc.pp("conv3"), (64, c, 3), 1, 0, relu)?,
+        ];
+        let mvb = vb.pp("mask");
+        let mask_net = [
+            Conv::new(&mvb.pp("conv1"), (c, config.mask_hidden, 3), 1, 1, relu)?,
+            Conv::new(&mvb.pp("conv2"), (config.mask_hidden, 1, 1), 1, 0, sig)?,
+        ];
+        let flat = c * contract::MASK_HEIGHT * contract::MASK_WIDTH;
+        let tvb = vb.pp("torso");
+        let screen_fc = Dense::new(&tvb.pp("screen"), (flat, config.screen_hidden), relu, 1.0)?;
+        let hud_fc = Dense::new(&tvb.pp("hud"), (config.hud_dim, config.hud_hidden), relu, 1.0)?;
+        let joined = config.screen_hidden + config.hud_hidden;
+        let trunk = Dense::new(&tvb.pp("trunk"), (joined, config.trunk_hidden), relu, 1.0)?;
+        let hvb = vb.pp("heads");
+        let t = config.trunk_hidden;
+        let workers = contract::WORKER_COUNT;
+        let option_head = Dense::new(&hvb.pp("option"), (t, workers), id, 0.01)?;
+        let action_head =
+            Dense::new(&hvb.pp("action"), (t, workers * config.action_total), id, 0.01)?;
+        let value_head = Dense::new(&hvb.pp("value"), (t, 1 + workers), id, 1.0)?;
+        let aux_head = Dense::new(&hvb.pp("aux"), (t, contract::AUX_COUNT), id, 1.0)?;
+        let pvb = vb.pp("projection");
+        let projection = [
+            Conv::new(&pvb.pp("conv1"), (c, c, 3), 1, 1, relu)?,
+            Conv::new(&pvb.pp("conv2"), (c, c, 3), 1, 1, id)?,
+        ];
+        Ok(Self {
+            config,
+            varmap,
+            backend: Backend::Kernels,
+            encoder,
+            mask_net,
+            screen_fc,
+            hud_fc,
+            trunk,
+            option_head,
+            action_head,
+            value_head,
+            aux_head,
+            projection,
+        })
+    }
+
+    pub fn config(&self) -> &PolicyConfig {
+        &self.config
+    }
+
+    pub fn backend(&self) -> Backend {
+        self.backend
+    }
+
+    pub fn set_backend(&mut self, backend: Backend) {
+        self.backend = backend;
+    }
+
+    /// Every variable with its name, sorted by name.
+    pub fn named_vars(&self) -> Vec<(String, Var)> {
+        let data = self.varmap.data().lock().expect("var map lock");
+        let mut vars: Vec<(String, Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        vars
+    }
+
+    /// Every variable, sorted by name.
+    pub fn vars(&self) -> Vec<Var> {
+        self.named_vars().into_iter().map(|(_, v)| v).collect()
+    }
+
+    /// f(s): the encoder's feature maps of a screen batch `[N, 3, 72, 128]`.
+    pub fn features(&self, screen: &Tensor) -> candle_core::Result<Tensor> {
+        let want = [contract::SCREEN_CHANNELS, contract::SCREEN_HEIGHT, contract::SCREEN_WIDTH];
+        if screen.rank() != 4 || screen.dims()[1..] != want {
+            bail!("screen must be [N, {want:?}], got {:?}", screen.dims())
+        }
+        self.encoder
+            .iter()
+            .try_fold(screen.clone(), |x, conv| conv.forward(&x, self.backend))
+    }
+
+    /// m(s) from f(s): `[N, 1, MASK_HEIGHT, MASK_WIDTH]` in [0, 1].
+    pub fn mask(&self, features: &Tensor) -> candle_core::Result<Tensor> {
+        self.mask_net
+            .iter()
+            .try_fold(features.clone(), |x, conv| conv.forward(&x, self.backend))
+    }
+
+    /// g_psi: feature maps to feature maps of the same shape (training only).
+    pub fn project(&self, feature_maps: &Tensor) -> candle_core::Result<Tensor> {
+        self.projection
+            .iter()
+            .try_fold(feature_maps.clone(), |x, conv| conv.forward(&x, self.backend))
+    }
+
+    pub fn forward(&self, screen: &Tensor, hud: &Tensor) -> candle_core::Result<PolicyOutput> {
+        let n = screen.dim(0)?;
+        if hud.dims() != [n, self.config.hud_dim] {
+            bail!("hud must be [{n}, {}], got {:?}", self.config.hud_dim, hud.dims())
+        }
+        let features = self.features(screen)?;
+        let mask = self.mask(&features)?;
+        let gated = match self.backend {
+            Backend::Kernels => kernels::mask_gate(&features, &mask)?,
+            Backend::Stock => kernels::stock::mask_gate(&features, &mask)?,
+        };
+        let b = self.backend;
+        let s = self.screen_fc.forward(&gated.flatten_from(1)?, b)?;
+        let h = self.hud_fc.forward(hud, b)?;
+        let t = self.trunk.forward(&Tensor::cat(&[s, h], 1)?, b)?;
+        let shape = (n, contract::WORKER_COUNT, self.config.action_total);
+        Ok(PolicyOutput {
+            option_logits: self.option_head.forward(&t, b)?,
+            action_logits: self.action_head.forward(&t, b)?.reshape(shape)?,
+            values: self.value_head.forward(&t, b)?,
+            mask: mask.squeeze(1)?,
+            aux_logits: self.aux_head.forward(&t, b)?,
+            features,
+        })
+    }
+
+    /// Writes every variable, and the config as metadata, to a safetensors file.
+    pub fn save(&self, path: &Path) -> Result<(), PolicyError> {
+        let p = path.display().to_string();
+        let vars = self.named_vars();
+        let tensors: Vec<(String, Tensor)> =
+            vars.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();
+        let config = serde_json::to_string(&self.config)
+            .map_err(|source| PolicyError::BadConfig { path: p.clone(), source })?;
+        let meta = HashMap::from([(CONFIG_METADATA_KEY.to_string(), config)]);
+        safetensors::serialize_to_file(tensors, Some(meta), path)
+            .map_err(|source| PolicyError::Safetensors { path: p, source })
+    }
+
+    /// A policy built from a checkpoint's config and loaded with its weights.
+    pub fn load(path: &Path) -> Result<Self, PolicyError> {
+        let p = path.display().to_string();
+        let data = std::fs::read(path).map_err(|source| PolicyError::Io { path: p.clone(), source })?;
+        let (_, meta) = safetensors::SafeTensors::read_metadata(&data)
+            .map_err(|source| PolicyError::Safetensors { path: p.clone(), source })?;
+        let json = meta
+            .metadata()
+            .as_ref()
+            .and_then(|m| m.get(CONFIG_METADATA_KEY))
+            .ok_or_else(|| PolicyError::MissingConfig { path: p.clone() })?;
+        let config = serde_json::from_str(json)
+            .map_err(|source| PolicyError::BadConfig { path: p.clone(), source })?;
+        let policy = Self::new(config)?;
+        policy.set_weights(&p, &data)?;
+        Ok(policy)
+    }
+
+    /// Replaces every variable with the checkpoint's tensor of the same name; the file must
+    /// hold exactly this policy's tensors, with the same shapes.
+    pub fn load_weights(&self, path: &Path) -> Result<(), PolicyError> {
+        let p = path.display().to_string();
+        let data = std::fs::read(path).map_err(|source| PolicyError::Io { path: p.clone(), source })?;
+        self.set_weights(&p, &data)
+    }
+
+    fn set_weights(&self, path: &str, data: &[u8]) -> Result<(), PolicyError> {
+        let mut tensors = candle_core::safetensors::load_buffer(data, &Device::Cpu)?;
+        let vars = self.named_vars();
+        // Check everything before writing anything, so a bad file leaves the policy as it was.
+        for (name, var) in &vars {
+            let path = path.to_string();
+            let t = tensors.get(name).ok_or_else(|| PolicyError::MissingTensor {
+                path: path.clone(),
+                name: name.clone(),
+            })?;
+            if t.dims() != var.dims() {
+                return Err(PolicyError::ShapeMismatch {
+                    path,
+                    name: name.clone(),
+                    expected: var.dims().to_vec(),
+                    found: t.dims().to_vec(),
+                });
+            }
+            if t.dtype() != DType::F32 {
+                return Err(PolicyError::WrongDType {
+                    path,
+                    name: name.clone(),
+                    found: t.dtype(),
+                });
+            }
+        }
+        let mut extra: Vec<&String> = tensors.keys().filter(|k| !vars.iter().any(|(n, _)| n == *k)).collect();
+        extra.sort();
+        if let Some(name) = extra.first() {
+            return Err(PolicyError::UnexpectedTensor {
+                path: path.to_string(),
+                name: name.to_string(),
+            });
+        }
+        for (name, var) in &vars {
+            var.set(&tensors.remove(name).expect("checked above"))?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bench::sample_inputs;
+
+    fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
+        assert_eq!(a.dims(), b.dims());
+        let d = (a - b).unwrap().abs().unwrap().flatten_all().unwrap();
+        d.max(0).unwrap().to_scalar::<f32>().unwrap()
+    }
+
+    #[test]
+    fn shapes_follow_the_contract() {
+        let policy = Policy::new(PolicyConfig::new(24, 1)).unwrap();
+        let (screen, hud) = sample_inputs(3, contract::HUD_DIM, 2).unwrap();
+        let out = policy.forward(&screen, &hud).unwrap();
+        let (h, w) = (contract::MASK_HEIGHT, contract::MASK_WIDTH);
+        assert_eq!(out.option_logits.dims(), [3, contract::WORKER_COUNT]);
+        assert_eq!(out.action_logits.dims(), [3, contract::WORKER_COUNT, 24]);
+        assert_eq!(out.values.dims(), [3, 1 + contract::WORKER_COUNT]);
+        assert_eq!(out.mask.dims(), [3, h, w]);
+        assert_eq!(out.aux_logits.dims(), [3, contract::AUX_COUNT]);
+        assert_eq!(out.features.dims(), [3, FEATURE_CHANNELS, h, w]);
+        assert_eq!(policy.project(&out.features).unwrap().dims(), out.features.dims());
+        let m = out.mask.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        assert!(m.iter().all(|&x| (0.0..=1.0).contains(&x)));
+        assert!(policy.forward(&screen, &hud.narrow(1, 0, 4).unwrap()).is_err());
+    }
+
+    #[test]
+    fn names_and_seeding() {
+        let a = Policy::new(PolicyConfig::new(6, 7)).unwrap();
+        let names: Vec<String> = a.named_vars().into_iter().map(|(n, _)| n).collect();
+        for want in [
+            "encoder.conv1.weight",
+            "encoder.conv3.bias",
+            "mask.conv2.weight",
+            "torso.screen.weight",
+            "torso.hud.bias",
+            "torso.trunk.weight",
+            "heads.option.weight",
+            "heads.action.weight",
+            "heads.value.bias",
+            "heads.aux.weight",
+            "projection.conv2.weight",
+        ] {
+            assert!(names.iter().any(|n| n == want), "{want} missing from {names:?}");
+        }
+        assert_eq!(names.len(), 2 * (3 + 2 + 3 + 4 + 2));
+        let b = Policy::new(PolicyConfig::new(6, 7)).unwrap();
+        let c = Policy::new(PolicyConfig::new(6, 8)).unwrap();
+        let w = |p: &Policy| p.encoder[0].w.clone();
+        assert_eq!(max_diff(&w(&a), &w(&b)), 0.0);
+        assert!(max_diff(&w(&a), &w(&c)) > 0.0);
+    }
+
+    /// The kernels backend computes the same outputs and gradients as candle's stock ops.
+    #[test]
+    fn kernels_backend_matches_stock() {
+        let mut policy = Policy::new(PolicyConfig::new(10, 3)).unwrap();
+        let (screen, hud) = sample_inputs(4, contract::HUD_DIM, 4).unwrap();
+        let mut run = |backend| {
+            policy.set_backend(backend);
+            let out = policy.forward(&screen, &hud).unwrap();
+            let proj = policy.project(&out.features).unwrap();
+            let mut loss = proj.sqr().unwrap().mean_all().unwrap();
+            for (i, t) in [&out.option_logits, &out.action_logits, &out.values, &out.mask, &out.aux_logits]
+                .into_iter()
+                .enumerate()
+            {
+                let term = (t.sqr().unwrap().mean_all().unwrap() * (i + 1) as f64).unwrap();
+                loss = (loss + term).unwrap();
+            }
+            let grads = loss.backward().unwrap();
+            let g: Vec<Tensor> = policy.vars().iter().map(|v| grads.get(v.as_tensor()).unwrap().clone()).collect();
+            (out, g)
+        };
+        let (ours, g1) = run(Backend::Kernels);
+        let (stock, g2) = run(Backend::Stock);
+        for (a, b) in [
+            (&ours.option_logits, &stock.option_logits),
+            (&ours.action_logits, &stock.action_logits),
+            (&ours.values, &stock.values),
+            (&ours.mask, &stock.mask),
+            (&ours.aux_logits, &stock.aux_logits),
+            (&ours.features, &stock.features),
+        ] {
+            assert!(max_diff(a, b) < 1e-5);
+        }
+        for (a, b) in g1.iter().zip(&g2) {
+            let scale = b.abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
+            assert!(max_diff(a, b) <= 1e-4 * scale.max(1e-3), "{:?}", a.dims());
+        }
+    }
+
+    #[test]
+    fn checkpoint_round_trip_and_errors() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.safetensors");
+        let a = Policy::new(PolicyConfig::new(5, 11)).unwrap();
+        a.save(&path).unwrap();
+        let b = Policy::load(&path).unwrap();
+        assert_eq!(b.config(), a.config());
+        for ((na, va), (nb, vb)) in a.named_vars().iter().zip(b.named_vars().iter()) {
+            assert_eq!(na, nb);
+            assert_eq!(max_diff(va.as_tensor(), vb.as_tensor()), 0.0);
+        }
+
+        // A differently seeded policy takes the weights.
+        let c = Policy::new(PolicyConfig::new(5, 12)).unwrap();
+        c.load_weights(&path).unwrap();
+        assert_eq!(max_diff(&c.encoder[0].w, &a.encoder[0].w), 0.0);
+
+        // Wrong shape: a policy with another action total.
+        let d = Policy::new(PolicyConfig::new(6, 12)).unwrap();
+        let err = d.load_weights(&path).unwrap_err();
+        assert!(matches!(&err, PolicyError::ShapeMismatch { name, .. } if name == "heads.action.bias"), "{err}");
+        assert!(err.to_string().contains("heads.action"), "{err}");
+
+        // Missing tensor.
+        let partial = dir.path().join("partial.safetensors");
+        let tensors: Vec<(String, Tensor)> = a
+            .named_vars()
+            .into_iter()
+            .filter(|(n, _)| n != "torso.hud.weight")
+            .map(|(n, v)| (n, v.as_tensor().clone()))
+            .collect();
+        candle_core::safetensors::save(&tensors.into_iter().collect::<HashMap<_, _>>(), &partial).unwrap();
+        let err = c.load_weights(&partial).unwrap_err();
+        assert!(matches!(&err, PolicyError::MissingTensor { name, .. } if name == "torso.hud.weight"), "{err}");
+        // ...and no config metadata.
+        assert!(matches!(Policy::load(&partial), Err(PolicyError::MissingConfig { .. })));
+        // A failed load leaves the weights as they were.
+        let fresh = Policy::new(PolicyConfig::new(6, 12)).unwrap();
+        assert_eq!(max_diff(&d.encoder[0].w, &fresh.encoder[0].w), 0.0);
+    }
+}
