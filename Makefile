@@ -3,8 +3,8 @@ SHELL := /bin/bash
 CARGO ?= cargo
 export CARGO_TERM_COLOR ?= never
 
-.PHONY: setup setup-engine setup-python build run test lint fmt bench bench-engine bench-bot \
-        bench-trainer maps eval ablation no-engines-left clean-engines
+.PHONY: setup setup-engine setup-python build run test lint fmt bench bench-engine \
+        bench-trainer maps eval no-engines-left clean-engines
 
 setup: setup-engine setup-python
 
@@ -42,8 +42,27 @@ lint:
 fmt:
 	$(CARGO) fmt --all
 
-bench: bench-engine bench-bot bench-trainer
+bench: bench-engine bench-trainer
 
 bench-engine: setup
 	$(CARGO) bench -p vizdoom --bench engine
 	@$(MAKE) --no-print-directory no-engines-left
+
+# Our training step (kernels + fused Adam) against candle's stock ops, same policy, batch 256.
+bench-trainer: setup
+	$(CARGO) build --release -p d2ah-trainer
+	target/release/d2ah-train --threads 2 bench-step --batch 256 --iters 5 --out target/bench/trainer-step.json
+
+# Regenerates maps/train, maps/test and maps/MANIFEST from fixed seeds (builds Oblige once).
+maps: setup
+	scripts/maps.sh
+
+# The shipped model on the three held-out maps and on cig.wad map01, 15 game-minutes each
+# against 7 built-in bots; results under models/results/.
+EVAL_MODEL ?= models/d2ah_deathmatch.onnx
+eval: build
+	mkdir -p models/results
+	target/release/d2ah-bot match --model $(EVAL_MODEL) --map maps/test/test01.wad --map maps/test/test02.wad \
+	  --map maps/test/test03.wad --bots 7 --timelimit 15 --json models/results/test_maps.json --csv models/results/test_maps.csv
+	target/release/d2ah-bot match --model $(EVAL_MODEL) --map cig.wad:map01 --bots 7 --timelimit 15 \
+	  --json models/results/cig_map01.json --csv models/results/cig_map01.csv

@@ -10,5 +10,7 @@ mod maps;
 mod matches;
 /// Host and clients in separate processes over 127.0.0.1; a peer killed mid-match.
 mod multiplayer;
+/// `d2ah-train`: kill and resume, an engine killed mid-run, a short D2AH run.
+mod training;
 /// N engines in parallel, auto-reset, an engine killed mid-run.
 mod vecenv;

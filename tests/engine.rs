@@ -5,7 +5,8 @@ use vizdoom::{Button, Error, Game, GameVariable, Mode, Runtime, ScreenFormat, Sc
 fn basic(format: ScreenFormat) -> Game {
     let mut game = Game::new().expect("runtime from make setup");
     game.load_scenario("basic").unwrap();
-    game.set_screen_resolution(ScreenResolution::Res160x120).unwrap();
+    game.set_screen_resolution(ScreenResolution::Res160x120)
+        .unwrap();
     game.set_screen_format(format).unwrap();
     game
 }
@@ -16,7 +17,10 @@ fn basic_episode_runs_to_its_end_with_rewards() {
     game.init().unwrap();
     game.new_episode().unwrap();
     let buttons = game.available_buttons().unwrap();
-    assert_eq!(buttons, vec![Button::MoveLeft, Button::MoveRight, Button::Attack]);
+    assert_eq!(
+        buttons,
+        vec![Button::MoveLeft, Button::MoveRight, Button::Attack]
+    );
     let mut summed = 0.0;
     let mut steps = 0;
     while !game.is_episode_finished().unwrap() {
@@ -26,10 +30,16 @@ fn basic_episode_runs_to_its_end_with_rewards() {
         assert!(steps < 200, "basic episodes last at most 300 tics");
     }
     let total = game.total_reward().unwrap();
-    assert!((summed - total).abs() < 1e-6, "step rewards {summed} sum to the total {total}");
+    assert!(
+        (summed - total).abs() < 1e-6,
+        "step rewards {summed} sum to the total {total}"
+    );
     // Living reward -1 per tic, shots -5: a nonzero return.
     assert!(total != 0.0);
-    assert!(game.state().unwrap().is_none(), "no state once the episode is over");
+    assert!(
+        game.state().unwrap().is_none(),
+        "no state once the episode is over"
+    );
 }
 
 #[test]
@@ -46,7 +56,10 @@ fn screen_depth_labels_automap_buffers_have_their_shapes() {
         assert_eq!(state.screen.len(), 160 * 120 * channels);
         assert_eq!(state.depth.expect("depth on").len(), 160 * 120);
         assert_eq!(state.labels_buffer.expect("labels on").len(), 160 * 120);
-        assert_eq!(state.automap.expect("automap on").len(), 160 * 120 * channels);
+        assert_eq!(
+            state.automap.expect("automap on").len(),
+            160 * 120 * channels
+        );
         // A screen is an image, not a blank buffer.
         let first = state.screen[0];
         assert!(state.screen.iter().any(|v| *v != first));
@@ -76,15 +89,31 @@ fn labels_list_agrees_with_labels_buffer() {
                 }
             }
         }
-        assert!(inside > 0, "label {} ({}) has pixels in its box", label.value, label.object_name);
+        assert!(
+            inside > 0,
+            "label {} ({}) has pixels in its box",
+            label.value,
+            label.object_name
+        );
         let everywhere = buffer.iter().filter(|v| **v == label.value).count();
-        assert_eq!(inside, everywhere, "all of {}'s pixels lie in its box", label.object_name);
+        assert_eq!(
+            inside, everywhere,
+            "all of {}'s pixels lie in its box",
+            label.object_name
+        );
     }
     // 0 marks walls, 1 floors and ceilings, 255 the player's own weapon sprite.
     for value in buffer.iter().filter(|v| !matches!(**v, 0 | 1 | 255)) {
-        assert!(state.labels.iter().any(|l| l.value == *value), "pixel value {value} has a label");
+        assert!(
+            state.labels.iter().any(|l| l.value == *value),
+            "pixel value {value} has a label"
+        );
     }
-    assert!(state.labels.iter().any(|l| l.object_name == "Cacodemon"), "{:?}", state.labels);
+    assert!(
+        state.labels.iter().any(|l| l.object_name == "Cacodemon"),
+        "{:?}",
+        state.labels
+    );
 }
 
 #[test]
@@ -92,10 +121,12 @@ fn cig_deathmatch_with_seven_bots_has_eight_players_and_frags() {
     let mut game = Game::new().unwrap();
     game.load_scenario("cig").unwrap();
     game.set_mode(Mode::Player).unwrap();
-    game.set_screen_resolution(ScreenResolution::Res160x120).unwrap();
+    game.set_screen_resolution(ScreenResolution::Res160x120)
+        .unwrap();
     game.set_doom_map("map01").unwrap();
     game.add_game_args("-host 1 -deathmatch +timelimit 1 +sv_spawnfarthest 1 +name D2AH");
-    game.set_available_game_variables(&[GameVariable::Fragcount, GameVariable::PlayerCount]).unwrap();
+    game.set_available_game_variables(&[GameVariable::Fragcount, GameVariable::PlayerCount])
+        .unwrap();
     game.init().unwrap();
     add_bots(&mut game, 7).unwrap();
     let server = game.server_state().unwrap();
@@ -112,11 +143,17 @@ fn cig_deathmatch_with_seven_bots_has_eight_players_and_frags() {
         tics += 8;
     }
     // One game minute is 35 * 60 tics.
-    assert!((2000..2200).contains(&tics), "{tics} tics in a 1-minute match");
+    assert!(
+        (2000..2200).contains(&tics),
+        "{tics} tics in a 1-minute match"
+    );
     let server = game.server_state().unwrap();
     assert_eq!(server.players.len(), 8);
     let total: i32 = server.players.iter().map(|p| p.frags).sum();
-    assert!(total != 0, "seven bots frag someone in a minute: {server:?}");
+    assert!(
+        total != 0,
+        "seven bots frag someone in a minute: {server:?}"
+    );
 }
 
 #[test]
@@ -126,7 +163,9 @@ fn missing_config_bad_button_and_missing_engine_are_clear_errors() {
     assert!(matches!(err, Error::Config { .. }), "{err}");
     assert!(err.to_string().contains("/nonexistent/none.cfg"));
 
-    let err = game.set_available_buttons_by_name(&["ATTACK", "JUMPY"]).unwrap_err();
+    let err = game
+        .set_available_buttons_by_name(&["ATTACK", "JUMPY"])
+        .unwrap_err();
     assert!(err.to_string().contains("JUMPY"), "{err}");
 
     let err = game.load_scenario("no_such_scenario").unwrap_err();
@@ -150,13 +189,18 @@ fn addbot_without_bot_definitions_is_an_error() {
     let mut game = Game::with_runtime(Runtime::at(dir.path()).unwrap()).unwrap();
     game.load_scenario("cig").unwrap();
     game.set_mode(Mode::Player).unwrap();
-    game.set_screen_resolution(ScreenResolution::Res160x120).unwrap();
+    game.set_screen_resolution(ScreenResolution::Res160x120)
+        .unwrap();
     game.add_game_args("-host 1 -deathmatch");
     game.init().unwrap();
     let err = add_bots(&mut game, 3).unwrap_err();
     assert!(matches!(err, Error::NoBots(_)), "{err}");
     assert!(err.to_string().contains("bots.cfg"), "{err}");
-    assert_eq!(game.server_state().unwrap().players.len(), 1, "nobody was added");
+    assert_eq!(
+        game.server_state().unwrap().players.len(),
+        1,
+        "nobody was added"
+    );
 }
 
 #[test]
@@ -165,11 +209,28 @@ fn a_host_whose_players_never_join_times_out_without_taking_the_process_down() {
     let mut game = Game::new().unwrap();
     game.load_scenario("multi").unwrap();
     game.set_mode(Mode::Player).unwrap();
-    let host = HostSettings { players: 2, port, connect_timeout_s: 30, ..Default::default() };
+    let host = HostSettings {
+        players: 2,
+        port,
+        connect_timeout_s: 30,
+        ..Default::default()
+    };
     host.apply(&mut game);
-    game.set_timeouts(vizdoom::Timeouts { init: Duration::from_secs(3), step: Duration::from_secs(3) });
+    game.set_timeouts(vizdoom::Timeouts {
+        init: Duration::from_secs(3),
+        step: Duration::from_secs(3),
+    });
     let start = std::time::Instant::now();
     let err = game.init().unwrap_err();
-    assert!(matches!(err, Error::Timeout { operation: "init", .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            Error::Timeout {
+                operation: "init",
+                ..
+            }
+        ),
+        "{err}"
+    );
     assert!(start.elapsed() < Duration::from_secs(15));
 }

@@ -5,18 +5,22 @@
 //!   sha256 equal to its row (hashed here with a SHA-256 written for this test), the
 //!   row's deathmatch-start count equal to the number of deathmatch starts in the WAD.
 //! - Deathmatch starts, from the WAD's THINGS (read with `d2ah-maps`): at least 8, on
-//!   pairwise distinct spots, farther apart than two players are wide, so 8 players have
-//!   8 places to spawn. The engine API exposes no objects list (only the labels of what
+//!   pairwise distinct spots farther apart than a player is wide, so 8 players have 8
+//!   places to spawn. The engine API exposes no objects list (only the labels of what
 //!   is on screen), so the engine cannot show us every player's spawn. What the engine
 //!   does show, and is checked: the host spawns exactly on one of the WAD's starts, at
-//!   the start and on every respawn; every other player visible on the host's screen
-//!   on arrival stands on a start. Bots added in the same tic can arrive on the same
-//!   start and telefrag each other (on every map), so "all 8 on distinct starts" is
-//!   checked for the starts themselves, not for each arrival.
+//!   the start and on every respawn (it respawns about 8 times a match); any other
+//!   player on the host's screen on arrival stands on a start (often none is in view).
+//!   Bots added in the same tic can arrive on the same start and telefrag each other
+//!   (on every map), so "8 distinct starts" is checked for the starts themselves, not
+//!   for each arrival.
 //! - Pickups: the WAD holds weapon and health things that spawn in a deathmatch at the
-//!   config's skill; in the engine, the host turns and walks for the whole match and
-//!   must see, in the labels list, at least one weapon and one health pickup, each of
-//!   them lying on a WAD thing of the same type.
+//!   config's skill. Weapons, in the engine: before the bots come, the host is put on
+//!   every weapon thing (`warp` cheat) and picks it up: its WEAPONn count grows, so the
+//!   engine spawned each weapon where the WAD says. Health, in the engine: the host
+//!   turns and walks for the whole match and must see at least one health pickup in
+//!   the labels list. Every weapon or health label seen must lie on a WAD thing of its
+//!   type.
 //! - Play: each map hosts `-deathmatch +timelimit 1` with 7 built-in bots (8 players),
 //!   runs the 1-minute match to its end in sync mode, and the bots kill each other
 //!   after arriving (obituaries of the first second, the arrival telefrags, are left
@@ -82,7 +86,7 @@ fn wads(folder: &str) -> Vec<PathBuf> {
     found
 }
 
-fn label(wad: &Path) -> String {
+fn map_name(wad: &Path) -> String {
     wad.file_stem().unwrap().to_string_lossy().into_owned()
 }
 
@@ -179,14 +183,14 @@ fn sha256_hex(data: &[u8]) -> String {
                 .wrapping_add(s1);
         }
         let [mut a, mut b, mut c, mut d, mut e, mut f, mut g, mut hh] = h;
-        for i in 0..64 {
+        for (ki, wi) in k.iter().zip(&w) {
             let s1 = e.rotate_right(6) ^ e.rotate_right(11) ^ e.rotate_right(25);
             let choice = (e & f) ^ (!e & g);
             let t1 = hh
                 .wrapping_add(s1)
                 .wrapping_add(choice)
-                .wrapping_add(k[i])
-                .wrapping_add(w[i]);
+                .wrapping_add(*ki)
+                .wrapping_add(*wi);
             let s0 = a.rotate_right(2) ^ a.rotate_right(13) ^ a.rotate_right(22);
             let majority = (a & b) ^ (a & c) ^ (b & c);
             let t2 = s0.wrapping_add(majority);
@@ -321,8 +325,10 @@ struct MatchReport {
     /// Other living players on the host's screen on arrival (each on a start).
     seen_on_arrival: usize,
     arrival_obituaries: usize,
-    /// Obituaries after arrival: kills by bots, suicides of bots.
+    /// Obituaries after arrival: kills by bots in combat, telefrags (a respawn on an
+    /// occupied start), suicides of bots.
     kills: u32,
+    telefrags: u32,
     suicides: u32,
     weapons_picked: BTreeSet<String>,
     weapons_seen: BTreeSet<String>,
@@ -335,14 +341,15 @@ impl std::fmt::Display for MatchReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "{}: {} players, {} tics, {} kills and {} bot suicides after arrival \
-             ({} obituaries on arrival), host spawned {} times on {} distinct starts, \
+            "{}: {} players, {} tics, {} kills, {} telefrags and {} bot suicides after \
+             arrival ({} obituaries on arrival), host spawned {} times on {} distinct starts, \
              {} players seen on starts on arrival, weapons picked up {:?}, \
              weapons seen {:?}, health seen {:?}; {:.1} s",
             self.map,
             self.players.len(),
             self.tics,
             self.kills,
+            self.telefrags,
             self.suicides,
             self.arrival_obituaries,
             self.host_spawns,
@@ -407,12 +414,17 @@ fn class_of(kind: u16) -> &'static str {
         .expect("a pickup type")
 }
 
+/// Steps `tics` tics without input.
+fn idle(game: &mut Game, tics: u32) {
+    game.make_action(&[0.0, 0.0], tics).unwrap();
+}
+
 /// Before the bots come, the host visits every weapon thing of the WAD (the `warp`
 /// cheat puts it on the spot, a step onto it picks the weapon up) and its WEAPONn
-/// count must grow: the engine spawned that weapon there.
+/// count must grow: the engine spawned that weapon there. Commands and input reach a
+/// netgame a few tics late, so each move is waited for.
 fn pick_up_every_weapon(game: &mut Game, layout: &Layout, report: &mut MatchReport) {
-    let before = variables(game);
-    let mut expected: Vec<f64> = before[WEAPON_VARS..].to_vec();
+    let mut expected: Vec<f64> = variables(game)[WEAPON_VARS..].to_vec();
     let mut kinds = BTreeSet::new();
     for weapon in layout
         .pickups
@@ -420,22 +432,34 @@ fn pick_up_every_weapon(game: &mut Game, layout: &Layout, report: &mut MatchRepo
         .filter(|p| things::category(p.kind) == Category::Weapon)
     {
         let slot = weapon_slot(weapon.kind);
+        let target = (weapon.x, weapon.y);
         game.send_game_command(&format!("warp {} {}", weapon.x, weapon.y))
             .unwrap();
-        game.make_action(&[0.0, 0.0], 2).unwrap();
-        let at = position(&variables(game));
-        if distance(at, (weapon.x, weapon.y)) > 1.0 {
+        let mut waited = 0;
+        while distance(position(&variables(game)), target) > 1.0 && waited < 35 {
+            idle(game, 1);
+            waited += 1;
+        }
+        if distance(position(&variables(game)), target) > 1.0 {
+            let at = position(&variables(game));
             report
                 .failures
                 .push(format!("warp to {weapon:?} left the host at {at:?}"));
             continue;
         }
-        game.make_action(&[1.0, 0.0], 1).unwrap();
-        game.make_action(&[0.0, 0.0], 1).unwrap();
         if kinds.insert(weapon.kind) {
             expected[slot] += 1.0;
         }
-        let held = variables(game)[WEAPON_VARS + slot];
+        // A step of one tic onto the weapon (a few units: still on it), until it counts.
+        let mut held = variables(game)[WEAPON_VARS + slot];
+        for _ in 0..3 {
+            if held == expected[slot] {
+                break;
+            }
+            game.make_action(&[1.0, 0.0], 1).unwrap();
+            idle(game, 6);
+            held = variables(game)[WEAPON_VARS + slot];
+        }
         if held == expected[slot] {
             report
                 .weapons_picked
@@ -458,7 +482,7 @@ fn play(wad: &Path) -> MatchReport {
     let start_time = Instant::now();
     let layout = layout(wad);
     let mut report = MatchReport {
-        map: label(wad),
+        map: map_name(wad),
         ..Default::default()
     };
 
@@ -469,7 +493,8 @@ fn play(wad: &Path) -> MatchReport {
     game.set_mode(Mode::Player).unwrap();
     game.set_seed(1).unwrap();
     game.set_labels_buffer_enabled(true).unwrap();
-    game.set_notifications_buffer(true, CHUNK - 1).unwrap();
+    // A message stays in the buffer for this many tics: each step sees it once.
+    game.set_notifications_buffer(true, CHUNK).unwrap();
     game.set_available_buttons(&[Button::MoveForward, Button::TurnLeftRightDelta])
         .unwrap();
     game.set_available_game_variables(&VARIABLES).unwrap();
@@ -543,6 +568,8 @@ fn play(wad: &Path) -> MatchReport {
             };
             if tic <= report.arrival_tic + ARRIVAL_TICS {
                 report.arrival_obituaries += 1;
+            } else if line.contains("teleporting") || line.contains("telefrag") {
+                report.telefrags += 1;
             } else if obituary.killer.as_deref().is_some_and(|k| k != HOST) {
                 report.kills += 1;
             } else if obituary.killer.is_none() && obituary.victim != HOST {
@@ -571,10 +598,12 @@ fn play(wad: &Path) -> MatchReport {
                 report.failures.push(what);
                 continue;
             }
-            match things::category(kind) {
-                Category::Weapon => report.weapons_seen.insert(seen.object_name.clone()),
-                _ => report.health_seen.insert(seen.object_name.clone()),
+            let seen_of_kind = if things::category(kind) == Category::Weapon {
+                &mut report.weapons_seen
+            } else {
+                &mut report.health_seen
             };
+            seen_of_kind.insert(seen.object_name.clone());
         }
         let at = (state.game_variables[0], state.game_variables[1]);
         // Dead: no input, so the forced respawn leaves the host standing on its start.
@@ -629,7 +658,7 @@ fn play(wad: &Path) -> MatchReport {
     if report.kills == 0 {
         report
             .failures
-            .push("no kills after arrival in a minute".into());
+            .push("no kills in combat after arrival in a minute".into());
     }
     if report.health_seen.is_empty() {
         report.failures.push("no health pickup seen".into());
@@ -641,7 +670,7 @@ fn play(wad: &Path) -> MatchReport {
 fn check_folder(folder: &str, expected: usize) {
     let wads = wads(folder);
     assert_eq!(wads.len(), expected, "maps/{folder}: {wads:?}");
-    let reports: Vec<MatchReport> = wads.iter().map(|w| play(w)).collect();
+    let reports: Vec<MatchReport> = wads.iter().map(PathBuf::as_path).map(play).collect();
     for report in &reports {
         eprintln!("{report}");
     }

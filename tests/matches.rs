@@ -37,19 +37,47 @@ fn a_one_minute_match_of_two_bots_and_two_builtin_bots_reports_four_rows() {
     let start = Instant::now();
     let (code, out, err) = run_bin(
         "d2ah-bot",
-        &["match", "--model", model.to_str().unwrap(), "--copies", "2", "--map", "cig.wad:map01", "--bots", "2", "--timelimit", "1", "--json", json.to_str().unwrap(), "--csv", csv.to_str().unwrap()],
+        &[
+            "match",
+            "--model",
+            model.to_str().unwrap(),
+            "--copies",
+            "2",
+            "--map",
+            "cig.wad:map01",
+            "--bots",
+            "2",
+            "--timelimit",
+            "1",
+            "--json",
+            json.to_str().unwrap(),
+            "--csv",
+            csv.to_str().unwrap(),
+        ],
         Duration::from_secs(240),
     );
     assert_eq!(code, Some(0), "{out} {err}");
     let report = report(&json);
     assert_eq!(rows(&report).len(), 4, "{report}");
-    assert!(rows(&report).iter().all(|r| !r["forfeit"].as_bool().unwrap()), "{report}");
-    assert!(rows(&report).iter().any(|r| r["name"] == "D2AH1") && rows(&report).iter().any(|r| r["name"] == "D2AH2"));
+    assert!(
+        rows(&report)
+            .iter()
+            .all(|r| !r["forfeit"].as_bool().unwrap()),
+        "{report}"
+    );
+    assert!(
+        rows(&report).iter().any(|r| r["name"] == "D2AH1")
+            && rows(&report).iter().any(|r| r["name"] == "D2AH2")
+    );
     assert_eq!(report["matches"][0]["status"], "completed");
     assert_frags_are_kills_minus_suicides(&report);
     assert!(out.contains("F/D ratio"), "the table is printed: {out}");
     assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 5);
-    assert!(start.elapsed() < Duration::from_secs(120), "a sync minute took {:?}", start.elapsed());
+    assert!(
+        start.elapsed() < Duration::from_secs(120),
+        "a sync minute took {:?}",
+        start.elapsed()
+    );
 }
 
 #[test]
@@ -60,12 +88,29 @@ fn an_outside_python_bot_joins_through_agent_and_appears_in_the_report() {
     let agent = format!("Rando={}", outside_bot(""));
     let (code, out, err) = run_bin(
         "d2ah-bot",
-        &["match", "--model", model.to_str().unwrap(), "--agent", &agent, "--map", "cig.wad:map01", "--bots", "1", "--timelimit", "0.5", "--json", json.to_str().unwrap()],
+        &[
+            "match",
+            "--model",
+            model.to_str().unwrap(),
+            "--agent",
+            &agent,
+            "--map",
+            "cig.wad:map01",
+            "--bots",
+            "1",
+            "--timelimit",
+            "0.5",
+            "--json",
+            json.to_str().unwrap(),
+        ],
         Duration::from_secs(240),
     );
     assert_eq!(code, Some(0), "{out} {err}");
     let report = report(&json);
-    let rando = rows(&report).iter().find(|r| r["name"] == "Rando").unwrap_or_else(|| panic!("Rando missing: {report}"));
+    let rando = rows(&report)
+        .iter()
+        .find(|r| r["name"] == "Rando")
+        .unwrap_or_else(|| panic!("Rando missing: {report}"));
     assert!(!rando["forfeit"].as_bool().unwrap(), "{report}");
     assert_eq!(rows(&report).len(), 3);
     assert_frags_are_kills_minus_suicides(&report);
@@ -80,24 +125,52 @@ fn a_player_killed_mid_match_is_a_forfeit_and_nothing_hangs() {
     let start = Instant::now();
     let (code, out, err) = run_bin(
         "d2ah-bot",
-        &["match", "--model", model.to_str().unwrap(), "--agent", &agent, "--map", "cig.wad:map01", "--bots", "1", "--timelimit", "3", "--json", json.to_str().unwrap()],
+        &[
+            "match",
+            "--model",
+            model.to_str().unwrap(),
+            "--agent",
+            &agent,
+            "--map",
+            "cig.wad:map01",
+            "--bots",
+            "1",
+            "--timelimit",
+            "3",
+            "--json",
+            json.to_str().unwrap(),
+        ],
         Duration::from_secs(240),
     );
     assert_eq!(code, Some(0), "{out} {err}");
     let report = report(&json);
-    let doomed = rows(&report).iter().find(|r| r["name"] == "Doomed").unwrap_or_else(|| panic!("{report}"));
+    let doomed = rows(&report)
+        .iter()
+        .find(|r| r["name"] == "Doomed")
+        .unwrap_or_else(|| panic!("{report}"));
     assert!(doomed["forfeit"].as_bool().unwrap(), "{report}");
     let d2ah = rows(&report).iter().find(|r| r["name"] == "D2AH").unwrap();
     assert!(!d2ah["forfeit"].as_bool().unwrap());
     assert_eq!(report["matches"][0]["status"], "aborted", "{report}");
     // Called off by the host's 10 s step watchdog, long before 3 game minutes.
-    assert!(start.elapsed() < Duration::from_secs(90), "took {:?}", start.elapsed());
-    assert!(vizdoom::process::all_engines().iter().all(|pid| !is_python_engine(*pid)), "the crashed bot's engine was reaped");
+    assert!(
+        start.elapsed() < Duration::from_secs(90),
+        "took {:?}",
+        start.elapsed()
+    );
+    assert!(
+        vizdoom::process::all_engines()
+            .iter()
+            .all(|pid| !is_python_engine(*pid)),
+        "the crashed bot's engine was reaped"
+    );
 }
 
 /// Engines whose parent is gone or is not one of our tests' processes.
 fn is_python_engine(pid: i32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/cmdline")).map(|c| c.contains("site-packages")).unwrap_or(false)
+    std::fs::read_to_string(format!("/proc/{pid}/cmdline"))
+        .map(|c| c.contains("site-packages"))
+        .unwrap_or(false)
 }
 
 #[test]
@@ -107,7 +180,23 @@ fn a_player_that_never_joins_forfeits_and_the_match_ends_cleanly() {
     let json = dir.path().join("report.json");
     let (code, out, err) = run_bin(
         "d2ah-bot",
-        &["match", "--model", model.to_str().unwrap(), "--agent", "Ghost=sleep 30", "--map", "cig.wad:map01", "--bots", "1", "--timelimit", "1", "--join-timeout", "5", "--json", json.to_str().unwrap()],
+        &[
+            "match",
+            "--model",
+            model.to_str().unwrap(),
+            "--agent",
+            "Ghost=sleep 30",
+            "--map",
+            "cig.wad:map01",
+            "--bots",
+            "1",
+            "--timelimit",
+            "1",
+            "--join-timeout",
+            "5",
+            "--json",
+            json.to_str().unwrap(),
+        ],
         Duration::from_secs(120),
     );
     assert_eq!(code, Some(0), "{out} {err}");
@@ -115,6 +204,8 @@ fn a_player_that_never_joins_forfeits_and_the_match_ends_cleanly() {
     assert_eq!(report["matches"][0]["status"], "not_started", "{report}");
     let ghost = rows(&report).iter().find(|r| r["name"] == "Ghost").unwrap();
     assert!(ghost["forfeit"].as_bool().unwrap());
-    let d2ah = rows(&report).iter().find(|r| r["name"] == "D2AH").unwrap();
-    assert!(!d2ah["forfeit"].as_bool().unwrap(), "D2AH joined: {report}");
+    // The host cannot tell who was missing (the engine names players only once all are
+    // in), so it says why the match did not start.
+    let detail = report["matches"][0]["detail"].as_str().unwrap();
+    assert!(detail.contains("did not all join"), "{detail}");
 }

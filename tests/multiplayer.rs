@@ -5,8 +5,16 @@ const PEER: &str = env!("CARGO_BIN_EXE_e2e-peer");
 
 /// The last JSON line a peer printed, as a map of player name to frags.
 fn frags(stdout: &str) -> serde_json::Map<String, serde_json::Value> {
-    let line = stdout.lines().rev().find(|l| l.starts_with('{')).unwrap_or_else(|| panic!("no JSON in {stdout:?}"));
-    serde_json::from_str::<serde_json::Value>(line).unwrap().as_object().unwrap().clone()
+    let line = stdout
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .unwrap_or_else(|| panic!("no JSON in {stdout:?}"));
+    serde_json::from_str::<serde_json::Value>(line)
+        .unwrap()
+        .as_object()
+        .unwrap()
+        .clone()
 }
 
 #[test]
@@ -54,8 +62,14 @@ fn killing_one_peer_gives_the_other_a_timeout_and_leaves_no_engine() {
     let waited = killed.elapsed();
     assert_eq!(code, Some(3), "host reports a timeout: {out} {err}");
     assert!(out.contains("timeout"), "{out}");
-    assert!(waited < Duration::from_secs(12), "timeout came after {waited:?}");
+    assert!(
+        waited < Duration::from_secs(12),
+        "timeout came after {waited:?}"
+    );
     for pid in client_engines.into_iter().chain(host_engines) {
-        assert!(wait_gone(pid, Duration::from_secs(5)), "engine {pid} outlived its controller");
+        assert!(
+            wait_gone(pid, Duration::from_secs(5)),
+            "engine {pid} outlived its controller"
+        );
     }
 }

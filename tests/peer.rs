@@ -29,7 +29,10 @@ fn run(args: &[String]) -> vizdoom::Result<String> {
             };
             host.apply(&mut game);
             game.add_game_args("+name Host +colorset 0");
-            game.set_timeouts(Timeouts { init: host.init_timeout(), step: step_timeout(&args[4]) });
+            game.set_timeouts(Timeouts {
+                init: host.init_timeout(),
+                step: step_timeout(&args[4]),
+            });
             bots = args.get(5).map(|b| b.parse().expect("bots")).unwrap_or(0);
         }
         "join" => {
@@ -40,7 +43,10 @@ fn run(args: &[String]) -> vizdoom::Result<String> {
                 colorset: 3,
             };
             join.apply(&mut game)?;
-            game.set_timeouts(Timeouts { init: Duration::from_secs(30), step: step_timeout(&args[3]) });
+            game.set_timeouts(Timeouts {
+                init: Duration::from_secs(30),
+                step: step_timeout(&args[3]),
+            });
             bots = 0;
         }
         other => panic!("unknown role {other}"),
@@ -63,8 +69,11 @@ fn run(args: &[String]) -> vizdoom::Result<String> {
         step += 1;
     }
     let state = game.server_state()?;
-    let frags: serde_json::Map<String, serde_json::Value> =
-        state.players.iter().map(|p| (p.name.clone(), p.frags.into())).collect();
+    let frags: serde_json::Map<String, serde_json::Value> = state
+        .players
+        .iter()
+        .map(|p| (p.name.clone(), p.frags.into()))
+        .collect();
     Ok(serde_json::Value::Object(frags).to_string())
 }
 

@@ -82,7 +82,9 @@ pub fn engines_of(pid: i32) -> Vec<i32> {
         let Ok(stat) = std::fs::read_to_string(format!("/proc/{child}/stat")) else {
             continue;
         };
-        let Some(close) = stat.rfind(')') else { continue };
+        let Some(close) = stat.rfind(')') else {
+            continue;
+        };
         let comm = &stat[stat.find('(').unwrap() + 1..close];
         let fields: Vec<&str> = stat[close + 1..].split_whitespace().collect();
         if comm == "vizdoom" && fields[0] != "Z" && fields[1].parse::<i32>().ok() == Some(pid) {
@@ -108,7 +110,11 @@ pub fn wait_gone(pid: i32, limit: Duration) -> bool {
 pub fn workspace_bin(name: &str) -> std::path::PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     // target/<profile>/deps/e2e-<hash> -> target/<profile>/<name>
-    let path = exe.parent().and_then(|d| d.parent()).expect("target dir").join(name);
+    let path = exe
+        .parent()
+        .and_then(|d| d.parent())
+        .expect("target dir")
+        .join(name);
     assert!(
         path.exists(),
         "{} is missing: build the workspace binaries first (`cargo build --release --workspace`, which `make test` does)",
@@ -119,9 +125,16 @@ pub fn workspace_bin(name: &str) -> std::path::PathBuf {
 
 /// The project's Python venv with the PyPI vizdoom package (`make setup` makes it).
 pub fn venv_python() -> std::path::PathBuf {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf();
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf();
     let python = root.join(".deps/venv-py/bin/python");
-    assert!(python.exists(), "{} is missing: run `make setup`", python.display());
+    assert!(
+        python.exists(),
+        "{} is missing: run `make setup`",
+        python.display()
+    );
     python
 }
 
@@ -136,7 +149,13 @@ pub fn random_model(dir: &std::path::Path, seed: u64) -> std::path::PathBuf {
     let out = dir.join(format!("random-{seed}.onnx"));
     let (code, stdout, stderr) = run_bin(
         "d2ah-train",
-        &["init", "--out", out.to_str().unwrap(), "--seed", &seed.to_string()],
+        &[
+            "init",
+            "--out",
+            out.to_str().unwrap(),
+            "--seed",
+            &seed.to_string(),
+        ],
         Duration::from_secs(120),
     );
     assert_eq!(code, Some(0), "d2ah-train init failed: {stdout} {stderr}");

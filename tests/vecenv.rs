@@ -9,7 +9,10 @@ fn basic_factory() -> Arc<vizdoom::GameFactory> {
         game.set_screen_resolution(ScreenResolution::Res160x120)?;
         game.set_screen_format(ScreenFormat::Gray8)?;
         game.set_seed(1000 + index as u32)?;
-        game.set_timeouts(vizdoom::Timeouts { init: Duration::from_secs(30), step: Duration::from_secs(5) });
+        game.set_timeouts(vizdoom::Timeouts {
+            init: Duration::from_secs(30),
+            step: Duration::from_secs(5),
+        });
         game.init()?;
         Ok(game)
     })
@@ -25,12 +28,23 @@ fn mean_pixel() -> Arc<vizdoom::Observer<u32>> {
 
 #[test]
 fn two_engines_step_in_parallel_and_reset_themselves() {
-    let config = VecEnvConfig { envs: 2, frame_skip: 4, obs_len: 1, restart_attempts: 2 };
+    let config = VecEnvConfig {
+        envs: 2,
+        frame_skip: 4,
+        obs_len: 1,
+        restart_attempts: 2,
+    };
     let mut env = VecEnv::new(config, basic_factory(), mean_pixel()).unwrap();
-    assert!(env.obs().iter().all(|v| *v > 0.0), "first observations written: {:?}", env.obs());
+    assert!(
+        env.obs().iter().all(|v| *v > 0.0),
+        "first observations written: {:?}",
+        env.obs()
+    );
     let mut episodes = 0;
     for _ in 0..200 {
-        let steps = env.step(&[vec![0.0, 0.0, 1.0], vec![1.0, 0.0, 0.0]]).unwrap();
+        let steps = env
+            .step(&[vec![0.0, 0.0, 1.0], vec![1.0, 0.0, 0.0]])
+            .unwrap();
         for step in &steps {
             if let Some((ret, len)) = step.episode {
                 assert!(step.done);
@@ -46,7 +60,12 @@ fn two_engines_step_in_parallel_and_reset_themselves() {
 
 #[test]
 fn an_engine_killed_mid_run_is_restarted_and_reported() {
-    let config = VecEnvConfig { envs: 2, frame_skip: 4, obs_len: 1, restart_attempts: 2 };
+    let config = VecEnvConfig {
+        envs: 2,
+        frame_skip: 4,
+        obs_len: 1,
+        restart_attempts: 2,
+    };
     let mut env = VecEnv::new(config, basic_factory(), mean_pixel()).unwrap();
     env.step(&[vec![0.0; 3], vec![0.0; 3]]).unwrap();
     let victim = env.engine_pids()[1].expect("env 1 has an engine");

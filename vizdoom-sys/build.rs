@@ -34,9 +34,20 @@ fn main() {
         .flag_if_supported("-Wno-unused-parameter")
         .compile("vzd_shim");
 
-    println!("cargo:rustc-link-search=native={}", lib.parent().unwrap().display());
+    println!(
+        "cargo:rustc-link-search=native={}",
+        lib.parent().unwrap().display()
+    );
     println!("cargo:rustc-link-lib=static=vizdoom");
-    for boost in ["boost_filesystem", "boost_thread", "boost_system", "boost_chrono", "boost_date_time", "boost_regex", "boost_iostreams"] {
+    for boost in [
+        "boost_filesystem",
+        "boost_thread",
+        "boost_system",
+        "boost_chrono",
+        "boost_date_time",
+        "boost_regex",
+        "boost_iostreams",
+    ] {
         println!("cargo:rustc-link-lib=dylib={boost}");
     }
     for sys in ["pthread", "rt", "stdc++"] {
@@ -51,7 +62,10 @@ fn main() {
     let runtime = env::var_os("VIZDOOM_RUNTIME_DIR")
         .map(PathBuf::from)
         .unwrap_or_else(|| root.join(".deps/vizdoom"));
-    println!("cargo:rustc-env=VZD_DEFAULT_RUNTIME_DIR={}", runtime.display());
+    println!(
+        "cargo:rustc-env=VZD_DEFAULT_RUNTIME_DIR={}",
+        runtime.display()
+    );
 }
 
 fn build_guard(source: &Path, exe: &Path) {

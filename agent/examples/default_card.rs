@@ -5,7 +5,11 @@ use d2ah_agent::contract::{ModelCard, ScreenSource, TrainingRun};
 fn main() {
     let card = ModelCard::new(
         ActionSpace::deathmatch(),
-        ScreenSource { width: 160, height: 120, format: "RGB24".into() },
+        ScreenSource {
+            width: 160,
+            height: 120,
+            format: "RGB24".into(),
+        },
         4,
         TrainingRun {
             command: "d2ah-train init".into(),

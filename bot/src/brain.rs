@@ -48,9 +48,19 @@ impl Rng {
 /// Collector's option ends on a pickup or its time limit instead.
 pub fn pixel_frame(out: &PolicyOutput) -> FrameInfo {
     let p = |head: AuxHead| 1.0 / (1.0 + (-out.aux_logits[head as usize]).exp());
-    let unseen = |class| Sighting { object_id: 0, class, crosshair_distance: 0.0, depth: 0, pixels: 0 };
+    let unseen = |class| Sighting {
+        object_id: 0,
+        class,
+        crosshair_distance: 0.0,
+        depth: 0,
+        pixels: 0,
+    };
     FrameInfo {
-        enemies: if p(AuxHead::EnemyVisible) > 0.5 { vec![unseen(ObjectClass::Enemy)] } else { vec![] },
+        enemies: if p(AuxHead::EnemyVisible) > 0.5 {
+            vec![unseen(ObjectClass::Enemy)]
+        } else {
+            vec![]
+        },
         resources: vec![unseen(ObjectClass::Ammo)],
         obstacle_ahead: p(AuxHead::ObstacleAhead) > 0.5,
     }
@@ -112,8 +122,14 @@ impl Brain {
             (Some((worker, steps)), Some((last_frame, last_hud))) => self.termination.option_ends(
                 *worker,
                 *steps,
-                Situation { frame: last_frame, hud: last_hud },
-                Situation { frame: &frame, hud: &hud },
+                Situation {
+                    frame: last_frame,
+                    hud: last_hud,
+                },
+                Situation {
+                    frame: &frame,
+                    hud: &hud,
+                },
             ),
             _ => true,
         };
@@ -132,14 +148,35 @@ impl Brain {
 
         let total = self.space.total();
         let logits = &out.action_logits[worker.index() * total..(worker.index() + 1) * total];
-        let info = MaskInfo { enemy_visible: frame.enemy_visible(), obstacle_ahead: frame.obstacle_ahead, hud, usable_item: None };
-        let allowed = if self.masks { action_mask(&self.space, worker, &info) } else { vec![true; total] };
-        let ranges: Vec<(usize, usize)> =
-            self.space.sub_spaces.iter().zip(self.space.offsets()).map(|(sub, start)| (start, start + sub.choices.len())).collect();
-        let joint: Vec<usize> = ranges.iter().map(|&(start, end)| self.pick(&logits[start..end], &allowed[start..end])).collect();
+        let info = MaskInfo {
+            enemy_visible: frame.enemy_visible(),
+            obstacle_ahead: frame.obstacle_ahead,
+            hud,
+            usable_item: None,
+        };
+        let allowed = if self.masks {
+            action_mask(&self.space, worker, &info)
+        } else {
+            vec![true; total]
+        };
+        let ranges: Vec<(usize, usize)> = self
+            .space
+            .sub_spaces
+            .iter()
+            .zip(self.space.offsets())
+            .map(|(sub, start)| (start, start + sub.choices.len()))
+            .collect();
+        let joint: Vec<usize> = ranges
+            .iter()
+            .map(|&(start, end)| self.pick(&logits[start..end], &allowed[start..end]))
+            .collect();
         let buttons = self.space.decode(&joint)?;
         self.last = Some((frame, hud));
-        Ok(Decision { worker, joint, buttons })
+        Ok(Decision {
+            worker,
+            joint,
+            buttons,
+        })
     }
 
     /// Forgets the running option (after a death or a new episode).

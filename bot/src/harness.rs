@@ -45,8 +45,9 @@ pub struct MatchPlan {
     pub record: Option<PathBuf>,
     /// Seconds for all players to join.
     pub join_timeout_s: u32,
-    /// First port tried; each match takes a free one from here.
-    pub base_port: u16,
+    /// First port tried; each match takes a free one from here. `None`: a port the system
+    /// picks, so concurrent harnesses never meet on one.
+    pub base_port: Option<u16>,
     /// Where each match's JSON goes (`match-<n>.json`).
     pub out_dir: PathBuf,
     /// Extra arguments for our own bots (`--frame-skip 4`...).
@@ -65,7 +66,10 @@ impl Managed {
         let child = command
             .spawn()
             .map_err(|e| BotError::Harness(format!("cannot start {name}: {e}")))?;
-        Ok(Managed { name: name.to_string(), child })
+        Ok(Managed {
+            name: name.to_string(),
+            child,
+        })
     }
 
     /// SIGKILL to the whole process group, so outside bots' engines die with them.
@@ -82,10 +86,13 @@ impl Drop for Managed {
     }
 }
 
-fn free_port(from: u16) -> u16 {
-    (from..u16::MAX)
-        .find(|p| std::net::UdpSocket::bind(("127.0.0.1", *p)).is_ok())
-        .unwrap_or(from)
+fn free_port(from: Option<u16>) -> u16 {
+    match from {
+        Some(from) => (from..u16::MAX)
+            .find(|p| std::net::UdpSocket::bind(("127.0.0.1", *p)).is_ok())
+            .unwrap_or(from),
+        None => crate::local_port(),
+    }
 }
 
 fn fill(template: &str, host: &str, port: u16, name: &str, colorset: u32) -> String {
@@ -105,7 +112,7 @@ pub fn run(plan: &MatchPlan, command_line: &str, interrupted: Arc<AtomicBool>) -
     let overall = bars.add(ProgressBar::new(total as u64));
     overall.set_style(ProgressStyle::with_template("matches {pos}/{len} {bar:30} {msg}").unwrap());
     let mut matches = Vec::new();
-    let mut port = plan.base_port;
+    let mut next_port = plan.base_port;
     'maps: for map in &plan.maps {
         for &seed in &plan.seeds {
             if interrupted.load(Ordering::SeqCst) {
@@ -117,7 +124,7 @@ pub fn run(plan: &MatchPlan, command_line: &str, interrupted: Arc<AtomicBool>) -
                 ProgressStyle::with_template("  {msg} game time {pos}/{len} s {bar:30}").unwrap(),
             );
             game_bar.set_message(map.label());
-            port = free_port(port);
+            let port = free_port(next_port);
             let index = matches.len();
             let report = play_match(plan, &exe, map, seed, port, &game_bar, &interrupted)?;
             game_bar.finish_and_clear();
@@ -125,7 +132,7 @@ pub fn run(plan: &MatchPlan, command_line: &str, interrupted: Arc<AtomicBool>) -
             crate::write_json(&path, &report)?;
             matches.push(report);
             overall.inc(1);
-            port = port.wrapping_add(1).max(1024);
+            next_port = next_port.map(|p| p.wrapping_add(1).max(1024));
         }
     }
     overall.finish_and_clear();
@@ -155,7 +162,11 @@ fn play_match(
         .args(["--join-timeout", &plan.join_timeout_s.to_string()])
         .args(["--seed", &seed.to_string()])
         .args(["--step-timeout", &HOST_STEP_TIMEOUT_S.to_string()])
-        .arg(if plan.timing == Timing::Sync { "--sync" } else { "--async" })
+        .arg(if plan.timing == Timing::Sync {
+            "--sync"
+        } else {
+            "--async"
+        })
         .args(["--json", &host_json.display().to_string()])
         .arg("--progress")
         .stdout(Stdio::piped())
@@ -183,13 +194,18 @@ fn play_match(
                     // Outlast the host's stall watchdog: when a peer dies, the host calls the
                     // match off and reports, and our bots are ended rather than failing.
                     .args(["--step-timeout", &(HOST_STEP_TIMEOUT_S * 3).to_string()])
-                    .arg(if plan.timing == Timing::Sync { "--sync" } else { "--async" })
+                    .arg(if plan.timing == Timing::Sync {
+                        "--sync"
+                    } else {
+                        "--async"
+                    })
                     .args(&plan.bot_args);
                 c
             }
             Entrant::Command { template, name } => {
                 let mut c = Command::new("sh");
-                c.arg("-c").arg(fill(template, "127.0.0.1", port, name, colorset));
+                c.arg("-c")
+                    .arg(fill(template, "127.0.0.1", port, name, colorset));
                 c
             }
         };
@@ -199,22 +215,19 @@ fn play_match(
 
     // Game time limit in real time, plus joining and slack: async runs at 35 tics/s and
     // sync is never slower on a sane machine.
-    let limit = Duration::from_secs_f64(plan.timelimit_minutes * 60.0 + f64::from(plan.join_timeout_s) + 60.0);
+    let limit = Duration::from_secs_f64(
+        plan.timelimit_minutes * 60.0 + f64::from(plan.join_timeout_s) + 60.0,
+    );
     bar.set_length((plan.timelimit_minutes * 60.0).round() as u64);
-    // The host prints `progress TIC TOTAL` as game time passes, and its engine prints
-    // `Found NAME (node ...)` as each player connects.
+    // The host prints `progress TIC TOTAL` as game time passes.
     let game_time = bar.clone();
-    let joined = Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
-    let seen = Arc::clone(&joined);
     std::thread::spawn(move || {
         for line in BufReader::new(progress).lines().map_while(|l| l.ok()) {
-            if let Some(tic) = line.strip_prefix("progress ").and_then(|r| r.split(' ').next()?.parse::<u64>().ok()) {
+            if let Some(tic) = line
+                .strip_prefix("progress ")
+                .and_then(|r| r.split(' ').next()?.parse::<u64>().ok())
+            {
                 game_time.set_position(tic / 35);
-            }
-            for found in line.split("Found ").skip(1) {
-                if let Some((name, _)) = found.split_once(" (node") {
-                    seen.lock().unwrap_or_else(|e| e.into_inner()).push(name.to_string());
-                }
             }
         }
     });
@@ -245,8 +258,9 @@ fn play_match(
     drop(players);
     drop(host);
 
-    let hosted: Option<HostedMatch> =
-        std::fs::read_to_string(&host_json).ok().and_then(|t| serde_json::from_str(&t).ok());
+    let hosted: Option<HostedMatch> = std::fs::read_to_string(&host_json)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
     let _ = std::fs::remove_file(&host_json);
     let wall = started.elapsed().as_secs_f64();
     let mut report = match hosted {
@@ -255,7 +269,11 @@ fn play_match(
             map: map.label(),
             seed: Some(seed),
             status: MatchStatus::Aborted,
-            detail: if timed_out { "the match watchdog fired".into() } else { "the host died without a report".into() },
+            detail: if timed_out {
+                "the match watchdog fired".into()
+            } else {
+                "the host died without a report".into()
+            },
             tics: 0,
             timelimit_tics: (plan.timelimit_minutes * 2100.0) as u32,
             wall_s: wall,
@@ -263,21 +281,17 @@ fn play_match(
             demo: None,
         },
     };
-    // Entrants the host never saw connect did not join: they forfeit, and so does every
-    // entrant whose process failed while a match that did not run to its end was on.
-    // After a completed match, how a player's process exits does not matter.
-    let joined = joined.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    // Entrants missing from the host's view did not play: they forfeit. A match that never
+    // started cannot say who was missing (the engine names players only once all are in),
+    // so every entrant of it is listed as forfeit. In a match called off midway, entrants
+    // whose process failed forfeit; after a completed match, how a player's process exits
+    // does not matter.
     for entrant in &plan.entrants {
         let name = entrant.name();
         let failed = report.status != MatchStatus::Completed && exited.iter().any(|e| e == name);
-        let absent = !joined.iter().any(|j| j == name) && report.players.iter().all(|r| r.name != name);
         match report.players.iter_mut().find(|r| r.name == name) {
             Some(row) => row.forfeit |= failed,
-            None => {
-                let mut row = PlayerRow::absent(name);
-                row.forfeit = absent || failed;
-                report.players.push(row);
-            }
+            None => report.players.push(PlayerRow::absent(name)),
         }
     }
     Ok(report)

@@ -106,13 +106,24 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
         step: Duration::from_secs(config.step_timeout_s),
     });
     if let Err(e) = game.init() {
-        result.detail = format!("players did not all join within {} s: {e}", config.join_timeout_s);
+        result.detail = format!(
+            "players did not all join within {} s: {e}",
+            config.join_timeout_s
+        );
         return Ok(result);
     }
     add_bots(&mut game, config.bots)?;
 
     let mut log = FragLog::default();
-    let mut names: Vec<String> = game.server_state()?.players.into_iter().map(|p| p.name).collect();
+    // Everyone seen in the match, including players who left before its end.
+    let mut seen: Vec<String> = Vec::new();
+    let mut names: Vec<String> = game
+        .server_state()?
+        .players
+        .into_iter()
+        .map(|p| p.name)
+        .collect();
+    remember(&mut seen, &names);
     let outcome = (|| -> Result<()> {
         while !game.is_episode_finished()? {
             game.advance_action(1, true)?;
@@ -120,7 +131,13 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
             let tic = state.tic;
             let notes = state.notifications.into_owned();
             if !notes.is_empty() {
-                names = game.server_state()?.players.into_iter().map(|p| p.name).collect();
+                names = game
+                    .server_state()?
+                    .players
+                    .into_iter()
+                    .map(|p| p.name)
+                    .collect();
+                remember(&mut seen, &names);
                 log.record(&notes, &names);
             }
             result.tics = tic;
@@ -137,15 +154,29 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
             MatchStatus::Aborted
         }
     };
-    // After an abort the engine is gone: use the names seen while it ran.
+    // After an abort the engine is gone: the names seen while it ran are all there is.
     if outcome.is_ok() {
-        names = game.server_state()?.players.into_iter().map(|p| p.name).collect();
+        names = game
+            .server_state()?
+            .players
+            .into_iter()
+            .map(|p| p.name)
+            .collect();
+        remember(&mut seen, &names);
     }
-    result.players = names
+    result.players = seen
         .iter()
         .filter(|n| n.as_str() != HOST_NAME)
         .map(|name| PlayerRow::from_record(name, &log.get(name)))
         .collect();
     progress(result.tics, timelimit_tics);
     Ok(result)
+}
+
+fn remember(seen: &mut Vec<String>, names: &[String]) {
+    for name in names {
+        if !seen.contains(name) {
+            seen.push(name.clone());
+        }
+    }
 }

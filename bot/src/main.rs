@@ -173,8 +173,9 @@ struct MatchArgs {
     timing: TimingArgs,
     #[arg(long, default_value_t = 60)]
     join_timeout: u32,
-    #[arg(long, default_value_t = 5300)]
-    port: u16,
+    /// First host port to try (default: one the system picks per match).
+    #[arg(long)]
+    port: Option<u16>,
     /// Record demos of every match into this folder.
     #[arg(long)]
     record: Option<PathBuf>,
@@ -224,7 +225,10 @@ fn run_play(args: PlayArgs) -> Result<()> {
             let (host, port) = JoinSettings::parse_address(address)?;
             Arena::Join { host, port }
         }
-        (None, Some(config)) => Arena::Scenario { config: scenario_path(&runtime, config)?, episodes: args.episodes },
+        (None, Some(config)) => Arena::Scenario {
+            config: scenario_path(&runtime, config)?,
+            episodes: args.episodes,
+        },
         (None, None) => Arena::Deathmatch {
             map: MapRef::parse(&args.map, &runtime)?,
             bots: args.bots,
@@ -232,7 +236,9 @@ fn run_play(args: PlayArgs) -> Result<()> {
         },
     };
     let sampling = if args.sample {
-        Sampling::Stochastic { seed: u64::from(args.seed.unwrap_or(0)) }
+        Sampling::Stochastic {
+            seed: u64::from(args.seed.unwrap_or(0)),
+        }
     } else {
         Sampling::Greedy
     };
@@ -268,7 +274,8 @@ fn run_play(args: PlayArgs) -> Result<()> {
             json["std_return"] = std.into();
             json["episodes"] = score.episode_returns.len().into();
         }
-        d2ah_bot::write_json(&path, &json).with_context(|| format!("writing {}", path.display()))?;
+        d2ah_bot::write_json(&path, &json)
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }
@@ -302,7 +309,8 @@ fn run_host(args: HostArgs) -> Result<()> {
         print!("{}", report.table());
     }
     if let Some(path) = args.json {
-        d2ah_bot::write_json(&path, &result).with_context(|| format!("writing {}", path.display()))?;
+        d2ah_bot::write_json(&path, &result)
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }
@@ -316,13 +324,22 @@ fn run_match(args: MatchArgs) -> Result<()> {
             bail!("model {} not found", model.display());
         }
         for _ in 0..args.copies {
-            let name = if ours == 1 { args.name.clone() } else { format!("{}{}", args.name, entrants.len() + 1) };
-            entrants.push(Entrant::Model { model: model.clone(), name });
+            let name = if ours == 1 {
+                args.name.clone()
+            } else {
+                format!("{}{}", args.name, entrants.len() + 1)
+            };
+            entrants.push(Entrant::Model {
+                model: model.clone(),
+                name,
+            });
         }
     }
     for (i, agent) in args.agent.iter().enumerate() {
         let (name, template) = match agent.split_once('=') {
-            Some((name, template)) if !name.contains(' ') && !name.is_empty() => (name.to_string(), template.to_string()),
+            Some((name, template)) if !name.contains(' ') && !name.is_empty() => {
+                (name.to_string(), template.to_string())
+            }
             _ => (format!("agent{}", i + 1), agent.clone()),
         };
         entrants.push(Entrant::Command { template, name });
@@ -330,7 +347,11 @@ fn run_match(args: MatchArgs) -> Result<()> {
     if entrants.is_empty() {
         bail!("no players: give --model and/or --agent");
     }
-    let maps = args.map.iter().map(|m| MapRef::parse(m, &runtime)).collect::<Result<Vec<_>, _>>()?;
+    let maps = args
+        .map
+        .iter()
+        .map(|m| MapRef::parse(m, &runtime))
+        .collect::<Result<Vec<_>, _>>()?;
     let out_dir = match &args.json {
         Some(path) => path.with_extension("matches"),
         None => std::env::temp_dir().join(format!("d2ah-match-{}", std::process::id())),
@@ -350,18 +371,25 @@ fn run_match(args: MatchArgs) -> Result<()> {
     };
     let interrupted = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&interrupted);
-    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the Ctrl-C handler")?;
+    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
+        .context("installing the Ctrl-C handler")?;
     let command_line = std::env::args().collect::<Vec<_>>().join(" ");
     let report = harness::run(&plan, &command_line, interrupted.clone())?;
     print!("{}", report.table());
     if interrupted.load(Ordering::SeqCst) {
-        println!("interrupted: {} of {} matches played", report.matches.len(), plan.maps.len() * plan.seeds.len());
+        println!(
+            "interrupted: {} of {} matches played",
+            report.matches.len(),
+            plan.maps.len() * plan.seeds.len()
+        );
     }
     if let Some(path) = &args.json {
-        d2ah_bot::write_json(path, &report).with_context(|| format!("writing {}", path.display()))?;
+        d2ah_bot::write_json(path, &report)
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     if let Some(path) = &args.csv {
-        std::fs::write(path, report.csv()).with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(path, report.csv())
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }
@@ -376,7 +404,10 @@ fn run_replay(args: ReplayArgs) -> Result<()> {
         window: args.gif.is_none(),
     };
     let tics = replay(&args.demo, &map, args.gif.as_deref(), &config)?;
-    println!("replayed {tics} tics ({:.1} s of game time)", f64::from(tics) / 35.0);
+    println!(
+        "replayed {tics} tics ({:.1} s of game time)",
+        f64::from(tics) / 35.0
+    );
     Ok(())
 }
 

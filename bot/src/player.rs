@@ -18,7 +18,11 @@ pub enum Arena {
     /// Join a host at this address.
     Join { host: String, port: u16 },
     /// Host a local deathmatch on `map` against `bots` built-in bots.
-    Deathmatch { map: MapRef, bots: usize, timelimit_minutes: f64 },
+    Deathmatch {
+        map: MapRef,
+        bots: usize,
+        timelimit_minutes: f64,
+    },
     /// Play `episodes` episodes of a single-player scenario (`.cfg`).
     Scenario { config: PathBuf, episodes: usize },
 }
@@ -65,7 +69,15 @@ impl Score {
     pub fn std_return(&self) -> Option<f64> {
         let mean = self.mean_return()?;
         let n = self.episode_returns.len() as f64;
-        Some((self.episode_returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / n).sqrt())
+        Some(
+            (self
+                .episode_returns
+                .iter()
+                .map(|r| (r - mean).powi(2))
+                .sum::<f64>()
+                / n)
+                .sqrt(),
+        )
     }
 }
 
@@ -82,18 +94,32 @@ fn start(config: &PlayConfig, brain: &Brain) -> Result<Game> {
     let step = Duration::from_secs(config.step_timeout_s);
     match &config.arena {
         Arena::Join { host, port } => {
-            let join = JoinSettings { host: host.clone(), port: *port, name: config.name.clone(), colorset: config.colorset };
+            let join = JoinSettings {
+                host: host.clone(),
+                port: *port,
+                name: config.name.clone(),
+                colorset: config.colorset,
+            };
             join.apply(&mut game)?;
-            game.set_timeouts(Timeouts { init: Duration::from_secs(config.join_timeout_s), step });
+            game.set_timeouts(Timeouts {
+                init: Duration::from_secs(config.join_timeout_s),
+                step,
+            });
             game.init().map_err(|e| match e {
-                vizdoom::Error::Timeout { .. } | vizdoom::Error::EngineExited(_) => BotError::Unreachable {
-                    address: format!("{host}:{port}"),
-                    why: "no host answered, or it is full or already playing".into(),
-                },
+                vizdoom::Error::Timeout { .. } | vizdoom::Error::EngineExited(_) => {
+                    BotError::Unreachable {
+                        address: format!("{host}:{port}"),
+                        why: "no host answered, or it is full or already playing".into(),
+                    }
+                }
                 other => other.into(),
             })?;
         }
-        Arena::Deathmatch { map, bots, timelimit_minutes } => {
+        Arena::Deathmatch {
+            map,
+            bots,
+            timelimit_minutes,
+        } => {
             use_map(&mut game, map)?;
             let host = HostSettings {
                 players: 1,
@@ -103,13 +129,22 @@ fn start(config: &PlayConfig, brain: &Brain) -> Result<Game> {
                 ..Default::default()
             };
             host.apply(&mut game);
-            game.add_game_args(&format!("+name {} +colorset {}", config.name, config.colorset));
-            game.set_timeouts(Timeouts { init: Duration::from_secs(60), step });
+            game.add_game_args(&format!(
+                "+name {} +colorset {}",
+                config.name, config.colorset
+            ));
+            game.set_timeouts(Timeouts {
+                init: Duration::from_secs(60),
+                step,
+            });
             game.init()?;
             add_bots(&mut game, *bots)?;
         }
         Arena::Scenario { .. } => {
-            game.set_timeouts(Timeouts { init: Duration::from_secs(60), step });
+            game.set_timeouts(Timeouts {
+                init: Duration::from_secs(60),
+                step,
+            });
             game.init()?;
         }
     }
@@ -120,7 +155,10 @@ fn start(config: &PlayConfig, brain: &Brain) -> Result<Game> {
 pub fn play(config: &PlayConfig) -> Result<Score> {
     let policy = Policy::load(&config.model)?;
     let mut brain = Brain::new(policy, config.sampling, config.masks);
-    let frame_skip = config.frame_skip.unwrap_or(brain.policy().card().inputs.frame_skip).max(1);
+    let frame_skip = config
+        .frame_skip
+        .unwrap_or(brain.policy().card().inputs.frame_skip)
+        .max(1);
     let mut game = start(config, &brain)?;
     let multiplayer = !matches!(config.arena, Arena::Scenario { .. });
     let episodes = match config.arena {
@@ -131,7 +169,10 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
     let format = game.screen_format()?;
     let mut screen = vec![0f32; SCREEN_CHANNELS * SCREEN_HEIGHT * SCREEN_WIDTH];
     let mut log = FragLog::default();
-    let mut score = Score { name: config.name.clone(), ..Score::default() };
+    let mut score = Score {
+        name: config.name.clone(),
+        ..Score::default()
+    };
 
     loop {
         if game.is_episode_finished()? {
@@ -157,7 +198,12 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
         let notes = state.notifications.into_owned();
         if multiplayer && !notes.is_empty() {
             // Names change as players join; read them only when there is news.
-            let names: Vec<String> = game.server_state()?.players.into_iter().map(|p| p.name).collect();
+            let names: Vec<String> = game
+                .server_state()?
+                .players
+                .into_iter()
+                .map(|p| p.name)
+                .collect();
             log.record(&notes, &names);
         }
         let features = hud.features();

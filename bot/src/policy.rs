@@ -28,7 +28,10 @@ pub struct Policy {
 impl Policy {
     /// Loads `path`, refusing anything that is not a D2AH policy this build can play.
     pub fn load(path: &Path) -> Result<Policy> {
-        let bad = |why: String| BotError::Model { path: path.to_path_buf(), why };
+        let bad = |why: String| BotError::Model {
+            path: path.to_path_buf(),
+            why,
+        };
         let bytes = std::fs::read(path).map_err(|e| bad(format!("cannot read: {e}")))?;
         let proto = tract_onnx::onnx()
             .proto_model_for_read(&mut bytes.as_slice())
@@ -38,11 +41,18 @@ impl Policy {
             .iter()
             .find(|p| p.key == MODEL_CARD_KEY)
             .map(|p| p.value.clone())
-            .ok_or_else(|| bad(format!("no model card ({MODEL_CARD_KEY} metadata): not a D2AH policy")))?;
+            .ok_or_else(|| {
+                bad(format!(
+                    "no model card ({MODEL_CARD_KEY} metadata): not a D2AH policy"
+                ))
+            })?;
         let card = ModelCard::from_json(&card_json).map_err(|e| bad(format!("model card: {e}")))?;
         card.validate().map_err(|e| bad(e.to_string()))?;
 
-        let graph = proto.graph.as_ref().ok_or_else(|| bad("the file has no graph".into()))?;
+        let graph = proto
+            .graph
+            .as_ref()
+            .ok_or_else(|| bad("the file has no graph".into()))?;
         let inputs: Vec<&str> = graph
             .input
             .iter()
@@ -56,7 +66,9 @@ impl Policy {
         }
         let outputs: Vec<&str> = graph.output.iter().map(|o| o.name.as_str()).collect();
         if outputs != OUTPUTS {
-            return Err(bad(format!("outputs are {outputs:?}, the contract says {OUTPUTS:?}")));
+            return Err(bad(format!(
+                "outputs are {outputs:?}, the contract says {OUTPUTS:?}"
+            )));
         }
 
         let [c, h, w] = SCREEN_SHAPE;
@@ -66,9 +78,18 @@ impl Policy {
             .and_then(|m| m.with_input_fact(1, f32::fact([1, HUD_DIM]).into()))
             .and_then(|m| m.into_optimized())
             .and_then(|m| m.into_runnable())
-            .map_err(|e| bad(format!("graph does not fit the contract ({})", root_cause(&e))))?;
+            .map_err(|e| {
+                bad(format!(
+                    "graph does not fit the contract ({})",
+                    root_cause(&e)
+                ))
+            })?;
         let action_total = card.action_space.total();
-        let policy = Policy { plan, card, action_total };
+        let policy = Policy {
+            plan,
+            card,
+            action_total,
+        };
         // One dry run proves every output has its contract shape.
         let probe = policy
             .run(&vec![0.0; c * h * w], &[0.0; HUD_DIM])
@@ -84,7 +105,11 @@ impl Policy {
     fn check_shapes(&self, out: &PolicyOutput) -> std::result::Result<(), String> {
         let expect = [
             ("option_logits", out.option_logits.len(), WORKER_COUNT),
-            ("action_logits", out.action_logits.len(), WORKER_COUNT * self.action_total),
+            (
+                "action_logits",
+                out.action_logits.len(),
+                WORKER_COUNT * self.action_total,
+            ),
             ("values", out.values.len(), 1 + WORKER_COUNT),
             ("aux_logits", out.aux_logits.len(), AUX_COUNT),
         ];
@@ -104,9 +129,17 @@ impl Policy {
         let [c, h, w] = SCREEN_SHAPE;
         let screen = Tensor::from_shape(&[1, c, h, w], screen).map_err(inference)?;
         let hud = Tensor::from_shape(&[1, HUD_DIM], hud).map_err(inference)?;
-        let outs = self.plan.run(tvec!(screen.into(), hud.into())).map_err(inference)?;
+        let outs = self
+            .plan
+            .run(tvec!(screen.into(), hud.into()))
+            .map_err(inference)?;
         let flat = |i: usize| -> Result<Vec<f32>> {
-            Ok(outs[i].try_as_plain_ram().map_err(inference)?.as_slice::<f32>().map_err(inference)?.to_vec())
+            Ok(outs[i]
+                .try_as_plain_ram()
+                .map_err(inference)?
+                .as_slice::<f32>()
+                .map_err(inference)?
+                .to_vec())
         };
         Ok(PolicyOutput {
             option_logits: flat(0)?,

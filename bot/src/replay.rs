@@ -48,7 +48,10 @@ pub fn replay(demo: &Path, map: &MapRef, gif: Option<&Path>, config: &ReplayConf
     game.close()?;
     if let Some(path) = gif {
         if frames.is_empty() {
-            return Err(BotError::Replay(format!("{} has no frames to draw", demo.display())));
+            return Err(BotError::Replay(format!(
+                "{} has no frames to draw",
+                demo.display()
+            )));
         }
         write_gif(path, frames, config.every)?;
     }
@@ -67,9 +70,15 @@ fn rgba(rgb: &[u8], width: u32, height: u32) -> RgbaImage {
 pub fn write_gif(path: &Path, frames: Vec<RgbaImage>, every: u32) -> Result<()> {
     let file = std::fs::File::create(path)?;
     let mut encoder = GifEncoder::new_with_speed(file, 10);
-    encoder.set_repeat(Repeat::Infinite).map_err(|e| BotError::Replay(e.to_string()))?;
+    encoder
+        .set_repeat(Repeat::Infinite)
+        .map_err(|e| BotError::Replay(e.to_string()))?;
     let delay = Delay::from_numer_denom_ms(1000 * every.max(1), 35);
     encoder
-        .encode_frames(frames.into_iter().map(|f| Frame::from_parts(f, 0, 0, delay)))
+        .encode_frames(
+            frames
+                .into_iter()
+                .map(|f| Frame::from_parts(f, 0, 0, delay)),
+        )
         .map_err(|e| BotError::Replay(format!("writing {}: {e}", path.display())))
 }

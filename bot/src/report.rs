@@ -55,7 +55,10 @@ impl PlayerRow {
 
     /// A player who never played (did not join).
     pub fn absent(name: &str) -> PlayerRow {
-        PlayerRow { forfeit: true, ..PlayerRow::from_record(name, &PlayerRecord::default()) }
+        PlayerRow {
+            forfeit: true,
+            ..PlayerRow::from_record(name, &PlayerRecord::default())
+        }
     }
 }
 
@@ -128,7 +131,11 @@ impl Report {
             })
             .collect();
         players.sort_by(|a, b| b.frags.total_cmp(&a.frags).then(a.name.cmp(&b.name)));
-        Report { command, players, matches }
+        Report {
+            command,
+            players,
+            matches,
+        }
     }
 
     /// The table as Table I prints it.
@@ -157,7 +164,8 @@ impl Report {
     }
 
     pub fn csv(&self) -> String {
-        let mut out = String::from("name,frags,fd_ratio,kills,suicides,deaths,forfeit,matches,frags_std\n");
+        let mut out =
+            String::from("name,frags,fd_ratio,kills,suicides,deaths,forfeit,matches,frags_std\n");
         for p in &self.players {
             let _ = writeln!(
                 out,
@@ -183,7 +191,14 @@ mod tests {
     use crate::host::MatchStatus;
 
     fn row(name: &str, kills: u32, suicides: u32, deaths: u32) -> PlayerRow {
-        PlayerRow::from_record(name, &PlayerRecord { kills, suicides, deaths })
+        PlayerRow::from_record(
+            name,
+            &PlayerRecord {
+                kills,
+                suicides,
+                deaths,
+            },
+        )
     }
 
     fn game(map: &str, players: Vec<PlayerRow>) -> MatchReport {
@@ -213,13 +228,21 @@ mod tests {
         );
         let d2ah = &report.players[0];
         assert_eq!(d2ah.name, "D2AH");
-        assert_eq!((d2ah.frags, d2ah.kills, d2ah.suicides, d2ah.deaths), (7.0, 8.0, 1.0, 3.0));
+        assert_eq!(
+            (d2ah.frags, d2ah.kills, d2ah.suicides, d2ah.deaths),
+            (7.0, 8.0, 1.0, 3.0)
+        );
         assert!((d2ah.fd_ratio - 7.0 / 3.0).abs() < 1e-9);
         assert_eq!(d2ah.matches, 2);
         assert!((d2ah.frags_std - 2.0).abs() < 1e-9);
         assert_eq!(report.players[1].frags, 3.0);
         assert!(report.table().contains("D2AH"));
-        assert!(report.csv().lines().nth(1).unwrap().starts_with("D2AH,7.000,2.333,8.000"));
+        assert!(report
+            .csv()
+            .lines()
+            .nth(1)
+            .unwrap()
+            .starts_with("D2AH,7.000,2.333,8.000"));
     }
 
     #[test]
@@ -227,7 +250,10 @@ mod tests {
         let mut absent = PlayerRow::absent("Ghost");
         assert!(absent.forfeit && absent.frags == 0.0);
         absent.matches = 1;
-        let report = Report::new("t".into(), vec![game("a", vec![row("Ace", 4, 0, 0), absent])]);
+        let report = Report::new(
+            "t".into(),
+            vec![game("a", vec![row("Ace", 4, 0, 0), absent])],
+        );
         assert_eq!(report.players[0].fd_ratio, 4.0);
         assert!(report.players[1].forfeit);
     }

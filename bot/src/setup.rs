@@ -41,7 +41,11 @@ impl MapRef {
 
     /// `name.wad:map01`, for reports.
     pub fn label(&self) -> String {
-        let name = self.wad.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let name = self
+            .wad
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
         format!("{name}:{}", self.map)
     }
 }
@@ -72,7 +76,10 @@ pub fn pixel_game(card: &ModelCard, config: Option<&Path>, timing: Timing) -> Re
     }
     let source = &card.inputs.screen_source;
     let resolution = ScreenResolution::from_size(source.width, source.height).ok_or_else(|| {
-        BotError::Contract(format!("the engine has no {}x{} resolution", source.width, source.height))
+        BotError::Contract(format!(
+            "the engine has no {}x{} resolution",
+            source.width, source.height
+        ))
     })?;
     let format = ScreenFormat::from_name(&source.format)
         .ok_or_else(|| BotError::Contract(format!("unknown screen format {}", source.format)))?;

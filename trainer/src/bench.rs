@@ -16,10 +16,19 @@ use crate::rng::SplitMix64;
 /// A random screen batch in [0, 1) `[N, 3, 72, 128]` and HUD batch in [-1, 1) `[N, hud_dim]`.
 pub fn sample_inputs(n: usize, hud_dim: usize, seed: u64) -> Result<(Tensor, Tensor)> {
     let mut rng = SplitMix64::new(seed);
-    let dims = (n, contract::SCREEN_CHANNELS, contract::SCREEN_HEIGHT, contract::SCREEN_WIDTH);
+    let dims = (
+        n,
+        contract::SCREEN_CHANNELS,
+        contract::SCREEN_HEIGHT,
+        contract::SCREEN_WIDTH,
+    );
     let len = n * contract::SCREEN_CHANNELS * contract::SCREEN_HEIGHT * contract::SCREEN_WIDTH;
     let screen = Tensor::from_vec((0..len).map(|_| rng.unit()).collect(), dims, &Device::Cpu)?;
-    let hud = Tensor::from_vec(rng.fill_symmetric(n * hud_dim, 1.0), (n, hud_dim), &Device::Cpu)?;
+    let hud = Tensor::from_vec(
+        rng.fill_symmetric(n * hud_dim, 1.0),
+        (n, hud_dim),
+        &Device::Cpu,
+    )?;
     Ok((screen, hud))
 }
 
@@ -44,7 +53,11 @@ impl Batch {
         let mut rng = SplitMix64::new(seed ^ 0x5eed);
         let dev = &Device::Cpu;
         let ints = |rng: &mut SplitMix64, k: usize| -> Result<Tensor> {
-            Tensor::from_vec((0..n).map(|_| rng.below(k) as u32).collect::<Vec<_>>(), (n, 1), dev)
+            Tensor::from_vec(
+                (0..n).map(|_| rng.below(k) as u32).collect::<Vec<_>>(),
+                (n, 1),
+                dev,
+            )
         };
         let options = ints(&mut rng, contract::WORKER_COUNT)?;
         let actions = ints(&mut rng, config.action_total)?;
@@ -54,7 +67,10 @@ impl Batch {
         let old_logp = Tensor::from_vec(floats(n, -4.0, -1.0), n, dev)?;
         let advantages = Tensor::from_vec(floats(n, -1.0, 1.0), n, dev)?;
         let returns = Tensor::from_vec(floats(n, -1.0, 1.0), n, dev)?;
-        let aux: Vec<f32> = floats(n * contract::AUX_COUNT, 0.0, 1.0).iter().map(|x| x.round()).collect();
+        let aux: Vec<f32> = floats(n * contract::AUX_COUNT, 0.0, 1.0)
+            .iter()
+            .map(|x| x.round())
+            .collect();
         let aux_labels = Tensor::from_vec(aux, (n, contract::AUX_COUNT), dev)?;
         Ok(Self {
             screen,
@@ -82,10 +98,15 @@ pub fn ppo_like_loss(policy: &Policy, out: &PolicyOutput, batch: &Batch) -> Resu
     let n = batch.options.dim(0)?;
     let a = policy.config().action_total;
     let option_logp = candle_nn::ops::log_softmax(&out.option_logits, D::Minus1)?;
-    let worker = batch.options.unsqueeze(2)?.broadcast_as((n, 1, a))?.contiguous()?;
+    let worker = batch
+        .options
+        .unsqueeze(2)?
+        .broadcast_as((n, 1, a))?
+        .contiguous()?;
     let worker_logits = out.action_logits.gather(&worker, 1)?.squeeze(1)?;
     let action_logp = candle_nn::ops::log_softmax(&worker_logits, D::Minus1)?;
-    let logp = (option_logp.gather(&batch.options, 1)? + action_logp.gather(&batch.actions, 1)?)?.squeeze(1)?;
+    let logp = (option_logp.gather(&batch.options, 1)? + action_logp.gather(&batch.actions, 1)?)?
+        .squeeze(1)?;
     let ratio = (logp - &batch.old_logp)?.exp()?;
     let clipped = ratio.clamp(0.9f32, 1.1f32)?;
     let surrogate = (ratio * &batch.advantages)?.minimum(&(clipped * &batch.advantages)?)?;
@@ -93,12 +114,14 @@ pub fn ppo_like_loss(policy: &Policy, out: &PolicyOutput, batch: &Batch) -> Resu
 
     let v_ctrl = out.values.narrow(1, 0, 1)?.squeeze(1)?;
     let v_worker = out.values.gather(&(&batch.options + 1.0)?, 1)?.squeeze(1)?;
-    let value_loss = ((v_ctrl - &batch.returns)?.sqr()? + (v_worker - &batch.returns)?.sqr()?)?.mean_all()?;
+    let value_loss =
+        ((v_ctrl - &batch.returns)?.sqr()? + (v_worker - &batch.returns)?.sqr()?)?.mean_all()?;
 
     let ent = (entropy(&option_logp)? + entropy(&action_logp)?)?;
     // BCE with logits, in the stable form max(x,0) - x*y + log(1 + exp(-|x|)).
     let x = &out.aux_logits;
-    let bce = ((x.relu()? - (x * &batch.aux_labels)?)? + (x.abs()?.neg()?.exp()? + 1.0)?.log()?)?.mean_all()?;
+    let bce = ((x.relu()? - (x * &batch.aux_labels)?)? + (x.abs()?.neg()?.exp()? + 1.0)?.log()?)?
+        .mean_all()?;
     let mask_l1 = out.mask.mean_all()?;
     policy_loss + (value_loss * 0.5)? - (ent * 0.01)? + bce + (mask_l1 * 0.01)?
 }
@@ -195,7 +218,8 @@ fn summarize(steps: Vec<StepTiming>, final_loss: f32) -> BackendReport {
 }
 
 fn loadavg() -> String {
-    std::fs::read_to_string("/proc/loadavg").map_or_else(|_| "unknown".into(), |s| s.trim().to_string())
+    std::fs::read_to_string("/proc/loadavg")
+        .map_or_else(|_| "unknown".into(), |s| s.trim().to_string())
 }
 
 /// Times `iters` training steps (after `warmup` untimed ones) of both backends, from the

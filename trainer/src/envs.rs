@@ -18,7 +18,12 @@ pub enum Arena {
     /// A single-player scenario `.cfg`; its own reward is the extrinsic reward.
     Scenario(PathBuf),
     /// Deathmatch against built-in bots, env i on map `i % maps.len()`.
-    Deathmatch { maps: Vec<MapRef>, bots: usize, timelimit_minutes: f64, bots_cfg: Option<PathBuf> },
+    Deathmatch {
+        maps: Vec<MapRef>,
+        bots: usize,
+        timelimit_minutes: f64,
+        bots_cfg: Option<PathBuf>,
+    },
 }
 
 /// Everything an env's thread reports about its state besides the observation.
@@ -56,7 +61,10 @@ impl ObsLayout {
 /// each once (the engine drops repeats).
 fn variables() -> Vec<GameVariable> {
     let mut vars: Vec<GameVariable> = Vec::new();
-    let wanted = HUD_VARIABLES.iter().chain(&EXTRINSIC_VARIABLES).chain(&POSITION);
+    let wanted = HUD_VARIABLES
+        .iter()
+        .chain(&EXTRINSIC_VARIABLES)
+        .chain(&POSITION);
     for var in wanted {
         if !vars.contains(var) {
             vars.push(*var);
@@ -65,12 +73,23 @@ fn variables() -> Vec<GameVariable> {
     vars
 }
 
-const POSITION: [GameVariable; 3] = [GameVariable::PositionX, GameVariable::PositionY, GameVariable::PositionZ];
+const POSITION: [GameVariable; 3] = [
+    GameVariable::PositionX,
+    GameVariable::PositionY,
+    GameVariable::PositionZ,
+];
 
 /// Where each of `wanted` sits in [`variables`].
 fn positions(wanted: &[GameVariable]) -> Vec<usize> {
     let all = variables();
-    wanted.iter().map(|v| all.iter().position(|a| a == v).expect("every wanted variable is read")).collect()
+    wanted
+        .iter()
+        .map(|v| {
+            all.iter()
+                .position(|a| a == v)
+                .expect("every wanted variable is read")
+        })
+        .collect()
 }
 
 /// Starts the vector env for `arena`.
@@ -83,18 +102,21 @@ pub fn vector_env(
 ) -> vizdoom::Result<VecEnv<Extra>> {
     let factory_card = card.clone();
     let arena = arena.clone();
-    let factory: Arc<vizdoom::GameFactory> = Arc::new(move |index| make_game(&factory_card, &arena, index, privileged, seed));
+    let factory: Arc<vizdoom::GameFactory> =
+        Arc::new(move |index| make_game(&factory_card, &arena, index, privileged, seed));
     let layout = ObsLayout { privileged };
     let hud_at = positions(&HUD_VARIABLES);
     let extrinsic_at = positions(&EXTRINSIC_VARIABLES);
     let position_at = positions(&POSITION);
     let source = &card.inputs.screen_source;
     let (w, h) = (source.width as usize, source.height as usize);
-    let format = vizdoom::ScreenFormat::from_name(&source.format).unwrap_or(vizdoom::ScreenFormat::Rgb24);
+    let format =
+        vizdoom::ScreenFormat::from_name(&source.format).unwrap_or(vizdoom::ScreenFormat::Rgb24);
     let frame_skip = card.inputs.frame_skip;
     let observer: Arc<vizdoom::Observer<Extra>> = Arc::new(move |state, out| {
         let screen = &mut out[ObsLayout::SCREEN..ObsLayout::SCREEN + SCREEN_LEN];
-        screen_to_input(state.screen, w, h, format, screen).expect("the engine screen has the card's size");
+        screen_to_input(state.screen, w, h, format, screen)
+            .expect("the engine screen has the card's size");
         let vars = state.game_variables;
         let pick = |at: &[usize]| -> Vec<f64> { at.iter().map(|&i| vars[i]).collect() };
         let hud = Hud::from_values(&pick(&hud_at)).expect("one value per HUD variable");
@@ -142,13 +164,28 @@ pub fn vector_env(
                 }
             }
         }
-        Extra { hud, frame: frame_info, extrinsic }
+        Extra {
+            hud,
+            frame: frame_info,
+            extrinsic,
+        }
     });
-    let config = VecEnvConfig { envs, frame_skip, obs_len: layout.len(), restart_attempts: 3 };
+    let config = VecEnvConfig {
+        envs,
+        frame_skip,
+        obs_len: layout.len(),
+        restart_attempts: 3,
+    };
     VecEnv::new(config, factory, observer)
 }
 
-fn make_game(card: &ModelCard, arena: &Arena, index: usize, privileged: bool, seed: u32) -> vizdoom::Result<Game> {
+fn make_game(
+    card: &ModelCard,
+    arena: &Arena,
+    index: usize,
+    privileged: bool,
+    seed: u32,
+) -> vizdoom::Result<Game> {
     let to_engine = |e: d2ah_bot::BotError| match e {
         d2ah_bot::BotError::Engine(e) => e,
         other => vizdoom::Error::InvalidArgument(other.to_string()),
@@ -164,8 +201,17 @@ fn make_game(card: &ModelCard, arena: &Arena, index: usize, privileged: bool, se
         game.set_depth_buffer_enabled(true)?;
         game.set_labels_buffer_enabled(true)?;
     }
-    game.set_timeouts(Timeouts { init: Duration::from_secs(60), step: Duration::from_secs(20) });
-    if let Arena::Deathmatch { maps, bots, timelimit_minutes, bots_cfg } = arena {
+    game.set_timeouts(Timeouts {
+        init: Duration::from_secs(60),
+        step: Duration::from_secs(20),
+    });
+    if let Arena::Deathmatch {
+        maps,
+        bots,
+        timelimit_minutes,
+        bots_cfg,
+    } = arena
+    {
         let map = &maps[index % maps.len()];
         use_map(&mut game, map).map_err(to_engine)?;
         let host = HostSettings {

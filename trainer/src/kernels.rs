@@ -182,9 +182,11 @@ fn cpu_tensor(data: Vec<f32>, shape: &[usize]) -> Result<Tensor> {
     Tensor::from_vec(data, shape, &Device::Cpu)
 }
 
-/// Samples per rayon task: one chunk per thread.
-fn chunk_len(n: usize) -> usize {
-    n.div_ceil(rayon::current_num_threads().max(1)).max(1)
+/// Samples per rayon task: a few tasks per thread, so a thread that falls behind (other
+/// work on the machine) is balanced by stealing, in whole gemm groups.
+fn chunk_len(n: usize, group: usize) -> usize {
+    let tasks = 4 * rayon::current_num_threads().max(1);
+    n.div_ceil(tasks).div_ceil(group).max(1) * group
 }
 
 /// Adds `src` into `dst` elementwise.
@@ -353,7 +355,9 @@ impl Geometry {
             }),
             s => self.for_each_segment(|row, oy, src, oxs| {
                 let dst = &mut col[row * ld + oy * wo..][oxs];
-                dst.iter_mut().zip(x[src..].iter().step_by(s)).for_each(|(d, v)| *d = *v);
+                dst.iter_mut()
+                    .zip(x[src..].iter().step_by(s))
+                    .for_each(|(d, v)| *d = *v);
             }),
         }
     }
@@ -367,14 +371,24 @@ impl Geometry {
             if s == 1 {
                 add_into(&mut gx[dst..dst + src.len()], src);
             } else {
-                gx[dst..].iter_mut().step_by(s).zip(src).for_each(|(g, v)| *g += v);
+                gx[dst..]
+                    .iter_mut()
+                    .step_by(s)
+                    .zip(src)
+                    .for_each(|(g, v)| *g += v);
             }
         });
     }
 }
 
 /// `act(conv2d(x, w) + b)`: x `[N,C,H,W]`, w `[O,C,KH,KW]`, b `[O]`.
-pub fn conv2d(x: &Tensor, w: &Tensor, b: &Tensor, p: ConvParams, act: Activation) -> Result<Tensor> {
+pub fn conv2d(
+    x: &Tensor,
+    w: &Tensor,
+    b: &Tensor,
+    p: ConvParams,
+    act: Activation,
+) -> Result<Tensor> {
     x.contiguous()?
         .apply_op3(&w.contiguous()?, &b.contiguous()?, Conv2d { p, act })
 }
@@ -402,13 +416,18 @@ impl Geometry {
 
 impl Conv2d {
     fn forward(&self, g: &Geometry, x: &[f32], w: &[f32], b: &[f32]) -> Vec<f32> {
-        let (hw, out_len, in_len, chunk) = (g.out_hw(), g.out_len(), g.in_len(), chunk_len(g.n));
         let group = g.group_len();
+        let (hw, out_len, in_len) = (g.out_hw(), g.out_len(), g.in_len());
+        let chunk = chunk_len(g.n, group);
         let mut out = vec![0f32; g.n * out_len];
         out.par_chunks_mut(chunk * out_len)
             .enumerate()
             .for_each(|(ci, out_c)| {
-                let col_len = if g.pointwise() { 0 } else { g.patch() * group * hw };
+                let col_len = if g.pointwise() {
+                    0
+                } else {
+                    g.patch() * group * hw
+                };
                 let mut col = vec![0f32; col_len];
                 let mut tmp = vec![0f32; g.o * group * hw];
                 let first = ci * chunk;
@@ -436,7 +455,8 @@ impl Conv2d {
                     for j in 0..len {
                         let out_n = &mut out_c[(start + j) * out_len..][..out_len];
                         for (o, dst) in out_n.chunks_mut(hw).enumerate() {
-                            self.act.apply_biased(dst, &tmp[o * ld + j * hw..][..hw], b[o]);
+                            self.act
+                                .apply_biased(dst, &tmp[o * ld + j * hw..][..hw], b[o]);
                         }
                     }
                 }
@@ -454,13 +474,16 @@ impl Conv2d {
         grad: &[f32],
         want_gx: bool,
     ) -> (Option<Vec<f32>>, Vec<f32>, Vec<f32>) {
-        let (hw, out_len, in_len, chunk) = (g.out_hw(), g.out_len(), g.in_len(), chunk_len(g.n));
         let group = g.group_len();
+        let (hw, out_len, in_len) = (g.out_hw(), g.out_len(), g.in_len());
+        let chunk = chunk_len(g.n, group);
         let mut gx = vec![0f32; if want_gx { g.n * in_len } else { 0 }];
         let tasks: Vec<(usize, &mut [f32])> = if want_gx {
             gx.chunks_mut(chunk * in_len).enumerate().collect()
         } else {
-            (0..g.n.div_ceil(chunk)).map(|ci| (ci, &mut [][..])).collect()
+            (0..g.n.div_ceil(chunk))
+                .map(|ci| (ci, &mut [][..]))
+                .collect()
         };
         let partials: Vec<(Vec<f32>, Vec<f32>)> = tasks
             .into_par_iter()
@@ -468,7 +491,11 @@ impl Conv2d {
                 let mut gw = vec![0f32; g.o * g.patch()];
                 let mut gb = vec![0f32; g.o];
                 let mut gpre = vec![0f32; g.o * group * hw];
-                let col_len = if g.pointwise() { 0 } else { g.patch() * group * hw };
+                let col_len = if g.pointwise() {
+                    0
+                } else {
+                    g.patch() * group * hw
+                };
                 let mut col = vec![0f32; col_len];
                 let mut gcol = vec![0f32; if want_gx { col_len } else { 0 }];
                 let first = ci * chunk;
@@ -545,7 +572,11 @@ impl CustomOp3 for Conv2d {
     ) -> Result<(CpuStorage, Shape)> {
         let g = Geometry::new(l1.dims(), l2.dims(), self.p)?;
         if l3.dims() != [g.o] {
-            bail!("conv2d: bias {:?} does not match {} output channels", l3.dims(), g.o)
+            bail!(
+                "conv2d: bias {:?} does not match {} output channels",
+                l3.dims(),
+                g.o
+            )
         }
         let out = self.forward(&g, cpu_f32(s1, l1)?, cpu_f32(s2, l2)?, cpu_f32(s3, l3)?);
         Ok((CpuStorage::F32(out), Shape::from((g.n, g.o, g.ho, g.wo))))
@@ -561,7 +592,12 @@ impl CustomOp3 for Conv2d {
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let g = Geometry::new(x.dims(), w.dims(), self.p)?;
         let grad = grad.contiguous()?;
-        let (xr, wr, rr, gr) = (F32Ref::new(x)?, F32Ref::new(w)?, F32Ref::new(res)?, F32Ref::new(&grad)?);
+        let (xr, wr, rr, gr) = (
+            F32Ref::new(x)?,
+            F32Ref::new(w)?,
+            F32Ref::new(res)?,
+            F32Ref::new(&grad)?,
+        );
         let (gx, gw, gb) = self.backward(
             &g,
             xr.slice(),
@@ -571,7 +607,11 @@ impl CustomOp3 for Conv2d {
             x.track_op(),
         );
         let gx = gx.map(|v| cpu_tensor(v, x.dims())).transpose()?;
-        Ok((gx, Some(cpu_tensor(gw, w.dims())?), Some(cpu_tensor(gb, &[g.o])?)))
+        Ok((
+            gx,
+            Some(cpu_tensor(gw, w.dims())?),
+            Some(cpu_tensor(gb, &[g.o])?),
+        ))
     }
 }
 
@@ -613,7 +653,13 @@ impl CustomOp3 for Linear {
         let (x, w, b) = (cpu_f32(s1, l1)?, cpu_f32(s2, l2)?, cpu_f32(s3, l3)?);
         let mut out = Vec::with_capacity(n * o);
         (0..n).for_each(|_| out.extend_from_slice(b));
-        gemm_into(&mut out, true, MatRef::new(x, n, i), MatRef::new(w, o, i).t(), true);
+        gemm_into(
+            &mut out,
+            true,
+            MatRef::new(x, n, i),
+            MatRef::new(w, o, i).t(),
+            true,
+        );
         self.act.apply(&mut out);
         Ok((CpuStorage::F32(out), Shape::from((n, o))))
     }
@@ -628,7 +674,12 @@ impl CustomOp3 for Linear {
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (n, i, o) = linear_dims(x.dims(), w.dims())?;
         let grad = grad.contiguous()?;
-        let (xr, wr, rr, gr) = (F32Ref::new(x)?, F32Ref::new(w)?, F32Ref::new(res)?, F32Ref::new(&grad)?);
+        let (xr, wr, rr, gr) = (
+            F32Ref::new(x)?,
+            F32Ref::new(w)?,
+            F32Ref::new(res)?,
+            F32Ref::new(&grad)?,
+        );
         let mut gpre = vec![0f32; n * o];
         self.act.backward(rr.slice(), gr.slice(), &mut gpre);
         let mut gb = vec![0f32; o];
@@ -644,7 +695,11 @@ impl CustomOp3 for Linear {
         } else {
             None
         };
-        Ok((gx, Some(cpu_tensor(gw, &[o, i])?), Some(cpu_tensor(gb, &[o])?)))
+        Ok((
+            gx,
+            Some(cpu_tensor(gw, &[o, i])?),
+            Some(cpu_tensor(gb, &[o])?),
+        ))
     }
 }
 
@@ -844,7 +899,13 @@ impl InplaceOp2 for AdamUpdate<'_> {
         "d2ah-adam"
     }
 
-    fn cpu_fwd(&self, s1: &mut CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<()> {
+    fn cpu_fwd(
+        &self,
+        s1: &mut CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<()> {
         let g = cpu_f32(s2, l2)?;
         let (CpuStorage::F32(p), Some((a, b))) = (s1, l1.contiguous_offsets()) else {
             bail!("adam: parameter must be a contiguous f32 tensor")
@@ -855,7 +916,11 @@ impl InplaceOp2 for AdamUpdate<'_> {
             bail!("adam: moments not set")
         };
         if g.len() != p.len() || m.len() != p.len() {
-            bail!("adam: gradient has {} elements, parameter {}", g.len(), p.len())
+            bail!(
+                "adam: gradient has {} elements, parameter {}",
+                g.len(),
+                p.len()
+            )
         }
         const CHUNK: usize = 1 << 14;
         let k = self.k;
@@ -928,7 +993,10 @@ mod tests {
         let a = a.flatten_all().unwrap().to_vec1::<f32>().unwrap();
         let b = b.flatten_all().unwrap().to_vec1::<f32>().unwrap();
         let scale = b.iter().fold(1f32, |m, x| m.max(x.abs()));
-        let diff = a.iter().zip(&b).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+        let diff = a
+            .iter()
+            .zip(&b)
+            .fold(0f32, |m, (x, y)| m.max((x - y).abs()));
         diff / scale
     }
 
@@ -947,8 +1015,16 @@ mod tests {
     }
 
     fn loss_f64(op: Op, inputs: &[Tensor], r: &[f32]) -> f64 {
-        let out = op(inputs).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        out.iter().zip(r).map(|(&o, &w)| f64::from(o) * f64::from(w)).sum()
+        let out = op(inputs)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        out.iter()
+            .zip(r)
+            .map(|(&o, &w)| f64::from(o) * f64::from(w))
+            .sum()
     }
 
     /// Checks `op`'s analytic gradients against central differences at a few coordinates
@@ -978,7 +1054,12 @@ mod tests {
                 let (plus, minus) = (at(eps), at(-eps));
                 if let Some(pre) = pre {
                     let sign = |ts: &[Tensor]| {
-                        let v = pre(ts).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+                        let v = pre(ts)
+                            .unwrap()
+                            .flatten_all()
+                            .unwrap()
+                            .to_vec1::<f32>()
+                            .unwrap();
                         v.iter().map(|&x| x > 0.0).collect::<Vec<_>>()
                     };
                     if sign(&plus) != sign(&minus) {
@@ -986,7 +1067,8 @@ mod tests {
                         continue;
                     }
                 }
-                let fd = (loss_f64(op, &plus, &rv) - loss_f64(op, &minus, &rv)) / (2.0 * f64::from(eps));
+                let fd =
+                    (loss_f64(op, &plus, &rv) - loss_f64(op, &minus, &rv)) / (2.0 * f64::from(eps));
                 let an = f64::from(g[k]);
                 assert!(
                     (fd - an).abs() <= 1e-2 * an.abs().max(1.0),
@@ -995,7 +1077,10 @@ mod tests {
                 checked += 1;
             }
         }
-        assert!(checked >= 2 * skipped, "too many kinks: {checked} checked, {skipped} skipped");
+        assert!(
+            checked >= 2 * skipped,
+            "too many kinks: {checked} checked, {skipped} skipped"
+        );
     }
 
     type Geom = ([usize; 4], [usize; 4], ConvParams);
@@ -1003,17 +1088,73 @@ mod tests {
     /// both axes: candle 0.11's conv2d backward takes the width's output padding from the
     /// height and fails otherwise.
     const GEOMETRIES: [Geom; 7] = [
-        // Several gemm groups per thread chunk, the last one partial.
-        ([11, 8, 30, 30], [5, 8, 3, 3], ConvParams { stride: 1, padding: 1 }),
-        ([2, 3, 20, 28], [4, 3, 8, 8], ConvParams { stride: 4, padding: 0 }),
-        ([3, 4, 9, 13], [5, 4, 4, 4], ConvParams { stride: 2, padding: 0 }),
-        ([2, 5, 7, 8], [3, 5, 3, 3], ConvParams { stride: 1, padding: 0 }),
-        ([2, 5, 5, 6], [4, 5, 3, 3], ConvParams { stride: 1, padding: 1 }),
-        ([3, 2, 6, 8], [3, 2, 3, 3], ConvParams { stride: 2, padding: 1 }),
-        ([2, 6, 5, 6], [1, 6, 1, 1], ConvParams { stride: 1, padding: 0 }),
+        // Gemm groups of several samples, with a partial last group.
+        (
+            [11, 8, 30, 30],
+            [5, 8, 3, 3],
+            ConvParams {
+                stride: 1,
+                padding: 1,
+            },
+        ),
+        (
+            [2, 3, 20, 28],
+            [4, 3, 8, 8],
+            ConvParams {
+                stride: 4,
+                padding: 0,
+            },
+        ),
+        (
+            [3, 4, 9, 13],
+            [5, 4, 4, 4],
+            ConvParams {
+                stride: 2,
+                padding: 0,
+            },
+        ),
+        (
+            [2, 5, 7, 8],
+            [3, 5, 3, 3],
+            ConvParams {
+                stride: 1,
+                padding: 0,
+            },
+        ),
+        (
+            [2, 5, 5, 6],
+            [4, 5, 3, 3],
+            ConvParams {
+                stride: 1,
+                padding: 1,
+            },
+        ),
+        (
+            [3, 2, 6, 8],
+            [3, 2, 3, 3],
+            ConvParams {
+                stride: 2,
+                padding: 1,
+            },
+        ),
+        (
+            [2, 6, 5, 6],
+            [1, 6, 1, 1],
+            ConvParams {
+                stride: 1,
+                padding: 0,
+            },
+        ),
     ];
     /// Unequal unused margins, which only the finite differences can check.
-    const UNEVEN: Geom = ([2, 3, 9, 12], [2, 3, 4, 4], ConvParams { stride: 2, padding: 0 });
+    const UNEVEN: Geom = (
+        [2, 3, 9, 12],
+        [2, 3, 4, 4],
+        ConvParams {
+            stride: 2,
+            padding: 0,
+        },
+    );
     const ACTS: [Activation; 3] = [Activation::Identity, Activation::Relu, Activation::Sigmoid];
 
     fn conv_inputs(seed: u64, xs: &[usize], ws: &[usize]) -> Vec<Tensor> {
@@ -1063,7 +1204,10 @@ mod tests {
     fn conv_skips_grad_of_untracked_input_only() {
         let (xs, ws, p) = GEOMETRIES[0];
         let inputs = conv_inputs(5, &xs, &ws);
-        let (w, b) = (Var::from_tensor(&inputs[1]).unwrap(), Var::from_tensor(&inputs[2]).unwrap());
+        let (w, b) = (
+            Var::from_tensor(&inputs[1]).unwrap(),
+            Var::from_tensor(&inputs[2]).unwrap(),
+        );
         let x = &inputs[0];
         let out = conv2d(x, w.as_tensor(), b.as_tensor(), p, Activation::Relu).unwrap();
         let grads = out.sum_all().unwrap().backward().unwrap();
@@ -1128,13 +1272,20 @@ mod tests {
         let mut rng = SplitMix64::new(11);
         // One parameter larger than a parallel chunk, to cover the chunked loop.
         let shapes: [&[usize]; 3] = [&[40_000], &[7, 3], &[5]];
-        let init: Vec<Tensor> = shapes.iter().map(|s| rand_tensor(&mut rng, s, 1.0)).collect();
-        let rs: Vec<Tensor> = shapes.iter().map(|s| rand_tensor(&mut rng, s, 2.0)).collect();
+        let init: Vec<Tensor> = shapes
+            .iter()
+            .map(|s| rand_tensor(&mut rng, s, 1.0))
+            .collect();
+        let rs: Vec<Tensor> = shapes
+            .iter()
+            .map(|s| rand_tensor(&mut rng, s, 2.0))
+            .collect();
         let loss = |vs: &[Var], scale: f64| {
             let mut total = Tensor::zeros((), candle_core::DType::F32, &Device::Cpu).unwrap();
             for (v, r) in vs.iter().zip(&rs) {
                 let t = v.as_tensor();
-                let l = ((t.sqr().unwrap() * r).unwrap().sum_all().unwrap() + t.sum_all().unwrap()).unwrap();
+                let l = ((t.sqr().unwrap() * r).unwrap().sum_all().unwrap() + t.sum_all().unwrap())
+                    .unwrap();
                 total = (total + l).unwrap();
             }
             (total * scale).unwrap()
@@ -1156,7 +1307,9 @@ mod tests {
                 Some(max) if norm > max => max / (norm + 1e-6),
                 _ => 1.0,
             };
-            theirs.step(&loss(&theirs_v, scale).backward().unwrap()).unwrap();
+            theirs
+                .step(&loss(&theirs_v, scale).backward().unwrap())
+                .unwrap();
         }
         let get = |vs: &[Var]| vs.iter().map(|v| v.as_tensor().clone()).collect();
         (get(&ours_v), get(&theirs_v))

@@ -9,7 +9,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 #[derive(Parser)]
-#[command(name = "d2ah-train", version, about = "D2AH-PPO trainer: policy init, ONNX export, benchmarks")]
+#[command(
+    name = "d2ah-train",
+    version,
+    about = "D2AH-PPO trainer: policy init, ONNX export, benchmarks"
+)]
 struct Cli {
     /// Threads for the kernels and candle's own ops (default: RAYON_NUM_THREADS, else
     /// every core).
@@ -149,8 +153,14 @@ impl RunArgs {
                 maps.push(m.clone());
             }
         }
-        anyhow::ensure!(scenario.is_some() || !maps.is_empty(), "give --scenario, --config or --maps");
-        anyhow::ensure!(self.envs > 0 && self.rollout > 0 && self.epochs > 0 && self.minibatches > 0, "--envs, --rollout, --epochs and --minibatches must be at least 1");
+        anyhow::ensure!(
+            scenario.is_some() || !maps.is_empty(),
+            "give --scenario, --config or --maps"
+        );
+        anyhow::ensure!(
+            self.envs > 0 && self.rollout > 0 && self.epochs > 0 && self.minibatches > 0,
+            "--envs, --rollout, --epochs and --minibatches must be at least 1"
+        );
         Ok(TrainConfig {
             hierarchical,
             scenario,
@@ -171,7 +181,11 @@ impl RunArgs {
             ent_coef: self.ent_coef,
             target_kl: self.target_kl,
             max_grad_norm: self.max_grad_norm,
-            reward_scale: if scenario_is_some(&self.scenario, &self.config) { self.reward_scale } else { 1.0 },
+            reward_scale: if scenario_is_some(&self.scenario, &self.config) {
+                self.reward_scale
+            } else {
+                1.0
+            },
             checkpoint_every: self.checkpoint_every,
             d2a: hierarchical && !self.no_d2a,
             irs: hierarchical && !self.no_irs,
@@ -209,11 +223,16 @@ fn run_training(args: &RunArgs, hierarchical: bool) -> Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
     // Ctrl-C: finish the step, checkpoint and exit.
-    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the Ctrl-C handler")?;
+    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
+        .context("installing the Ctrl-C handler")?;
     let command = std::env::args().collect::<Vec<_>>().join(" ");
     let model = train::train(&config, &run_dir, args.resume, &command, Arc::clone(&stop))?;
     if stop.load(Ordering::SeqCst) {
-        println!("interrupted: checkpoint in {}; continue with --resume --run-dir {}", run_dir.display(), run_dir.display());
+        println!(
+            "interrupted: checkpoint in {}; continue with --resume --run-dir {}",
+            run_dir.display(),
+            run_dir.display()
+        );
     }
     println!("wrote {}", model.display());
     Ok(())
@@ -321,10 +340,17 @@ fn tune_allocator() {}
 /// action total: a mismatch is how tests make a model the bot must refuse).
 fn card_json(card: Option<&Path>, seed: u64) -> Result<String> {
     match card {
-        Some(path) => std::fs::read_to_string(path).with_context(|| format!("reading card {}", path.display())),
+        Some(path) => std::fs::read_to_string(path)
+            .with_context(|| format!("reading card {}", path.display())),
         None => {
             let command = std::env::args().collect::<Vec<_>>().join(" ");
-            let card = train::model_card(d2ah_agent::actions::ActionSpace::deathmatch(), Vec::new(), seed, &command, 0);
+            let card = train::model_card(
+                d2ah_agent::actions::ActionSpace::deathmatch(),
+                Vec::new(),
+                seed,
+                &command,
+                0,
+            );
             Ok(card.to_json()?)
         }
     }
@@ -337,9 +363,20 @@ fn main() -> Result<()> {
     match cli.command {
         Command::Ppo(args) => run_training(&args, false)?,
         Command::D2ah(args) => run_training(&args, true)?,
-        Command::Eval { model, scenario, episodes, seed, sample, json } => {
+        Command::Eval {
+            model,
+            scenario,
+            episodes,
+            seed,
+            sample,
+            json,
+        } => {
             let runtime = vizdoom::Runtime::locate()?;
-            let config = if Path::new(&scenario).exists() { PathBuf::from(&scenario) } else { runtime.scenario(&scenario)? };
+            let config = if Path::new(&scenario).exists() {
+                PathBuf::from(&scenario)
+            } else {
+                runtime.scenario(&scenario)?
+            };
             let play = d2ah_bot::player::PlayConfig {
                 model,
                 arena: d2ah_bot::player::Arena::Scenario { config, episodes },
@@ -348,7 +385,9 @@ fn main() -> Result<()> {
                 timing: d2ah_bot::setup::Timing::Sync,
                 frame_skip: None,
                 sampling: if sample {
-                    d2ah_bot::brain::Sampling::Stochastic { seed: u64::from(seed.unwrap_or(0)) }
+                    d2ah_bot::brain::Sampling::Stochastic {
+                        seed: u64::from(seed.unwrap_or(0)),
+                    }
                 } else {
                     d2ah_bot::brain::Sampling::Greedy
                 },
@@ -358,7 +397,10 @@ fn main() -> Result<()> {
                 masks: true,
             };
             let score = d2ah_bot::player::play(&play)?;
-            let (mean, std) = (score.mean_return().unwrap_or(f64::NAN), score.std_return().unwrap_or(f64::NAN));
+            let (mean, std) = (
+                score.mean_return().unwrap_or(f64::NAN),
+                score.std_return().unwrap_or(f64::NAN),
+            );
             println!("{scenario}: {episodes} episodes, mean return {mean:.2}, std {std:.2}");
             if let Some(path) = json {
                 let value = serde_json::json!({
@@ -368,12 +410,20 @@ fn main() -> Result<()> {
                     "episodes": score.episode_returns.len(),
                     "returns": score.episode_returns,
                 });
-                std::fs::write(&path, serde_json::to_string_pretty(&value)?).with_context(|| format!("writing {}", path.display()))?;
+                std::fs::write(&path, serde_json::to_string_pretty(&value)?)
+                    .with_context(|| format!("writing {}", path.display()))?;
             }
         }
         Command::Card { out } => {
-            let card = train::model_card(d2ah_agent::actions::ActionSpace::deathmatch(), Vec::new(), 0, "d2ah-train card", 0);
-            std::fs::write(&out, card.to_json()?).with_context(|| format!("writing {}", out.display()))?;
+            let card = train::model_card(
+                d2ah_agent::actions::ActionSpace::deathmatch(),
+                Vec::new(),
+                0,
+                "d2ah-train card",
+                0,
+            );
+            std::fs::write(&out, card.to_json()?)
+                .with_context(|| format!("writing {}", out.display()))?;
         }
         Command::Init {
             out,
@@ -384,9 +434,16 @@ fn main() -> Result<()> {
             let policy = Policy::new(PolicyConfig::new(action_total, seed))?;
             let card = card_json(card.as_deref(), seed)?;
             onnx::write_model(&policy, &card, &out)?;
-            println!("wrote {} (seed {seed}, action total {action_total})", out.display());
+            println!(
+                "wrote {} (seed {seed}, action total {action_total})",
+                out.display()
+            );
         }
-        Command::Export { checkpoint, out, card } => {
+        Command::Export {
+            checkpoint,
+            out,
+            card,
+        } => {
             let policy = Policy::load(&checkpoint)?;
             let card = card_json(card.as_deref(), policy.config().seed)?;
             onnx::write_model(&policy, &card, &out)?;
@@ -400,7 +457,10 @@ fn main() -> Result<()> {
             out,
             no_stock,
         } => {
-            anyhow::ensure!(batch > 0 && iters > 0, "--batch and --iters must be at least 1");
+            anyhow::ensure!(
+                batch > 0 && iters > 0,
+                "--batch and --iters must be at least 1"
+            );
             let threads = rayon::current_num_threads();
             let report = bench::run(batch, iters, warmup, action_total, threads, !no_stock)?;
             let ours = &report.ours;
@@ -413,10 +473,14 @@ fn main() -> Result<()> {
                 median(ours.steps.iter().map(|s| s.optimizer_ms)),
             );
             if let (Some(stock), Some(speedup)) = (&report.stock, report.speedup) {
-                println!("stock candle {:.1} ms: ours is {speedup:.2}x faster", stock.median_ms);
+                println!(
+                    "stock candle {:.1} ms: ours is {speedup:.2}x faster",
+                    stock.median_ms
+                );
             }
             if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-                std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("creating {}", dir.display()))?;
             }
             std::fs::write(&out, serde_json::to_string_pretty(&report)?)
                 .with_context(|| format!("writing {}", out.display()))?;

@@ -612,7 +612,7 @@ fn load_groups<'a>(
 
 /// Draws Fig. 3 style ablation curves: each group's seeds are smoothed, resampled by linear
 /// interpolation onto a common 50-point frame grid spanning the frames every run covers, and
-/// drawn as the mean with a ±1 std band. Groups with no data are left out.
+/// drawn as the mean with a ±1 std band. Groups with no data are named in the title.
 pub fn plot_runs(
     groups: &[(String, Vec<PathBuf>)],
     name: &str,
@@ -649,10 +649,24 @@ pub fn plot_runs(
             (format!("{} (n={})", g.label, g.runs.len()), band)
         })
         .collect();
-    draw_bands(out_png, name, &bands).map_err(|e| plot_err(out_png, e))
+    let mut title = format!("{name}: mean ± 1 std over seeds");
+    let missing: Vec<&str> = loaded
+        .iter()
+        .filter(|g| g.runs.is_empty())
+        .map(|g| g.label)
+        .collect();
+    if !missing.is_empty() {
+        title += &format!(" (no data: {})", missing.join(", "));
+    }
+    draw_bands(out_png, &title, short_name(name), &bands).map_err(|e| plot_err(out_png, e))
 }
 
-fn draw_bands(out_png: &Path, name: &str, bands: &[(String, Vec<(f64, f64, f64)>)]) -> DrawResult {
+fn draw_bands(
+    out_png: &Path,
+    title: &str,
+    y_desc: &str,
+    bands: &[(String, Vec<(f64, f64, f64)>)],
+) -> DrawResult {
     let root = BitMapBackend::new(out_png, RUNS_PLOT).into_drawing_area();
     root.fill(&WHITE)?;
     let (x_lo, x_hi) = bounds(bands.iter().flat_map(|b| &b.1).map(|p| p.0));
@@ -662,9 +676,8 @@ fn draw_bands(out_png: &Path, name: &str, bands: &[(String, Vec<(f64, f64, f64)>
             .flat_map(|b| &b.1)
             .flat_map(|&(_, m, s)| [m - s, m + s]),
     );
-    let title = format!("{name}: mean ± 1 std over seeds");
-    let mut chart = build_chart(&root, &title, padded(x_lo, x_hi), padded(y_lo, y_hi))?;
-    draw_mesh(&mut chart, short_name(name))?;
+    let mut chart = build_chart(&root, title, padded(x_lo, x_hi), padded(y_lo, y_hi))?;
+    draw_mesh(&mut chart, y_desc)?;
     // Bands first, so no group's band covers another group's mean line.
     for (i, (_, band)) in bands.iter().enumerate() {
         let upper = band.iter().map(|&(x, m, s)| (x, m + s));

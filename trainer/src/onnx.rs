@@ -79,21 +79,45 @@ pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, Expo
     let b64 = to_mask.b.repeat(FEATURE_CHANNELS)?;
     let mask64 = g.conv(to_mask, &w64, &b64, &m)?;
     let zero = g.int64_init("mask.channel", &[], &[0]);
-    g.node("Gather", &[&mask64, &zero], contract::OUTPUT_MASK, vec![attr_int("axis", 1)]);
+    g.node(
+        "Gather",
+        &[&mask64, &zero],
+        contract::OUTPUT_MASK,
+        vec![attr_int("axis", 1)],
+    );
     let one = g.float_init("mask.one", &[], &[1.0]);
     let one_plus = g.node("Add", &[&mask64, &one], "mask.one_plus", vec![]);
     let gated = g.node("Mul", &[&features, &one_plus], "gated", vec![]);
-    let flat = g.node("Flatten", &[&gated], "gated.flat", vec![attr_int("axis", 1)]);
+    let flat = g.node(
+        "Flatten",
+        &[&gated],
+        "gated.flat",
+        vec![attr_int("axis", 1)],
+    );
     let s = g.dense(&policy.screen_fc, &flat, None)?;
     let h = g.dense(&policy.hud_fc, contract::INPUT_HUD, None)?;
-    let joined = g.node("Concat", &[&s, &h], "torso.joined", vec![attr_int("axis", 1)]);
+    let joined = g.node(
+        "Concat",
+        &[&s, &h],
+        "torso.joined",
+        vec![attr_int("axis", 1)],
+    );
     let t = g.dense(&policy.trunk, &joined, None)?;
-    g.dense(&policy.option_head, &t, Some(contract::OUTPUT_OPTION_LOGITS))?;
+    g.dense(
+        &policy.option_head,
+        &t,
+        Some(contract::OUTPUT_OPTION_LOGITS),
+    )?;
     let flat_actions = g.dense(&policy.action_head, &t, None)?;
     let workers = contract::WORKER_COUNT;
     let action_shape = [-1, workers as i64, cfg.action_total as i64];
     let shape = g.int64_init("heads.action.shape", &[3], &action_shape);
-    g.node("Reshape", &[&flat_actions, &shape], contract::OUTPUT_ACTION_LOGITS, vec![]);
+    g.node(
+        "Reshape",
+        &[&flat_actions, &shape],
+        contract::OUTPUT_ACTION_LOGITS,
+        vec![],
+    );
     g.dense(&policy.value_head, &t, Some(contract::OUTPUT_VALUES))?;
     g.dense(&policy.aux_head, &t, Some(contract::OUTPUT_AUX_LOGITS))?;
 
@@ -104,9 +128,15 @@ pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, Expo
     ];
     let output_dims: [(&str, Vec<usize>); 5] = [
         (contract::OUTPUT_OPTION_LOGITS, vec![workers]),
-        (contract::OUTPUT_ACTION_LOGITS, vec![workers, cfg.action_total]),
+        (
+            contract::OUTPUT_ACTION_LOGITS,
+            vec![workers, cfg.action_total],
+        ),
         (contract::OUTPUT_VALUES, vec![1 + workers]),
-        (contract::OUTPUT_MASK, vec![contract::MASK_HEIGHT, contract::MASK_WIDTH]),
+        (
+            contract::OUTPUT_MASK,
+            vec![contract::MASK_HEIGHT, contract::MASK_WIDTH],
+        ),
         (contract::OUTPUT_AUX_LOGITS, vec![contract::AUX_COUNT]),
     ];
     debug_assert!(output_dims.iter().map(|o| o.0).eq(contract::OUTPUTS));
@@ -118,7 +148,10 @@ pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, Expo
             batched_value(contract::INPUT_SCREEN, &screen),
             batched_value(contract::INPUT_HUD, &[contract::HUD_DIM]),
         ],
-        output: output_dims.iter().map(|(n, d)| batched_value(n, d)).collect(),
+        output: output_dims
+            .iter()
+            .map(|(n, d)| batched_value(n, d))
+            .collect(),
         ..Default::default()
     };
     Ok(ModelProto {
@@ -199,7 +232,13 @@ struct Graph {
 }
 
 impl Graph {
-    fn node(&mut self, op: &str, inputs: &[&str], output: &str, attribute: Vec<AttributeProto>) -> String {
+    fn node(
+        &mut self,
+        op: &str,
+        inputs: &[&str],
+        output: &str,
+        attribute: Vec<AttributeProto>,
+    ) -> String {
         self.nodes.push(NodeProto {
             name: format!("{output}.{op}"),
             op_type: op.into(),
@@ -211,7 +250,13 @@ impl Graph {
         output.into()
     }
 
-    fn raw_init(&mut self, name: &str, dims: &[usize], data_type: DataType, raw_data: Vec<u8>) -> String {
+    fn raw_init(
+        &mut self,
+        name: &str,
+        dims: &[usize],
+        data_type: DataType,
+        raw_data: Vec<u8>,
+    ) -> String {
         self.inits.push(TensorProto {
             name: name.into(),
             dims: dims.iter().map(|&d| d as i64).collect(),
@@ -247,8 +292,18 @@ impl Graph {
 
     /// Conv (with bias) and its activation, with the given weights (the layer's own, or
     /// derived ones: their initializer names then say so).
-    fn conv(&mut self, conv: &Conv, w: &Tensor, b: &Tensor, x: &str) -> Result<String, ExportError> {
-        let derived = if w.dims() == conv.w.dims() { "" } else { ".replicated" };
+    fn conv(
+        &mut self,
+        conv: &Conv,
+        w: &Tensor,
+        b: &Tensor,
+        x: &str,
+    ) -> Result<String, ExportError> {
+        let derived = if w.dims() == conv.w.dims() {
+            ""
+        } else {
+            ".replicated"
+        };
         let wn = self.tensor_init(&format!("{}.weight{derived}", conv.name), w)?;
         let bn = self.tensor_init(&format!("{}.bias{derived}", conv.name), b)?;
         let (kh, kw) = (w.dims()[2] as i64, w.dims()[3] as i64);
@@ -260,7 +315,12 @@ impl Graph {
             attr_ints("dilations", &[1, 1]),
             attr_int("group", 1),
         ];
-        let y = self.node("Conv", &[x, &wn, &bn], &format!("{}.conv", conv.name), attrs);
+        let y = self.node(
+            "Conv",
+            &[x, &wn, &bn],
+            &format!("{}.conv", conv.name),
+            attrs,
+        );
         Ok(self.activation(conv.act, y, &conv.name))
     }
 

@@ -88,7 +88,9 @@ pub enum PolicyError {
     },
     #[error("checkpoint {path} lacks tensor `{name}`")]
     MissingTensor { path: String, name: String },
-    #[error("checkpoint {path}: tensor `{name}` has shape {found:?}, the policy wants {expected:?}")]
+    #[error(
+        "checkpoint {path}: tensor `{name}` has shape {found:?}, the policy wants {expected:?}"
+    )]
     ShapeMismatch {
         path: String,
         name: String,
@@ -156,7 +158,6 @@ fn uniform(bound: f64) -> Init {
 }
 
 impl Conv {
-    #[allow(clippy::too_many_arguments)]
     fn new(
         vb: &VarBuilder,
         (cin, cout, k): (usize, usize, usize),
@@ -191,7 +192,11 @@ impl Dense {
     ) -> candle_core::Result<Self> {
         Ok(Self {
             name: vb.prefix(),
-            w: vb.get_with_hints((out, fan_in), "weight", uniform(init_bound(fan_in, act, gain)))?,
+            w: vb.get_with_hints(
+                (out, fan_in),
+                "weight",
+                uniform(init_bound(fan_in, act, gain)),
+            )?,
             b: vb.get_with_hints(out, "bias", Init::Const(0.0))?,
             act,
         })
@@ -224,16 +229,23 @@ impl candle_nn::var_builder::SimpleBackend for SeededVars {
     ) -> candle_core::Result<Tensor> {
         let mut data = self.map.data().lock().expect("var map lock");
         if let Some(v) = data.get(name) {
-            bail!("parameter {name} created twice (shape {s:?}, existing {:?})", v.shape())
+            bail!(
+                "parameter {name} created twice (shape {s:?}, existing {:?})",
+                v.shape()
+            )
         }
         let n = s.elem_count();
         let values = match init {
             Init::Const(c) => vec![c as f32; n],
             Init::Uniform { lo, up } => {
                 let mut rng = SplitMix64::for_name(self.seed, name);
-                (0..n).map(|_| lo as f32 + (up - lo) as f32 * rng.unit()).collect()
+                (0..n)
+                    .map(|_| lo as f32 + (up - lo) as f32 * rng.unit())
+                    .collect()
             }
-            Init::Randn { .. } | Init::Kaiming { .. } => bail!("parameter {name}: only uniform and constant init are seeded"),
+            Init::Randn { .. } | Init::Kaiming { .. } => {
+                bail!("parameter {name}: only uniform and constant init are seeded")
+            }
         };
         let var = Var::from_tensor(&Tensor::from_vec(values, s, dev)?.to_dtype(dtype)?)?;
         let t = var.as_tensor().clone();
@@ -246,7 +258,11 @@ impl candle_nn::var_builder::SimpleBackend for SeededVars {
     }
 
     fn contains_tensor(&self, name: &str) -> bool {
-        self.map.data().lock().expect("var map lock").contains_key(name)
+        self.map
+            .data()
+            .lock()
+            .expect("var map lock")
+            .contains_key(name)
     }
 }
 
@@ -283,7 +299,13 @@ impl Policy {
         let c = FEATURE_CHANNELS;
         let enc = vb.pp("encoder");
         let encoder = [
-            Conv::new(&enc.pp("conv1"), (contract::SCREEN_CHANNELS, 32, 8), 4, 0, relu)?,
+            Conv::new(
+                &enc.pp("conv1"),
+                (contract::SCREEN_CHANNELS, 32, 8),
+                4,
+                0,
+                relu,
+            )?,
             Conv::new(&enc.pp("conv2"), (32, 64, 4), 2, 0, relu)?,
             Conv::new(&enc.pp("conv3"), (64, c, 3), 1, 0, relu)?,
         ];
@@ -295,15 +317,24 @@ impl Policy {
         let flat = c * contract::MASK_HEIGHT * contract::MASK_WIDTH;
         let tvb = vb.pp("torso");
         let screen_fc = Dense::new(&tvb.pp("screen"), (flat, config.screen_hidden), relu, 1.0)?;
-        let hud_fc = Dense::new(&tvb.pp("hud"), (config.hud_dim, config.hud_hidden), relu, 1.0)?;
+        let hud_fc = Dense::new(
+            &tvb.pp("hud"),
+            (config.hud_dim, config.hud_hidden),
+            relu,
+            1.0,
+        )?;
         let joined = config.screen_hidden + config.hud_hidden;
         let trunk = Dense::new(&tvb.pp("trunk"), (joined, config.trunk_hidden), relu, 1.0)?;
         let hvb = vb.pp("heads");
         let t = config.trunk_hidden;
         let workers = contract::WORKER_COUNT;
         let option_head = Dense::new(&hvb.pp("option"), (t, workers), id, 0.01)?;
-        let action_head =
-            Dense::new(&hvb.pp("action"), (t, workers * config.action_total), id, 0.01)?;
+        let action_head = Dense::new(
+            &hvb.pp("action"),
+            (t, workers * config.action_total),
+            id,
+            0.01,
+        )?;
         let value_head = Dense::new(&hvb.pp("value"), (t, 1 + workers), id, 1.0)?;
         let aux_head = Dense::new(&hvb.pp("aux"), (t, contract::AUX_COUNT), id, 1.0)?;
         let pvb = vb.pp("projection");
@@ -343,7 +374,8 @@ impl Policy {
     /// Every variable with its name, sorted by name.
     pub fn named_vars(&self) -> Vec<(String, Var)> {
         let data = self.varmap.data().lock().expect("var map lock");
-        let mut vars: Vec<(String, Var)> = data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        let mut vars: Vec<(String, Var)> =
+            data.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
         vars.sort_by(|a, b| a.0.cmp(&b.0));
         vars
     }
@@ -355,7 +387,11 @@ impl Policy {
 
     /// f(s): the encoder's feature maps of a screen batch `[N, 3, 72, 128]`.
     pub fn features(&self, screen: &Tensor) -> candle_core::Result<Tensor> {
-        let want = [contract::SCREEN_CHANNELS, contract::SCREEN_HEIGHT, contract::SCREEN_WIDTH];
+        let want = [
+            contract::SCREEN_CHANNELS,
+            contract::SCREEN_HEIGHT,
+            contract::SCREEN_WIDTH,
+        ];
         if screen.rank() != 4 || screen.dims()[1..] != want {
             bail!("screen must be [N, {want:?}], got {:?}", screen.dims())
         }
@@ -375,13 +411,19 @@ impl Policy {
     pub fn project(&self, feature_maps: &Tensor) -> candle_core::Result<Tensor> {
         self.projection
             .iter()
-            .try_fold(feature_maps.clone(), |x, conv| conv.forward(&x, self.backend))
+            .try_fold(feature_maps.clone(), |x, conv| {
+                conv.forward(&x, self.backend)
+            })
     }
 
     pub fn forward(&self, screen: &Tensor, hud: &Tensor) -> candle_core::Result<PolicyOutput> {
         let n = screen.dim(0)?;
         if hud.dims() != [n, self.config.hud_dim] {
-            bail!("hud must be [{n}, {}], got {:?}", self.config.hud_dim, hud.dims())
+            bail!(
+                "hud must be [{n}, {}], got {:?}",
+                self.config.hud_dim,
+                hud.dims()
+            )
         }
         let features = self.features(screen)?;
         let mask = self.mask(&features)?;
@@ -408,10 +450,15 @@ impl Policy {
     pub fn save(&self, path: &Path) -> Result<(), PolicyError> {
         let p = path.display().to_string();
         let vars = self.named_vars();
-        let tensors: Vec<(String, Tensor)> =
-            vars.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();
-        let config = serde_json::to_string(&self.config)
-            .map_err(|source| PolicyError::BadConfig { path: p.clone(), source })?;
+        let tensors: Vec<(String, Tensor)> = vars
+            .iter()
+            .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+            .collect();
+        let config =
+            serde_json::to_string(&self.config).map_err(|source| PolicyError::BadConfig {
+                path: p.clone(),
+                source,
+            })?;
         let meta = HashMap::from([(CONFIG_METADATA_KEY.to_string(), config)]);
         safetensors::serialize_to_file(tensors, Some(meta), path)
             .map_err(|source| PolicyError::Safetensors { path: p, source })
@@ -420,16 +467,25 @@ impl Policy {
     /// A policy built from a checkpoint's config and loaded with its weights.
     pub fn load(path: &Path) -> Result<Self, PolicyError> {
         let p = path.display().to_string();
-        let data = std::fs::read(path).map_err(|source| PolicyError::Io { path: p.clone(), source })?;
-        let (_, meta) = safetensors::SafeTensors::read_metadata(&data)
-            .map_err(|source| PolicyError::Safetensors { path: p.clone(), source })?;
+        let data = std::fs::read(path).map_err(|source| PolicyError::Io {
+            path: p.clone(),
+            source,
+        })?;
+        let (_, meta) = safetensors::SafeTensors::read_metadata(&data).map_err(|source| {
+            PolicyError::Safetensors {
+                path: p.clone(),
+                source,
+            }
+        })?;
         let json = meta
             .metadata()
             .as_ref()
             .and_then(|m| m.get(CONFIG_METADATA_KEY))
             .ok_or_else(|| PolicyError::MissingConfig { path: p.clone() })?;
-        let config = serde_json::from_str(json)
-            .map_err(|source| PolicyError::BadConfig { path: p.clone(), source })?;
+        let config = serde_json::from_str(json).map_err(|source| PolicyError::BadConfig {
+            path: p.clone(),
+            source,
+        })?;
         let policy = Self::new(config)?;
         policy.set_weights(&p, &data)?;
         Ok(policy)
@@ -439,7 +495,10 @@ impl Policy {
     /// hold exactly this policy's tensors, with the same shapes.
     pub fn load_weights(&self, path: &Path) -> Result<(), PolicyError> {
         let p = path.display().to_string();
-        let data = std::fs::read(path).map_err(|source| PolicyError::Io { path: p.clone(), source })?;
+        let data = std::fs::read(path).map_err(|source| PolicyError::Io {
+            path: p.clone(),
+            source,
+        })?;
         self.set_weights(&p, &data)
     }
 
@@ -449,10 +508,12 @@ impl Policy {
         // Check everything before writing anything, so a bad file leaves the policy as it was.
         for (name, var) in &vars {
             let path = path.to_string();
-            let t = tensors.get(name).ok_or_else(|| PolicyError::MissingTensor {
-                path: path.clone(),
-                name: name.clone(),
-            })?;
+            let t = tensors
+                .get(name)
+                .ok_or_else(|| PolicyError::MissingTensor {
+                    path: path.clone(),
+                    name: name.clone(),
+                })?;
             if t.dims() != var.dims() {
                 return Err(PolicyError::ShapeMismatch {
                     path,
@@ -469,7 +530,10 @@ impl Policy {
                 });
             }
         }
-        let mut extra: Vec<&String> = tensors.keys().filter(|k| !vars.iter().any(|(n, _)| n == *k)).collect();
+        let mut extra: Vec<&String> = tensors
+            .keys()
+            .filter(|k| !vars.iter().any(|(n, _)| n == *k))
+            .collect();
         extra.sort();
         if let Some(name) = extra.first() {
             return Err(PolicyError::UnexpectedTensor {
@@ -507,10 +571,15 @@ mod tests {
         assert_eq!(out.mask.dims(), [3, h, w]);
         assert_eq!(out.aux_logits.dims(), [3, contract::AUX_COUNT]);
         assert_eq!(out.features.dims(), [3, FEATURE_CHANNELS, h, w]);
-        assert_eq!(policy.project(&out.features).unwrap().dims(), out.features.dims());
+        assert_eq!(
+            policy.project(&out.features).unwrap().dims(),
+            out.features.dims()
+        );
         let m = out.mask.flatten_all().unwrap().to_vec1::<f32>().unwrap();
         assert!(m.iter().all(|&x| (0.0..=1.0).contains(&x)));
-        assert!(policy.forward(&screen, &hud.narrow(1, 0, 4).unwrap()).is_err());
+        assert!(policy
+            .forward(&screen, &hud.narrow(1, 0, 4).unwrap())
+            .is_err());
     }
 
     #[test]
@@ -530,7 +599,10 @@ mod tests {
             "heads.aux.weight",
             "projection.conv2.weight",
         ] {
-            assert!(names.iter().any(|n| n == want), "{want} missing from {names:?}");
+            assert!(
+                names.iter().any(|n| n == want),
+                "{want} missing from {names:?}"
+            );
         }
         assert_eq!(names.len(), 2 * (3 + 2 + 3 + 4 + 2));
         let b = Policy::new(PolicyConfig::new(6, 7)).unwrap();
@@ -550,15 +622,25 @@ mod tests {
             let out = policy.forward(&screen, &hud).unwrap();
             let proj = policy.project(&out.features).unwrap();
             let mut loss = proj.sqr().unwrap().mean_all().unwrap();
-            for (i, t) in [&out.option_logits, &out.action_logits, &out.values, &out.mask, &out.aux_logits]
-                .into_iter()
-                .enumerate()
+            for (i, t) in [
+                &out.option_logits,
+                &out.action_logits,
+                &out.values,
+                &out.mask,
+                &out.aux_logits,
+            ]
+            .into_iter()
+            .enumerate()
             {
                 let term = (t.sqr().unwrap().mean_all().unwrap() * (i + 1) as f64).unwrap();
                 loss = (loss + term).unwrap();
             }
             let grads = loss.backward().unwrap();
-            let g: Vec<Tensor> = policy.vars().iter().map(|v| grads.get(v.as_tensor()).unwrap().clone()).collect();
+            let g: Vec<Tensor> = policy
+                .vars()
+                .iter()
+                .map(|v| grads.get(v.as_tensor()).unwrap().clone())
+                .collect();
             (out, g)
         };
         let (ours, g1) = run(Backend::Kernels);
@@ -574,7 +656,15 @@ mod tests {
             assert!(max_diff(a, b) < 1e-5);
         }
         for (a, b) in g1.iter().zip(&g2) {
-            let scale = b.abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar::<f32>().unwrap();
+            let scale = b
+                .abs()
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .max(0)
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
             assert!(max_diff(a, b) <= 1e-4 * scale.max(1e-3), "{:?}", a.dims());
         }
     }
@@ -600,7 +690,10 @@ mod tests {
         // Wrong shape: a policy with another action total.
         let d = Policy::new(PolicyConfig::new(6, 12)).unwrap();
         let err = d.load_weights(&path).unwrap_err();
-        assert!(matches!(&err, PolicyError::ShapeMismatch { name, .. } if name == "heads.action.bias"), "{err}");
+        assert!(
+            matches!(&err, PolicyError::ShapeMismatch { name, .. } if name == "heads.action.bias"),
+            "{err}"
+        );
         assert!(err.to_string().contains("heads.action"), "{err}");
 
         // Missing tensor.
@@ -611,11 +704,18 @@ mod tests {
             .filter(|(n, _)| n != "torso.hud.weight")
             .map(|(n, v)| (n, v.as_tensor().clone()))
             .collect();
-        candle_core::safetensors::save(&tensors.into_iter().collect::<HashMap<_, _>>(), &partial).unwrap();
+        candle_core::safetensors::save(&tensors.into_iter().collect::<HashMap<_, _>>(), &partial)
+            .unwrap();
         let err = c.load_weights(&partial).unwrap_err();
-        assert!(matches!(&err, PolicyError::MissingTensor { name, .. } if name == "torso.hud.weight"), "{err}");
+        assert!(
+            matches!(&err, PolicyError::MissingTensor { name, .. } if name == "torso.hud.weight"),
+            "{err}"
+        );
         // ...and no config metadata.
-        assert!(matches!(Policy::load(&partial), Err(PolicyError::MissingConfig { .. })));
+        assert!(matches!(
+            Policy::load(&partial),
+            Err(PolicyError::MissingConfig { .. })
+        ));
         // A failed load leaves the weights as they were.
         let fresh = Policy::new(PolicyConfig::new(6, 12)).unwrap();
         assert_eq!(max_diff(&d.encoder[0].w, &fresh.encoder[0].w), 0.0);

@@ -88,7 +88,9 @@ pub fn clipped_surrogate(
     let clipped = (ratio.clamp(1.0 - clip, 1.0 + clip)? * advantages)?;
     let loss = unclipped.minimum(&clipped)?.mean_all()?.neg()?;
     // approx_kl as in CleanRL: mean((ratio - 1) - log ratio).
-    let kl = ((&ratio - 1.0)? - &log_ratio)?.mean_all()?.to_scalar::<f32>()?;
+    let kl = ((&ratio - 1.0)? - &log_ratio)?
+        .mean_all()?
+        .to_scalar::<f32>()?;
     let clipfrac = (&ratio - 1.0)?
         .abs()?
         .gt(clip)?
@@ -106,7 +108,12 @@ pub fn value_loss(values: &Tensor, returns: &Tensor) -> Result<Tensor> {
 /// Eq 4 and 6 (to minimise): `||g(m ⊙ f) - f(D(s)·s)||_2 + lambda_m ||m||_1`, per sample
 /// and averaged. `masked_projection` is g(m ⊙ f), `target` f(D(s)·s) (no gradient), `mask`
 /// m `[B, H, W]`.
-pub fn mask_loss(masked_projection: &Tensor, target: &Tensor, mask: &Tensor, lambda_m: f64) -> Result<Tensor> {
+pub fn mask_loss(
+    masked_projection: &Tensor,
+    target: &Tensor,
+    mask: &Tensor,
+    lambda_m: f64,
+) -> Result<Tensor> {
     let fit = l2_per_sample(masked_projection, target)?;
     let sparsity = mask.abs()?.flatten_from(1)?.sum(1)?.mean_all()?;
     fit + (sparsity * lambda_m)?
@@ -119,7 +126,9 @@ pub fn projection_loss(projection: &Tensor, target: &Tensor) -> Result<Tensor> {
 
 fn l2_per_sample(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     // sqrt of a sum of squares has an infinite gradient at 0: keep it off zero.
-    ((a - b)?.sqr()?.flatten_from(1)?.sum(1)? + 1e-8)?.sqrt()?.mean_all()
+    ((a - b)?.sqr()?.flatten_from(1)?.sum(1)? + 1e-8)?
+        .sqrt()?
+        .mean_all()
 }
 
 /// Binary cross-entropy with logits, averaged: trains the pixel-derived heads from the
@@ -167,14 +176,24 @@ mod tests {
         // delta2 = 2 - 0.3 = 1.7 (no bootstrap); A2 = 1.7
         // delta1 = 0 + 0.9*0.3 - 0.4 = -0.13; A1 = -0.13 + 0.45*1.7 = 0.635
         // delta0 = 1 + 0.9*0.4 - 0.5 = 0.86; A0 = 0.86 + 0.45*0.635 = 1.14575
-        assert!(close(adv[2], 1.7) && close(adv[1], 0.635) && close(adv[0], 1.14575), "{adv:?}");
+        assert!(
+            close(adv[2], 1.7) && close(adv[1], 0.635) && close(adv[0], 1.14575),
+            "{adv:?}"
+        );
         assert!(close(ret[0], 1.64575) && close(ret[2], 2.0));
     }
 
     #[test]
     fn semi_mdp_gae_discounts_by_option_length() {
         // Two controller options of 3 and 2 steps with gamma 0.9: discounts 0.729 and 0.81.
-        let (adv, _) = gae(&[3.0, 1.0], &[1.0, 2.0], &[2.0, 5.0], &[false, false], &[0.729, 0.81], 1.0);
+        let (adv, _) = gae(
+            &[3.0, 1.0],
+            &[1.0, 2.0],
+            &[2.0, 5.0],
+            &[false, false],
+            &[0.729, 0.81],
+            1.0,
+        );
         // A1 = 1 + 0.81*5 - 2 = 3.05; A0 = 3 + 0.729*2 - 1 + 0.729*3.05 = 5.68145
         assert!(close(adv[1], 3.05) && close(adv[0], 5.68145), "{adv:?}");
     }
@@ -203,9 +222,13 @@ mod tests {
         let logits = Tensor::new(&[[5.0f32, 0.0, 0.0]], &dev)?;
         // The first (most likely) choice is ruled out.
         let bias = Tensor::new(&[[-1e9f32, 0.0, 0.0]], &dev)?;
-        let (lp, ent) = factorized_log_prob(&logits, &bias, &Tensor::new(&[[1u32]], &dev)?, &[0], 3)?;
+        let (lp, ent) =
+            factorized_log_prob(&logits, &bias, &Tensor::new(&[[1u32]], &dev)?, &[0], 3)?;
         assert!(close(lp.to_vec1::<f32>()?[0], 0.5f32.ln()));
-        assert!(close(ent.to_vec1::<f32>()?[0], 2f32.ln()), "two equal choices left");
+        assert!(
+            close(ent.to_vec1::<f32>()?[0], 2f32.ln()),
+            "two equal choices left"
+        );
         Ok(())
     }
 
@@ -230,9 +253,15 @@ mod tests {
         assert!(close(projection_loss(&a, &b)?.to_scalar::<f32>()?, 5.0));
         let m = Tensor::new(&[[[0.5f32, 0.25]]], &dev)?;
         assert!(close(mask_loss(&a, &b, &m, 2.0)?.to_scalar::<f32>()?, 6.5));
-        let bce = bce_with_logits(&Tensor::new(&[0.0f32], &dev)?, &Tensor::new(&[1.0f32], &dev)?)?;
+        let bce = bce_with_logits(
+            &Tensor::new(&[0.0f32], &dev)?,
+            &Tensor::new(&[1.0f32], &dev)?,
+        )?;
         assert!(close(bce.to_scalar::<f32>()?, 2f32.ln()));
-        assert!(close(explained_variance(&[1.0, 2.0, 3.0], &[1.0, 2.0, 3.0]), 1.0));
+        assert!(close(
+            explained_variance(&[1.0, 2.0, 3.0], &[1.0, 2.0, 3.0]),
+            1.0
+        ));
         let mut x = [1.0, 2.0, 3.0];
         normalize(&mut x);
         assert!(close(x[0] + x[2], 0.0) && x[1].abs() < 1e-6);

@@ -14,9 +14,9 @@ impl SplitMix64 {
     /// drawn in.
     pub fn for_name(seed: u64, name: &str) -> Self {
         // FNV-1a of the name, mixed into the seed.
-        let h = name
-            .bytes()
-            .fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3));
+        let h = name.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+        });
         let mut r = Self(seed ^ h);
         r.next_u64();
         r

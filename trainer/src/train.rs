@@ -13,7 +13,9 @@ use crate::rng::SplitMix64;
 use anyhow::{bail, Context, Result};
 use candle_core::{DType, Device, Tensor};
 use d2ah_agent::actions::{masked_sample, ActionSpace};
-use d2ah_agent::contract::{ModelCard, ScreenSource, TrainingRun, AUX_COUNT, HUD_DIM, WORKER_COUNT};
+use d2ah_agent::contract::{
+    ModelCard, ScreenSource, TrainingRun, AUX_COUNT, HUD_DIM, WORKER_COUNT,
+};
 use d2ah_agent::masks::{action_mask, MaskInfo, MASKED_LOGIT};
 use d2ah_agent::obs::SCREEN_LEN;
 use d2ah_agent::options::{Situation, Termination, Worker};
@@ -148,7 +150,11 @@ impl Storage {
         Storage {
             screen: vec![0.0; rows * SCREEN_LEN],
             hud: vec![0.0; rows * HUD_DIM],
-            dscreen: if privileged { vec![0.0; rows * SCREEN_LEN] } else { Vec::new() },
+            dscreen: if privileged {
+                vec![0.0; rows * SCREEN_LEN]
+            } else {
+                Vec::new()
+            },
             worker: vec![0; rows],
             joint: vec![0; rows * sub_spaces],
             mask_bias: vec![0.0; rows * total],
@@ -208,7 +214,13 @@ fn trained_on(config: &TrainConfig) -> Vec<String> {
 }
 
 /// The model card of an exported policy: 160x120 RGB24 screens, frame skip 4.
-pub fn model_card(space: ActionSpace, maps: Vec<String>, seed: u64, command: &str, frames: u64) -> ModelCard {
+pub fn model_card(
+    space: ActionSpace,
+    maps: Vec<String>,
+    seed: u64,
+    command: &str,
+    frames: u64,
+) -> ModelCard {
     let commit = std::process::Command::new("git")
         .args(["rev-parse", "--short", "HEAD"])
         .output()
@@ -222,9 +234,20 @@ pub fn model_card(space: ActionSpace, maps: Vec<String>, seed: u64, command: &st
         .unwrap_or_default();
     ModelCard::new(
         space,
-        ScreenSource { width: 160, height: 120, format: "RGB24".into() },
+        ScreenSource {
+            width: 160,
+            height: 120,
+            format: "RGB24".into(),
+        },
         4,
-        TrainingRun { command: command.to_string(), frames, seed, maps, commit, created },
+        TrainingRun {
+            command: command.to_string(),
+            frames,
+            seed,
+            maps,
+            commit,
+            created,
+        },
     )
 }
 
@@ -253,22 +276,40 @@ fn arena(config: &TrainConfig) -> Result<Arena> {
 
 /// Trains in `run_dir` (resuming from its checkpoint when `resume`), exports
 /// `run_dir/model.onnx`, and returns its path.
-pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, command: &str, stop: Arc<AtomicBool>) -> Result<PathBuf> {
+pub fn train(
+    config: &TrainConfig,
+    run_dir: &Path,
+    resume: bool,
+    command: &str,
+    stop: Arc<AtomicBool>,
+) -> Result<PathBuf> {
     std::fs::create_dir_all(run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
     let config_path = run_dir.join("config.json");
     let checkpoint = run_dir.join("checkpoint.safetensors");
     let state_path = run_dir.join("state.json");
     let mut state = RunState::default();
     if resume {
-        let saved: TrainConfig = serde_json::from_str(&std::fs::read_to_string(&config_path).with_context(|| {
-            format!("--resume: no {} (was this directory a run?)", config_path.display())
-        })?)?;
+        let saved: TrainConfig =
+            serde_json::from_str(&std::fs::read_to_string(&config_path).with_context(|| {
+                format!(
+                    "--resume: no {} (was this directory a run?)",
+                    config_path.display()
+                )
+            })?)?;
         if saved != *config {
-            bail!("--resume: the flags differ from {}; resume with the same settings", config_path.display());
+            bail!(
+                "--resume: the flags differ from {}; resume with the same settings",
+                config_path.display()
+            );
         }
-        state = serde_json::from_str(&std::fs::read_to_string(&state_path).context("--resume: no state.json")?)?;
+        state = serde_json::from_str(
+            &std::fs::read_to_string(&state_path).context("--resume: no state.json")?,
+        )?;
     } else if checkpoint.exists() {
-        bail!("{} already holds a run: pass --resume to continue it or pick another --run-dir", run_dir.display());
+        bail!(
+            "{} already holds a run: pass --resume to continue it or pick another --run-dir",
+            run_dir.display()
+        );
     }
     std::fs::write(&config_path, serde_json::to_string_pretty(config)?)?;
 
@@ -276,30 +317,50 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, command: &str, 
     let total = space.total();
     let offsets = space.offsets();
     let sub_spaces = space.sub_spaces.len();
-    let card = model_card(space.clone(), trained_on(config), config.seed, command, state.frames);
+    let card = model_card(
+        space.clone(),
+        trained_on(config),
+        config.seed,
+        command,
+        state.frames,
+    );
     let policy = if resume && checkpoint.exists() {
         Policy::load(&checkpoint)?
     } else {
         let p = Policy::new(PolicyConfig::new(total, config.seed))?;
         if let Some(init) = &config.init_from {
-            p.load_weights(init).with_context(|| format!("loading pre-trained weights {}", init.display()))?;
+            p.load_weights(init)
+                .with_context(|| format!("loading pre-trained weights {}", init.display()))?;
         }
         p
     };
     let mut adam = Adam::new(
         policy.vars(),
-        AdamConfig { lr: config.lr, max_grad_norm: Some(config.max_grad_norm), ..AdamConfig::default() },
+        AdamConfig {
+            lr: config.lr,
+            max_grad_norm: Some(config.max_grad_norm),
+            ..AdamConfig::default()
+        },
     )?;
     let mut metrics = Metrics::create(run_dir, resume)?;
     let privileged = config.privileged();
     let layout = ObsLayout { privileged };
-    let mut env = vector_env(&card, &arena(config)?, config.envs, privileged, config.seed as u32 + state.update as u32)?;
+    let mut env = vector_env(
+        &card,
+        &arena(config)?,
+        config.envs,
+        privileged,
+        config.seed as u32 + state.update as u32,
+    )?;
     let n = config.envs;
     let t_max = config.rollout;
     let rows = n * t_max;
     let mut store = Storage::new(rows, sub_spaces, total, privileged);
     let mut rng = SplitMix64::new(config.seed ^ (state.update as u64).wrapping_mul(0x9E37));
-    let termination = Termination { max_steps: config.option_max_steps, ..Termination::default() };
+    let termination = Termination {
+        max_steps: config.option_max_steps,
+        ..Termination::default()
+    };
     let table = ExtrinsicRewards::default();
     let frames_per_step = u64::from(card.inputs.frame_skip) * n as u64;
     let updates = (config.frames / (frames_per_step * t_max as u64)).max(1) as usize;
@@ -320,8 +381,14 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, command: &str, 
         // --- rollout ---
         for t in 0..t_max {
             let obs = env.obs().to_vec();
-            let screen = tensor(gather_field(&obs, layout, ObsLayout::SCREEN, SCREEN_LEN, n), &[n, 3, 72, 128])?;
-            let hud = tensor(gather_field(&obs, layout, ObsLayout::HUD, HUD_DIM, n), &[n, HUD_DIM])?;
+            let screen = tensor(
+                gather_field(&obs, layout, ObsLayout::SCREEN, SCREEN_LEN, n),
+                &[n, 3, 72, 128],
+            )?;
+            let hud = tensor(
+                gather_field(&obs, layout, ObsLayout::HUD, HUD_DIM, n),
+                &[n, HUD_DIM],
+            )?;
             let out = policy.forward(&screen, &hud)?;
             let option_logits = out.option_logits.to_vec2::<f32>()?;
             let action_logits = out.action_logits.flatten_from(1)?.to_vec2::<f32>()?;
@@ -331,12 +398,14 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, command: &str, 
             for i in 0..n {
                 let row = t * n + i;
                 let base = i * layout.len();
-                store.screen[row * SCREEN_LEN..(row + 1) * SCREEN_LEN].copy_from_slice(&obs[base..base + SCREEN_LEN]);
+                store.screen[row * SCREEN_LEN..(row + 1) * SCREEN_LEN]
+                    .copy_from_slice(&obs[base..base + SCREEN_LEN]);
                 store.hud[row * HUD_DIM..(row + 1) * HUD_DIM]
                     .copy_from_slice(&obs[base + ObsLayout::HUD..base + ObsLayout::HUD + HUD_DIM]);
                 if privileged {
-                    store.dscreen[row * SCREEN_LEN..(row + 1) * SCREEN_LEN]
-                        .copy_from_slice(&obs[base + ObsLayout::DSCREEN..base + ObsLayout::DSCREEN + SCREEN_LEN]);
+                    store.dscreen[row * SCREEN_LEN..(row + 1) * SCREEN_LEN].copy_from_slice(
+                        &obs[base + ObsLayout::DSCREEN..base + ObsLayout::DSCREEN + SCREEN_LEN],
+                    );
                 }
                 store.values[row * 5..row * 5 + 5].copy_from_slice(&values[i]);
                 let frame = extras[i].frame.clone().unwrap_or_default();
@@ -351,8 +420,14 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, command: &str, 
                         Some(o) => termination.option_ends(
                             o.worker,
                             o.steps,
-                            Situation { frame: &before_frame, hud: &previous[i].hud },
-                            Situation { frame: &frame, hud: &extras[i].hud },
+                            Situation {
+                                frame: &before_frame,
+                                hud: &previous[i].hud,
+                            },
+                            Situation {
+                                frame: &frame,
+                                hud: &extras[i].hud,
+                            },
                         ),
                     };
                     if ends {
@@ -378,7 +453,8 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, command: &str, 
                 };
                 store.worker[row] = worker.index() as u32;
 
-                let logits = &action_logits[i][worker.index() * total..(worker.index() + 1) * total];
+                let logits =
+                    &action_logits[i][worker.index() * total..(worker.index() + 1) * total];
                 let allowed = if config.rbam {
                     action_mask(&space, worker, &MaskInfo::privileged(&frame, extras[i].hud))
                 } else {
@@ -393,7 +469,10 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, command: &str, 
                     joint.push(pick);
                     store.joint[row * sub_spaces + s] = pick as u32;
                 }
-                for (a, bias) in allowed.iter().zip(&mut store.mask_bias[row * total..(row + 1) * total]) {
+                for (a, bias) in allowed
+                    .iter()
+                    .zip(&mut store.mask_bias[row * total..(row + 1) * total])
+                {
                     *bias = if *a { 0.0 } else { MASKED_LOGIT };
                 }
                 store.log_prob[row] = log_prob;
@@ -417,7 +496,12 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, command: &str, 
                 let intrinsic = if config.irs && !step.done {
                     let before = extras[i].frame.clone().unwrap_or_default();
                     let now = after[i].frame.clone().unwrap_or_default();
-                    intrinsic_reward(worker, &before, &now, ToolUse::between(&extras[i].hud, &after[i].hud))
+                    intrinsic_reward(
+                        worker,
+                        &before,
+                        &now,
+                        ToolUse::between(&extras[i].hud, &after[i].hud),
+                    )
                 } else {
                     0.0
                 };
@@ -455,8 +539,14 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, command: &str, 
 
         // --- bootstrap and advantages ---
         let obs = env.obs().to_vec();
-        let screen = tensor(gather_field(&obs, layout, ObsLayout::SCREEN, SCREEN_LEN, n), &[n, 3, 72, 128])?;
-        let hud = tensor(gather_field(&obs, layout, ObsLayout::HUD, HUD_DIM, n), &[n, HUD_DIM])?;
+        let screen = tensor(
+            gather_field(&obs, layout, ObsLayout::SCREEN, SCREEN_LEN, n),
+            &[n, 3, 72, 128],
+        )?;
+        let hud = tensor(
+            gather_field(&obs, layout, ObsLayout::HUD, HUD_DIM, n),
+            &[n, HUD_DIM],
+        )?;
         let last_values = policy.forward(&screen, &hud)?.values.to_vec2::<f32>()?;
         let mut advantages = vec![0f32; rows];
         let mut returns = vec![0f32; rows];
@@ -469,10 +559,23 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, command: &str, 
             let next: Vec<f32> = idx
                 .iter()
                 .enumerate()
-                .map(|(k, &r)| if k + 1 < t_max { store.values[idx[k + 1] * 5 + w(r)] } else { last_values[i][w(r)] })
+                .map(|(k, &r)| {
+                    if k + 1 < t_max {
+                        store.values[idx[k + 1] * 5 + w(r)]
+                    } else {
+                        last_values[i][w(r)]
+                    }
+                })
                 .collect();
             let dones: Vec<bool> = idx.iter().map(|&r| store.dones[r]).collect();
-            let (adv, ret) = ppo::gae(&rewards, &values, &next, &dones, &vec![config.gamma; t_max], config.gae_lambda);
+            let (adv, ret) = ppo::gae(
+                &rewards,
+                &values,
+                &next,
+                &dones,
+                &vec![config.gamma; t_max],
+                config.gae_lambda,
+            );
             for (k, &r) in idx.iter().enumerate() {
                 advantages[r] = adv[k];
                 returns[r] = ret[k];
@@ -526,18 +629,26 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, command: &str, 
 
         // --- metrics, checkpoint ---
         let sps = (state.frames - start_frames) as f64 / started.elapsed().as_secs_f64().max(1e-9);
-        let value_preds: Vec<f32> = (0..rows).map(|r| store.values[r * 5 + 1 + store.worker[r] as usize]).collect();
+        let value_preds: Vec<f32> = (0..rows)
+            .map(|r| store.values[r * 5 + 1 + store.worker[r] as usize])
+            .collect();
         let mut scalars = vec![
             ("losses/policy_loss", f64::from(stats.policy_loss)),
             ("losses/value_loss", f64::from(stats.value_loss)),
             ("losses/entropy", f64::from(stats.entropy)),
             ("losses/approx_kl", f64::from(stats.approx_kl)),
             ("losses/clipfrac", f64::from(stats.clipfrac)),
-            ("losses/explained_variance", f64::from(ppo::explained_variance(&value_preds, &returns))),
+            (
+                "losses/explained_variance",
+                f64::from(ppo::explained_variance(&value_preds, &returns)),
+            ),
             ("losses/grad_norm", stats.grad_norm),
             ("charts/SPS", sps),
             ("charts/engine_restarts", state.restarts as f64),
-            ("charts/mean_reward", f64::from(store.rewards.iter().sum::<f32>() / rows as f32)),
+            (
+                "charts/mean_reward",
+                f64::from(store.rewards.iter().sum::<f32>() / rows as f32),
+            ),
         ];
         if privileged {
             scalars.push(("losses/aux_loss", f64::from(stats.aux_loss)));
@@ -549,28 +660,46 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, command: &str, 
         }
         if config.hierarchical {
             scalars.push(("losses/controller_loss", f64::from(stats.controller_loss)));
-            scalars.push(("charts/options_per_rollout", controller_samples.len() as f64));
+            scalars.push((
+                "charts/options_per_rollout",
+                controller_samples.len() as f64,
+            ));
         }
         if !recent_returns.is_empty() {
             let mean = recent_returns.iter().sum::<f32>() / recent_returns.len() as f32;
             scalars.push(("charts/episodic_return", f64::from(mean)));
-            bar.set_message(format!("{sps:.0} fps, return {mean:.2}, episodes {}", state.episodes));
+            bar.set_message(format!(
+                "{sps:.0} fps, return {mean:.2}, episodes {}",
+                state.episodes
+            ));
             recent_returns.clear();
         } else {
             bar.set_message(format!("{sps:.0} fps"));
         }
         if !recent_frags.is_empty() {
-            scalars.push(("charts/episodic_frags", f64::from(recent_frags.iter().sum::<f32>() / recent_frags.len() as f32)));
+            scalars.push((
+                "charts/episodic_frags",
+                f64::from(recent_frags.iter().sum::<f32>() / recent_frags.len() as f32),
+            ));
             recent_frags.clear();
         }
         metrics.log(state.frames, &scalars)?;
-        if state.update % config.checkpoint_every.max(1) == 0 || state.update == updates || stop.load(Ordering::SeqCst) {
+        if state.update % config.checkpoint_every.max(1) == 0
+            || state.update == updates
+            || stop.load(Ordering::SeqCst)
+        {
             save_checkpoint(&policy, &checkpoint, &state_path, &state)?;
         }
     }
     save_checkpoint(&policy, &checkpoint, &state_path, &state)?;
     bar.finish_and_clear();
-    let mut card = model_card(space, trained_on(config), config.seed, command, state.frames);
+    let mut card = model_card(
+        space,
+        trained_on(config),
+        config.seed,
+        command,
+        state.frames,
+    );
     card.controller = config.hierarchical;
     card.action_masks = config.rbam;
     let model = run_dir.join("model.onnx");
@@ -578,7 +707,14 @@ pub fn train(config: &TrainConfig, run_dir: &Path, resume: bool, command: &str, 
     crate::metrics::plot_curves(
         run_dir,
         &run_dir.join("curves.png"),
-        &["charts/episodic_return", "charts/episodic_frags", "losses/value_loss", "losses/mask_loss", "losses/projection_loss", "charts/SPS"],
+        &[
+            "charts/episodic_return",
+            "charts/episodic_frags",
+            "losses/value_loss",
+            "losses/mask_loss",
+            "losses/projection_loss",
+            "charts/SPS",
+        ],
     )?;
     Ok(model)
 }
@@ -660,19 +796,37 @@ fn minibatch_loss(
     let hud = tensor(gather(&store.hud, HUD_DIM, batch), &[b, HUD_DIM])?;
     let out = policy.forward(&screen, &hud)?;
     let workers: Vec<u32> = batch.iter().map(|&r| store.worker[r]).collect();
-    let pick = Tensor::from_vec(workers.iter().flat_map(|w| std::iter::repeat_n(*w, total)).collect::<Vec<u32>>(), (b, 1, total), &Device::Cpu)?;
+    let pick = Tensor::from_vec(
+        workers
+            .iter()
+            .flat_map(|w| std::iter::repeat_n(*w, total))
+            .collect::<Vec<u32>>(),
+        (b, 1, total),
+        &Device::Cpu,
+    )?;
     let logits = out.action_logits.gather(&pick, 1)?.squeeze(1)?;
     let bias = tensor(gather(&store.mask_bias, total, batch), &[b, total])?;
-    let joint: Vec<u32> = batch.iter().flat_map(|&r| store.joint[r * sub_spaces..(r + 1) * sub_spaces].to_vec()).collect();
+    let joint: Vec<u32> = batch
+        .iter()
+        .flat_map(|&r| store.joint[r * sub_spaces..(r + 1) * sub_spaces].to_vec())
+        .collect();
     let joint = Tensor::from_vec(joint, (b, sub_spaces), &Device::Cpu)?;
     let (log_prob, entropy) = ppo::factorized_log_prob(&logits, &bias, &joint, offsets, total)?;
     let old = tensor(batch.iter().map(|&r| store.log_prob[r]).collect(), &[b])?;
     let mut adv: Vec<f32> = batch.iter().map(|&r| advantages[r]).collect();
     ppo::normalize(&mut adv);
-    let (pg, kl, clipfrac) = ppo::clipped_surrogate(&log_prob, &old, &tensor(adv, &[b])?, config.clip)?;
-    let value_pick = Tensor::from_vec(workers.iter().map(|w| w + 1).collect::<Vec<u32>>(), (b, 1), &Device::Cpu)?;
+    let (pg, kl, clipfrac) =
+        ppo::clipped_surrogate(&log_prob, &old, &tensor(adv, &[b])?, config.clip)?;
+    let value_pick = Tensor::from_vec(
+        workers.iter().map(|w| w + 1).collect::<Vec<u32>>(),
+        (b, 1),
+        &Device::Cpu,
+    )?;
     let value = out.values.gather(&value_pick, 1)?.squeeze(1)?;
-    let vl = ppo::value_loss(&value, &tensor(batch.iter().map(|&r| returns[r]).collect(), &[b])?)?;
+    let vl = ppo::value_loss(
+        &value,
+        &tensor(batch.iter().map(|&r| returns[r]).collect(), &[b])?,
+    )?;
     let ent = entropy.mean_all()?;
     let mut loss = ((&pg + (&vl * config.vf_coef)?)? - (&ent * config.ent_coef)?)?;
     stats.policy_loss = pg.to_scalar()?;
@@ -698,7 +852,12 @@ fn minibatch_loss(
         if update >= config.projection_pretrain_updates {
             let m = policy.mask(&f)?;
             let masked = f.broadcast_mul(&m)?;
-            let mask = ppo::mask_loss(&policy.project(&masked)?, &target, &m.squeeze(1)?, config.lambda_m)?;
+            let mask = ppo::mask_loss(
+                &policy.project(&masked)?,
+                &target,
+                &m.squeeze(1)?,
+                config.lambda_m,
+            )?;
             stats.mask_loss = mask.to_scalar()?;
             stats.mask_mean = m.mean_all()?.to_scalar()?;
             d2a = (d2a + mask)?;
@@ -712,15 +871,29 @@ fn minibatch_loss(
         let screen = tensor(gather(&store.screen, SCREEN_LEN, &rows), &[cb, 3, 72, 128])?;
         let hud = tensor(gather(&store.hud, HUD_DIM, &rows), &[cb, HUD_DIM])?;
         let out = policy.forward(&screen, &hud)?;
-        let chosen = Tensor::from_vec(c_batch.iter().map(|&k| samples[k].option).collect::<Vec<u32>>(), (cb, 1), &Device::Cpu)?;
+        let chosen = Tensor::from_vec(
+            c_batch
+                .iter()
+                .map(|&k| samples[k].option)
+                .collect::<Vec<u32>>(),
+            (cb, 1),
+            &Device::Cpu,
+        )?;
         let no_mask = Tensor::zeros((cb, WORKER_COUNT), DType::F32, &Device::Cpu)?;
-        let (lp, ent) = ppo::factorized_log_prob(&out.option_logits, &no_mask, &chosen, &[0], WORKER_COUNT)?;
-        let old = tensor(c_batch.iter().map(|&k| samples[k].log_prob).collect(), &[cb])?;
+        let (lp, ent) =
+            ppo::factorized_log_prob(&out.option_logits, &no_mask, &chosen, &[0], WORKER_COUNT)?;
+        let old = tensor(
+            c_batch.iter().map(|&k| samples[k].log_prob).collect(),
+            &[cb],
+        )?;
         let mut adv: Vec<f32> = c_batch.iter().map(|&k| c_adv[k]).collect();
         ppo::normalize(&mut adv);
         let (cpg, _, _) = ppo::clipped_surrogate(&lp, &old, &tensor(adv, &[cb])?, config.clip)?;
         let cv = out.values.narrow(1, 0, 1)?.squeeze(1)?;
-        let cvl = ppo::value_loss(&cv, &tensor(c_batch.iter().map(|&k| c_ret[k]).collect(), &[cb])?)?;
+        let cvl = ppo::value_loss(
+            &cv,
+            &tensor(c_batch.iter().map(|&k| c_ret[k]).collect(), &[cb])?,
+        )?;
         let c_loss = ((cpg + (cvl * config.vf_coef)?)? - (ent.mean_all()? * config.ent_coef)?)?;
         stats.controller_loss = c_loss.to_scalar()?;
         loss = (loss + c_loss)?;
@@ -728,7 +901,12 @@ fn minibatch_loss(
     Ok(loss)
 }
 
-fn save_checkpoint(policy: &Policy, checkpoint: &Path, state_path: &Path, state: &RunState) -> Result<()> {
+fn save_checkpoint(
+    policy: &Policy,
+    checkpoint: &Path,
+    state_path: &Path,
+    state: &RunState,
+) -> Result<()> {
     // Write then rename: a crash mid-write never leaves a broken checkpoint.
     let tmp = checkpoint.with_extension("safetensors.tmp");
     policy.save(&tmp)?;

@@ -9,7 +9,13 @@ use tract_onnx::prelude::*;
 
 /// Candle's outputs in contract order.
 fn candle_outputs(out: &PolicyOutput) -> [&Tensor; 5] {
-    [&out.option_logits, &out.action_logits, &out.values, &out.mask, &out.aux_logits]
+    [
+        &out.option_logits,
+        &out.action_logits,
+        &out.values,
+        &out.mask,
+        &out.aux_logits,
+    ]
 }
 
 fn to_tract(t: &Tensor) -> tract_onnx::prelude::Tensor {
@@ -18,7 +24,9 @@ fn to_tract(t: &Tensor) -> tract_onnx::prelude::Tensor {
 }
 
 fn argmax(xs: &[f32]) -> usize {
-    xs.iter().enumerate().fold(0, |best, (i, &x)| if x > xs[best] { i } else { best })
+    xs.iter()
+        .enumerate()
+        .fold(0, |best, (i, &x)| if x > xs[best] { i } else { best })
 }
 
 fn check_policy(action_total: usize, subspaces: &[usize]) {
@@ -36,13 +44,23 @@ fn check_policy(action_total: usize, subspaces: &[usize]) {
     for n in [1, 3] {
         let (screen, hud) = sample_inputs(n, contract::HUD_DIM, 7 + n as u64).unwrap();
         let out = policy.forward(&screen, &hud).unwrap();
-        let got = model.run(tvec!(to_tract(&screen).into(), to_tract(&hud).into())).unwrap();
+        let got = model
+            .run(tvec!(to_tract(&screen).into(), to_tract(&hud).into()))
+            .unwrap();
         assert_eq!(got.len(), contract::OUTPUTS.len());
         for ((name, want), got) in contract::OUTPUTS.iter().zip(candle_outputs(&out)).zip(&got) {
             assert_eq!(got.shape(), want.dims(), "{name} shape, batch {n}");
             let want = want.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-            let got: Vec<f32> = got.to_plain_array_view::<f32>().unwrap().iter().copied().collect();
-            let diff = want.iter().zip(&got).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+            let got: Vec<f32> = got
+                .to_plain_array_view::<f32>()
+                .unwrap()
+                .iter()
+                .copied()
+                .collect();
+            let diff = want
+                .iter()
+                .zip(&got)
+                .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
             println!("A={action_total} batch {n} {name}: max abs diff {diff:e}");
             assert!(diff <= 1e-5, "{name}, batch {n}: max abs diff {diff}");
             // Same decision in every sub-space (and for the controller, the heads' rows).
@@ -80,21 +98,37 @@ fn file_follows_the_contract() {
     let card = r#"{"contract_version":1,"note":"test"}"#;
     let bytes = onnx::export_bytes(&policy, card).unwrap();
     let model = tract_onnx::pb::ModelProto::decode(&bytes[..]).unwrap();
-    assert!(model.opset_import.iter().any(|o| o.domain.is_empty() && o.version >= 13));
-    let meta: Vec<_> = model.metadata_props.iter().filter(|p| p.key == contract::MODEL_CARD_KEY).collect();
+    assert!(model
+        .opset_import
+        .iter()
+        .any(|o| o.domain.is_empty() && o.version >= 13));
+    let meta: Vec<_> = model
+        .metadata_props
+        .iter()
+        .filter(|p| p.key == contract::MODEL_CARD_KEY)
+        .collect();
     assert_eq!(meta.len(), 1);
     assert_eq!(meta[0].value, card);
     let graph = model.graph.unwrap();
-    let names = |vs: &[tract_onnx::pb::ValueInfoProto]| vs.iter().map(|v| v.name.clone()).collect::<Vec<_>>();
+    let names = |vs: &[tract_onnx::pb::ValueInfoProto]| {
+        vs.iter().map(|v| v.name.clone()).collect::<Vec<_>>()
+    };
     assert_eq!(names(&graph.input), contract::ALLOWED_INPUTS);
     assert_eq!(names(&graph.output), contract::OUTPUTS);
     use tract_onnx::pb::tensor_shape_proto::dimension::Value;
     for v in graph.input.iter().chain(&graph.output) {
-        let Some(tract_onnx::pb::type_proto::Value::TensorType(t)) = &v.r#type.as_ref().unwrap().value else {
+        let Some(tract_onnx::pb::type_proto::Value::TensorType(t)) =
+            &v.r#type.as_ref().unwrap().value
+        else {
             panic!("{} is not a tensor", v.name)
         };
         let first = &t.shape.as_ref().unwrap().dim[0];
-        assert_eq!(first.value, Some(Value::DimParam(onnx::BATCH_DIM.into())), "{}", v.name);
+        assert_eq!(
+            first.value,
+            Some(Value::DimParam(onnx::BATCH_DIM.into())),
+            "{}",
+            v.name
+        );
     }
     // Initializers carry the checkpoint's names; the projection is not exported.
     let inits: Vec<&str> = graph.initializer.iter().map(|t| t.name.as_str()).collect();

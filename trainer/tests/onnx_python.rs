@@ -1,6 +1,7 @@
-//! The exported file passes `onnx.checker` and onnxruntime agrees with candle, through
-//! the project-local venv `.venv-onnx` (made by `scripts/onnx-venv.sh`). Without the venv
-//! the test fails under CI=true and is skipped, with a notice, elsewhere.
+//! The exported file passes `onnx.checker` and onnxruntime agrees with candle, through a
+//! project-local venv with onnx and onnxruntime: `.venv-onnx` (`scripts/onnx-venv.sh`) or
+//! `make setup`'s `.deps/venv-py`. Without one the test fails under CI=true and is
+//! skipped, with a notice, elsewhere.
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -18,24 +19,33 @@ fn entry(t: &Tensor) -> Value {
 #[test]
 fn onnx_checker_and_onnxruntime_agree() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
-    let python = root.join(".venv-onnx/bin/python");
-    if !python.exists() {
-        let msg = format!("{} missing: run scripts/onnx-venv.sh", python.display());
+    let venvs = [".venv-onnx", ".deps/venv-py"].map(|v| root.join(v).join("bin/python"));
+    let Some(python) = venvs.iter().find(|p| p.exists()) else {
+        let msg = format!("no venv with onnx at {venvs:?}: run scripts/onnx-venv.sh or make setup");
         if std::env::var("CI").is_ok_and(|v| v == "true") {
             panic!("{msg}");
         }
         eprintln!("skipping the onnx/onnxruntime check: {msg}");
         return;
-    }
+    };
     let dir = tempfile::tempdir().unwrap();
     let model_path = dir.path().join("policy.onnx");
     let policy = Policy::new(PolicyConfig::new(24, 3)).unwrap();
     onnx::write_model(&policy, &onnx::minimal_card(policy.config()), &model_path).unwrap();
     let (screen, hud) = sample_inputs(3, contract::HUD_DIM, 5).unwrap();
     let out = policy.forward(&screen, &hud).unwrap();
-    let outputs = [&out.option_logits, &out.action_logits, &out.values, &out.mask, &out.aux_logits];
-    let expected: serde_json::Map<String, Value> =
-        contract::OUTPUTS.iter().zip(outputs).map(|(n, t)| (n.to_string(), entry(t))).collect();
+    let outputs = [
+        &out.option_logits,
+        &out.action_logits,
+        &out.values,
+        &out.mask,
+        &out.aux_logits,
+    ];
+    let expected: serde_json::Map<String, Value> = contract::OUTPUTS
+        .iter()
+        .zip(outputs)
+        .map(|(n, t)| (n.to_string(), entry(t)))
+        .collect();
     let case = json!({
         "model": model_path,
         "input_order": contract::ALLOWED_INPUTS,
@@ -48,7 +58,11 @@ fn onnx_checker_and_onnxruntime_agree() {
     let case_path = dir.path().join("case.json");
     std::fs::write(&case_path, case.to_string()).unwrap();
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/onnx_check.py");
-    let run = Command::new(&python).arg(&script).arg(&case_path).output().unwrap();
+    let run = Command::new(python)
+        .arg(&script)
+        .arg(&case_path)
+        .output()
+        .unwrap();
     print!("{}", String::from_utf8_lossy(&run.stdout));
     eprint!("{}", String::from_utf8_lossy(&run.stderr));
     assert!(run.status.success(), "onnx_check.py failed: {}", run.status);

@@ -7,7 +7,9 @@
 #![allow(non_camel_case_types)]
 
 mod raw_game;
-pub use raw_game::{kill_process, process_alive, RawBuffers, RawError, RawGame, RawLabel, RawServerState};
+pub use raw_game::{
+    kill_process, process_alive, RawBuffers, RawError, RawGame, RawLabel, RawServerState,
+};
 
 use std::os::raw::{c_char, c_int};
 
@@ -212,7 +214,8 @@ extern "C" {
     pub fn vzd_set_uint(game: *mut vzd_game, which: c_int, value: u32) -> c_int;
     pub fn vzd_get_uint(game: *mut vzd_game, which: c_int, out: *mut u32) -> c_int;
 
-    pub fn vzd_set_available_buttons(game: *mut vzd_game, buttons: *const i32, len: usize) -> c_int;
+    pub fn vzd_set_available_buttons(game: *mut vzd_game, buttons: *const i32, len: usize)
+        -> c_int;
     pub fn vzd_get_available_buttons(
         game: *mut vzd_game,
         out: *mut i32,

@@ -21,7 +21,10 @@ fn check(status: c_int) -> RawResult<()> {
     let message = unsafe { CStr::from_ptr(vzd_last_error()) }
         .to_string_lossy()
         .into_owned();
-    Err(RawError { code: status, message })
+    Err(RawError {
+        code: status,
+        message,
+    })
 }
 
 fn c_string(text: &str) -> RawResult<CString> {
@@ -32,7 +35,11 @@ fn c_string(text: &str) -> RawResult<CString> {
 }
 
 fn name_of(raw: &[std::os::raw::c_char]) -> String {
-    let bytes: Vec<u8> = raw.iter().take_while(|c| **c != 0).map(|c| *c as u8).collect();
+    let bytes: Vec<u8> = raw
+        .iter()
+        .take_while(|c| **c != 0)
+        .map(|c| *c as u8)
+        .collect();
     String::from_utf8_lossy(&bytes).into_owned()
 }
 
@@ -185,7 +192,9 @@ impl RawGame {
     pub fn available_buttons(&mut self) -> RawResult<Vec<i32>> {
         let mut out = vec![0i32; 64];
         let mut len = 0;
-        check(unsafe { vzd_get_available_buttons(self.ptr, out.as_mut_ptr(), out.len(), &mut len) })?;
+        check(unsafe {
+            vzd_get_available_buttons(self.ptr, out.as_mut_ptr(), out.len(), &mut len)
+        })?;
         out.truncate(len.min(64));
         Ok(out)
     }
@@ -224,7 +233,9 @@ impl RawGame {
 
     pub fn make_action(&mut self, action: &[f64], tics: u32) -> RawResult<f64> {
         let mut reward = 0.0;
-        check(unsafe { vzd_make_action(self.ptr, action.as_ptr(), action.len(), tics, &mut reward) })?;
+        check(unsafe {
+            vzd_make_action(self.ptr, action.as_ptr(), action.len(), tics, &mut reward)
+        })?;
         Ok(reward)
     }
 
@@ -251,7 +262,10 @@ impl RawGame {
 
     /// Fetches the current state with its labels list; `Ok(None)` when the game has
     /// none (episode over). Labels are copied only when `with_labels` is set.
-    pub fn update_state(&mut self, with_labels: bool) -> RawResult<Option<(RawBuffers<'_>, Vec<RawLabel>)>> {
+    pub fn update_state(
+        &mut self,
+        with_labels: bool,
+    ) -> RawResult<Option<(RawBuffers<'_>, Vec<RawLabel>)>> {
         let mut b = std::mem::MaybeUninit::<vzd_buffers>::zeroed();
         let status = unsafe { vzd_update_state(self.ptr, b.as_mut_ptr()) };
         if status == VZD_ERR_NO_STATE {
@@ -279,7 +293,8 @@ impl RawGame {
                 labels: slice(b.labels, b.labels_len),
                 automap: slice(b.automap, b.automap_len),
                 labels_count: b.labels_count,
-                notifications: slice(b.notifications as *const u8, b.notifications_len).unwrap_or(&[]),
+                notifications: slice(b.notifications as *const u8, b.notifications_len)
+                    .unwrap_or(&[]),
             }
         };
         Ok(Some((buffers, labels)))

@@ -67,7 +67,12 @@ fn vector(envs: usize, steps: usize) -> Result<f64> {
     let observer: Arc<vizdoom::Observer<()>> = Arc::new(|state, out| {
         out[0] = state.screen[0] as f32;
     });
-    let config = VecEnvConfig { envs, frame_skip: 4, obs_len: 1, restart_attempts: 1 };
+    let config = VecEnvConfig {
+        envs,
+        frame_skip: 4,
+        obs_len: 1,
+        restart_attempts: 1,
+    };
     let mut env = VecEnv::new(config, factory, observer)?;
     let actions: Vec<Vec<f64>> = (0..envs).map(|i| vec![(i % 2) as f64, 0.0, 1.0]).collect();
     let start = Instant::now();
@@ -89,29 +94,53 @@ fn python_results(root: &Path) -> std::result::Result<serde_json::Value, String>
         .output()
         .map_err(|e| format!("running {}: {e}", script.display()))?;
     if !out.status.success() {
-        return Err(format!("python benchmark failed: {}", String::from_utf8_lossy(&out.stderr)));
+        return Err(format!(
+            "python benchmark failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        ));
     }
     let text = String::from_utf8_lossy(&out.stdout);
-    let line = text.lines().rev().find(|l| l.starts_with('{')).ok_or("no JSON from python")?;
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .ok_or("no JSON from python")?;
     serde_json::from_str(line).map_err(|e| e.to_string())
 }
 
 fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf();
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf();
     let python = python_results(&root)?;
     let rust = [
-        ("basic_fs1", run(basic(ScreenFormat::Gray8, false)?, 1, STEPS)?),
-        ("basic_fs4", run(basic(ScreenFormat::Gray8, false)?, 4, STEPS)?),
+        (
+            "basic_fs1",
+            run(basic(ScreenFormat::Gray8, false)?, 1, STEPS)?,
+        ),
+        (
+            "basic_fs4",
+            run(basic(ScreenFormat::Gray8, false)?, 4, STEPS)?,
+        ),
         ("cig_bots_fs1", run(cig_bots()?, 1, STEPS / 4)?),
-        ("privileged_fs1", run(basic(ScreenFormat::Gray8, true)?, 1, STEPS)?),
+        (
+            "privileged_fs1",
+            run(basic(ScreenFormat::Gray8, true)?, 1, STEPS)?,
+        ),
     ];
     let vec1 = vector(1, STEPS / 2)?;
     let vec2 = vector(2, STEPS / 2)?;
 
     let mut json = serde_json::Map::new();
-    println!("{:<16} {:>12} {:>12} {:>8}", "workload", "rust step/s", "python", "ratio");
+    println!(
+        "{:<16} {:>12} {:>12} {:>8}",
+        "workload", "rust step/s", "python", "ratio"
+    );
     for (name, rust_sps) in rust {
-        let py = python[name].as_f64().ok_or(format!("python result {name} missing"))?;
+        let py = python[name]
+            .as_f64()
+            .ok_or(format!("python result {name} missing"))?;
         let ratio = rust_sps / py;
         println!("{name:<16} {rust_sps:>12.0} {py:>12.0} {ratio:>8.2}");
         json.insert(format!("rust_{name}_steps_per_s"), rust_sps.into());
@@ -119,7 +148,13 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
         json.insert(format!("ratio_{name}"), ratio.into());
     }
     println!("{:<16} {:>12.0}", "vec env x1", vec1);
-    println!("{:<16} {:>12.0} {:>12} {:>8.2}", "vec env x2", vec2, "", vec2 / vec1);
+    println!(
+        "{:<16} {:>12.0} {:>12} {:>8.2}",
+        "vec env x2",
+        vec2,
+        "",
+        vec2 / vec1
+    );
     json.insert("vec1_steps_per_s".into(), vec1.into());
     json.insert("vec2_steps_per_s".into(), vec2.into());
     json.insert("vec2_over_vec1".into(), (vec2 / vec1).into());
@@ -129,7 +164,10 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
     );
     let out = root.join("target/bench");
     std::fs::create_dir_all(&out)?;
-    std::fs::write(out.join("engine.json"), serde_json::to_string_pretty(&json)?)?;
+    std::fs::write(
+        out.join("engine.json"),
+        serde_json::to_string_pretty(&json)?,
+    )?;
     println!("wrote {}", out.join("engine.json").display());
     Ok(())
 }

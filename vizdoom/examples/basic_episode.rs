@@ -17,6 +17,9 @@ fn main() -> vizdoom::Result<()> {
         game.make_action(&action, 4)?;
         steps += 1;
     }
-    println!("episode over after {steps} steps, return {:.1}", game.total_reward()?);
+    println!(
+        "episode over after {steps} steps, return {:.1}",
+        game.total_reward()?
+    );
     Ok(())
 }

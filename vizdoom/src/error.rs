@@ -18,7 +18,10 @@ pub enum Error {
     #[error("the engine exited unexpectedly: {0}")]
     EngineExited(String),
     #[error("{operation} did not finish within {limit:?}: the engine (or a multiplayer peer) stalled, so it was killed")]
-    Timeout { operation: &'static str, limit: Duration },
+    Timeout {
+        operation: &'static str,
+        limit: Duration,
+    },
     #[error("engine error: {0}")]
     Engine(String),
     #[error("invalid argument: {0}")]

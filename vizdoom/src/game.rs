@@ -7,7 +7,9 @@
 //! engine outlives its `Game`.
 use crate::process;
 use crate::runtime::Runtime;
-use crate::{AutomapMode, Button, Error, GameVariable, Mode, Result, ScreenFormat, ScreenResolution};
+use crate::{
+    AutomapMode, Button, Error, GameVariable, Mode, Result, ScreenFormat, ScreenResolution,
+};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -29,7 +31,10 @@ pub struct Timeouts {
 
 impl Default for Timeouts {
     fn default() -> Timeouts {
-        Timeouts { init: Duration::from_secs(60), step: Duration::from_secs(10) }
+        Timeouts {
+            init: Duration::from_secs(60),
+            step: Duration::from_secs(10),
+        }
     }
 }
 
@@ -118,12 +123,18 @@ impl Watchdog {
             .name("vizdoom-watchdog".into())
             .spawn(move || watch(&inner, epoch))
             .expect("spawning the watchdog thread");
-        Watchdog { shared, epoch, thread: Some(thread) }
+        Watchdog {
+            shared,
+            epoch,
+            thread: Some(thread),
+        }
     }
 
     fn arm(&self, limit: Duration, pid: Option<i32>) {
         let deadline = (self.epoch.elapsed() + limit).as_nanos().max(1) as u64;
-        self.shared.pid.store(pid.unwrap_or(NO_PID), Ordering::SeqCst);
+        self.shared
+            .pid
+            .store(pid.unwrap_or(NO_PID), Ordering::SeqCst);
         self.shared.fired.store(false, Ordering::SeqCst);
         self.shared.deadline_ns.store(deadline, Ordering::SeqCst);
     }
@@ -153,7 +164,11 @@ fn watch(shared: &WatchShared, epoch: Instant) {
             continue;
         }
         // Expired: only fire once per call, even if the kill takes a while.
-        if shared.deadline_ns.compare_exchange(deadline, 0, Ordering::SeqCst, Ordering::SeqCst).is_err() {
+        if shared
+            .deadline_ns
+            .compare_exchange(deadline, 0, Ordering::SeqCst, Ordering::SeqCst)
+            .is_err()
+        {
             continue;
         }
         shared.fired.store(true, Ordering::SeqCst);
@@ -216,14 +231,20 @@ impl Game {
     pub fn load_config(&mut self, path: impl AsRef<Path>) -> Result<()> {
         let path = path.as_ref();
         if !path.exists() {
-            return Err(Error::Config { path: path.into(), message: "no such file".into() });
+            return Err(Error::Config {
+                path: path.into(),
+                message: "no such file".into(),
+            });
         }
-        self.raw.load_config(&path_text(path)?).map_err(|e| Error::Config {
-            path: path.into(),
-            message: e.message,
-        })?;
+        self.raw
+            .load_config(&path_text(path)?)
+            .map_err(|e| Error::Config {
+                path: path.into(),
+                message: e.message,
+            })?;
         // A config may not re-point the engine: it must stay behind the guard.
-        self.raw.set_string(string::VIZDOOM_PATH, vizdoom_sys::GUARD_PATH)?;
+        self.raw
+            .set_string(string::VIZDOOM_PATH, vizdoom_sys::GUARD_PATH)?;
         self.button_count = self.raw.available_buttons()?.len();
         Ok(())
     }
@@ -240,7 +261,9 @@ impl Game {
         if !path.exists() {
             return Err(Error::FileNotFound(path.display().to_string()));
         }
-        Ok(self.raw.set_string(string::DOOM_SCENARIO_PATH, &path_text(path)?)?)
+        Ok(self
+            .raw
+            .set_string(string::DOOM_SCENARIO_PATH, &path_text(path)?)?)
     }
 
     pub fn set_doom_map(&mut self, map: &str) -> Result<()> {
@@ -281,11 +304,15 @@ impl Game {
     }
 
     pub fn set_screen_resolution(&mut self, resolution: ScreenResolution) -> Result<()> {
-        Ok(self.raw.set_uint(uint::SCREEN_RESOLUTION, resolution.raw() as u32)?)
+        Ok(self
+            .raw
+            .set_uint(uint::SCREEN_RESOLUTION, resolution.raw() as u32)?)
     }
 
     pub fn set_screen_format(&mut self, format: ScreenFormat) -> Result<()> {
-        Ok(self.raw.set_uint(uint::SCREEN_FORMAT, format.raw() as u32)?)
+        Ok(self
+            .raw
+            .set_uint(uint::SCREEN_FORMAT, format.raw() as u32)?)
     }
 
     pub fn screen_format(&mut self) -> Result<ScreenFormat> {
@@ -447,8 +474,10 @@ impl Game {
         let buttons = names
             .iter()
             .map(|n| {
-                Button::from_name(n)
-                    .ok_or_else(|| Error::UnknownName { kind: "button", name: n.to_string() })
+                Button::from_name(n).ok_or_else(|| Error::UnknownName {
+                    kind: "button",
+                    name: n.to_string(),
+                })
             })
             .collect::<Result<Vec<_>>>()?;
         self.set_available_buttons(&buttons)
@@ -456,7 +485,10 @@ impl Game {
 
     pub fn available_buttons(&mut self) -> Result<Vec<Button>> {
         let raw = self.raw.available_buttons()?;
-        Ok(raw.into_iter().filter_map(|r| Button::ALL.get(r as usize).copied()).collect())
+        Ok(raw
+            .into_iter()
+            .filter_map(|r| Button::ALL.get(r as usize).copied())
+            .collect())
     }
 
     /// Caps a delta button's value (e.g. degrees of turn per tic).
@@ -483,7 +515,8 @@ impl Game {
 
     /// Engine command-line arguments (`-host 2 -deathmatch ...`), split on whitespace.
     pub fn add_game_args(&mut self, args: &str) {
-        self.game_args.extend(args.split_whitespace().map(str::to_string));
+        self.game_args
+            .extend(args.split_whitespace().map(str::to_string));
     }
 
     pub fn clear_game_args(&mut self) {
@@ -512,12 +545,17 @@ impl Game {
         let result = self.raw.init();
         let fired = self.watchdog.disarm();
         if fired {
-            return Err(Error::Timeout { operation: "init", limit: self.timeouts.init });
+            return Err(Error::Timeout {
+                operation: "init",
+                limit: self.timeouts.init,
+            });
         }
         result?;
         let id = self.raw.instance_id()?;
         let pid = process::engine_with_instance(&id).ok_or_else(|| {
-            Error::Engine(format!("engine for instance {id} started but its process was not found"))
+            Error::Engine(format!(
+                "engine for instance {id} started but its process was not found"
+            ))
         })?;
         process::claim(pid);
         self.engine_pid = Some(pid);
@@ -565,7 +603,10 @@ impl Game {
 
     fn check_action(&self, action: &[f64]) -> Result<()> {
         if action.len() != self.button_count {
-            return Err(Error::ActionLength { got: action.len(), expected: self.button_count });
+            return Err(Error::ActionLength {
+                got: action.len(),
+                expected: self.button_count,
+            });
         }
         Ok(())
     }
@@ -582,7 +623,9 @@ impl Game {
     }
 
     pub fn advance_action(&mut self, tics: u32, update_state: bool) -> Result<()> {
-        self.watched("advance_action", |raw| raw.advance_action(tics, update_state))
+        self.watched("advance_action", |raw| {
+            raw.advance_action(tics, update_state)
+        })
     }
 
     pub fn respawn_player(&mut self) -> Result<()> {
@@ -664,7 +707,11 @@ impl Game {
                 afk: s.afk[i],
             })
             .collect();
-        Ok(ServerState { tic: s.tic, player_count: s.player_count, players })
+        Ok(ServerState {
+            tic: s.tic,
+            player_count: s.player_count,
+            players,
+        })
     }
 
     /// Closes the engine and makes sure its process is gone.

@@ -105,7 +105,9 @@ impl JoinSettings {
                     Error::InvalidArgument(format!("bad port in address {address:?}"))
                 })?;
                 if host.is_empty() {
-                    return Err(Error::InvalidArgument(format!("no host in address {address:?}")));
+                    return Err(Error::InvalidArgument(format!(
+                        "no host in address {address:?}"
+                    )));
                 }
                 Ok((host.to_string(), port))
             }
@@ -169,7 +171,10 @@ pub struct Obituary {
 
 /// The longest known name `text` starts with.
 fn leading_name<'a>(text: &str, names: &'a [String]) -> Option<&'a String> {
-    names.iter().filter(|n| !n.is_empty() && text.starts_with(n.as_str())).max_by_key(|n| n.len())
+    names
+        .iter()
+        .filter(|n| !n.is_empty() && text.starts_with(n.as_str()))
+        .max_by_key(|n| n.len())
 }
 
 /// Reads an obituary: every ZDoom obituary begins with the victim's name; a killer is
@@ -180,10 +185,38 @@ pub fn parse_obituary(line: &str, names: &[String]) -> Option<Obituary> {
     // Only obituaries: the first word after the victim is one of the verbs that open
     // ZDoom's English obituaries (the OB_* strings of vizdoom.pk3's language lump).
     const VERBS: [&str; 32] = [
-        "almost", "bowed", "can't", "chewed", "choked", "couldn't", "died", "fell", "felt", "got",
-        "gulped", "had", "killed", "let", "melted", "met", "mutated", "recieved", "received",
-        "rode", "should", "stood", "succumbed", "suicides", "tasted", "thought", "took", "tried",
-        "triggered", "was", "waved", "went",
+        "almost",
+        "bowed",
+        "can't",
+        "chewed",
+        "choked",
+        "couldn't",
+        "died",
+        "fell",
+        "felt",
+        "got",
+        "gulped",
+        "had",
+        "killed",
+        "let",
+        "melted",
+        "met",
+        "mutated",
+        "recieved",
+        "received",
+        "rode",
+        "should",
+        "stood",
+        "succumbed",
+        "suicides",
+        "tasted",
+        "thought",
+        "took",
+        "tried",
+        "triggered",
+        "was",
+        "waved",
+        "went",
     ];
     let first_word = rest.strip_prefix(' ')?.split([' ', '.']).next()?;
     if !VERBS.contains(&first_word) {
@@ -195,7 +228,10 @@ pub fn parse_obituary(line: &str, names: &[String]) -> Option<Obituary> {
         .filter_map(|n| rest.find(n.as_str()).map(|at| (at, n)))
         .min_by_key(|(at, n)| (*at, usize::MAX - n.len()))
         .map(|(_, n)| n.clone());
-    Some(Obituary { victim: victim.clone(), killer })
+    Some(Obituary {
+        victim: victim.clone(),
+        killer,
+    })
 }
 
 /// A player's match record, counted from obituaries: frags are kills minus suicides.
@@ -225,7 +261,10 @@ impl FragLog {
             let Some(obituary) = parse_obituary(line.trim(), names) else {
                 continue;
             };
-            self.records.entry(obituary.victim.clone()).or_default().deaths += 1;
+            self.records
+                .entry(obituary.victim.clone())
+                .or_default()
+                .deaths += 1;
             match obituary.killer {
                 Some(killer) => self.records.entry(killer).or_default().kills += 1,
                 None => self.records.entry(obituary.victim).or_default().suicides += 1,
@@ -244,7 +283,12 @@ mod tests {
 
     #[test]
     fn host_args_carry_the_competition_settings() {
-        let host = HostSettings { players: 2, port: 5100, timelimit_minutes: 2.0, ..Default::default() };
+        let host = HostSettings {
+            players: 2,
+            port: 5100,
+            timelimit_minutes: 2.0,
+            ..Default::default()
+        };
         let args = host.args().join(" ");
         for expected in [
             "-host 3",
@@ -262,23 +306,45 @@ mod tests {
         ] {
             assert!(args.contains(expected), "{expected} missing from {args}");
         }
-        let playing = HostSettings { players: 2, spectator: false, ..Default::default() };
+        let playing = HostSettings {
+            players: 2,
+            spectator: false,
+            ..Default::default()
+        };
         assert!(playing.args().join(" ").contains("-host 2"));
         assert!(!playing.args().join(" ").contains("viz_spectator"));
     }
 
     fn names() -> Vec<String> {
-        ["Bot", "Bot2", "Rambo", "D2AH"].iter().map(|s| s.to_string()).collect()
+        ["Bot", "Bot2", "Rambo", "D2AH"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
     }
 
     #[test]
     fn obituaries_name_victims_and_killers() {
         let n = names();
         let kill = parse_obituary("Rambo was mutilated by Bot2's missile.", &n).unwrap();
-        assert_eq!(kill, Obituary { victim: "Rambo".into(), killer: Some("Bot2".into()) });
+        assert_eq!(
+            kill,
+            Obituary {
+                victim: "Rambo".into(),
+                killer: Some("Bot2".into())
+            }
+        );
         let suicide = parse_obituary("Bot2 killed himself.", &n).unwrap();
-        assert_eq!(suicide, Obituary { victim: "Bot2".into(), killer: None });
-        assert_eq!(parse_obituary("D2AH fell too far.", &n).unwrap().killer, None);
+        assert_eq!(
+            suicide,
+            Obituary {
+                victim: "Bot2".into(),
+                killer: None
+            }
+        );
+        assert_eq!(
+            parse_obituary("D2AH fell too far.", &n).unwrap().killer,
+            None
+        );
         assert!(parse_obituary("Rambo picked up a shotgun.", &n).is_none());
         assert!(parse_obituary("You got the rocket launcher!", &n).is_none());
     }
@@ -287,21 +353,52 @@ mod tests {
     fn frag_log_counts_kills_suicides_and_deaths() {
         let n = names();
         let mut log = FragLog::default();
-        log.record("Rambo was mutilated by D2AH's missile.\nD2AH killed himself.\n", &n);
+        log.record(
+            "Rambo was mutilated by D2AH's missile.\nD2AH killed himself.\n",
+            &n,
+        );
         log.record("Bot was splattered by D2AH's rocket.\n", &n);
         let d2ah = log.get("D2AH");
-        assert_eq!(d2ah, PlayerRecord { kills: 2, suicides: 1, deaths: 1 });
+        assert_eq!(
+            d2ah,
+            PlayerRecord {
+                kills: 2,
+                suicides: 1,
+                deaths: 1
+            }
+        );
         assert_eq!(d2ah.frags(), 1);
-        assert_eq!(log.get("Rambo"), PlayerRecord { kills: 0, suicides: 0, deaths: 1 });
+        assert_eq!(
+            log.get("Rambo"),
+            PlayerRecord {
+                kills: 0,
+                suicides: 0,
+                deaths: 1
+            }
+        );
         assert_eq!(log.get("Nobody"), PlayerRecord::default());
     }
 
     #[test]
     fn join_args_and_addresses() {
-        let join = JoinSettings { host: "127.0.0.1".into(), port: 5101, name: "D2AH".into(), colorset: 3 };
-        assert_eq!(join.args().join(" "), "-join 127.0.0.1 -port 5101 +name D2AH +colorset 3");
-        assert_eq!(JoinSettings::parse_address("127.0.0.1:6000").unwrap(), ("127.0.0.1".into(), 6000));
-        assert_eq!(JoinSettings::parse_address("localhost").unwrap(), ("localhost".into(), DEFAULT_PORT));
+        let join = JoinSettings {
+            host: "127.0.0.1".into(),
+            port: 5101,
+            name: "D2AH".into(),
+            colorset: 3,
+        };
+        assert_eq!(
+            join.args().join(" "),
+            "-join 127.0.0.1 -port 5101 +name D2AH +colorset 3"
+        );
+        assert_eq!(
+            JoinSettings::parse_address("127.0.0.1:6000").unwrap(),
+            ("127.0.0.1".into(), 6000)
+        );
+        assert_eq!(
+            JoinSettings::parse_address("localhost").unwrap(),
+            ("localhost".into(), DEFAULT_PORT)
+        );
         assert!(JoinSettings::parse_address("host:port").is_err());
         assert!(JoinSettings::parse_address(":5029").is_err());
         assert!(JoinSettings::parse_address("").is_err());

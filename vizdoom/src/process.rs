@@ -26,7 +26,12 @@ fn read_stat(pid: i32) -> Option<ProcStat> {
     let mut rest = text[close + 1..].split_whitespace();
     let state = rest.next()?.chars().next()?;
     let ppid = rest.next()?.parse().ok()?;
-    Some(ProcStat { pid, comm, state, ppid })
+    Some(ProcStat {
+        pid,
+        comm,
+        state,
+        ppid,
+    })
 }
 
 fn all_pids() -> Vec<i32> {
@@ -53,7 +58,10 @@ pub(crate) fn unclaimed_engines() -> Vec<i32> {
     let claimed = CLAIMED.lock().unwrap_or_else(|e| e.into_inner());
     let empty = HashSet::new();
     let set = claimed.as_ref().unwrap_or(&empty);
-    own_engines().into_iter().filter(|p| !set.contains(p)).collect()
+    own_engines()
+        .into_iter()
+        .filter(|p| !set.contains(p))
+        .collect()
 }
 
 /// The engine started with `+viz_instance_id <id>`.

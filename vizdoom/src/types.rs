@@ -320,7 +320,10 @@ impl ScreenResolution {
 
     /// The resolution of the given size, if the engine has one.
     pub fn from_size(width: u32, height: u32) -> Option<ScreenResolution> {
-        Self::ALL.iter().copied().find(|r| r.size() == (width, height))
+        Self::ALL
+            .iter()
+            .copied()
+            .find(|r| r.size() == (width, height))
     }
 }
 
@@ -329,7 +332,10 @@ impl ScreenFormat {
     pub fn channels(self) -> usize {
         match self {
             ScreenFormat::Gray8 | ScreenFormat::Doom256Colors8 => 1,
-            ScreenFormat::Rgb24 | ScreenFormat::Bgr24 | ScreenFormat::Crcgcb | ScreenFormat::Cbcgcr => 3,
+            ScreenFormat::Rgb24
+            | ScreenFormat::Bgr24
+            | ScreenFormat::Crcgcb
+            | ScreenFormat::Cbcgcr => 3,
             _ => 4,
         }
     }
@@ -346,7 +352,10 @@ mod tests {
         assert_eq!(Button::MoveUpDownDelta.raw(), 42);
         assert_eq!(Button::ALL.len(), 43);
         assert_eq!(GameVariable::Health.raw(), 9);
-        assert_eq!(GameVariable::from_name("selected_weapon_ammo"), Some(GameVariable::SelectedWeaponAmmo));
+        assert_eq!(
+            GameVariable::from_name("selected_weapon_ammo"),
+            Some(GameVariable::SelectedWeaponAmmo)
+        );
         assert_eq!(Button::from_name("JUMPY"), None);
         for b in Button::ALL {
             assert_eq!(Button::from_name(b.name()), Some(*b));
@@ -356,7 +365,10 @@ mod tests {
     #[test]
     fn resolution_sizes() {
         assert_eq!(ScreenResolution::Res320x240.size(), (320, 240));
-        assert_eq!(ScreenResolution::from_size(160, 120), Some(ScreenResolution::Res160x120));
+        assert_eq!(
+            ScreenResolution::from_size(160, 120),
+            Some(ScreenResolution::Res160x120)
+        );
         assert!(Button::TurnLeftRightDelta.is_delta());
         assert!(!Button::DropSelectedItem.is_delta());
     }

@@ -103,7 +103,12 @@ impl<T> EnvLoop<T> {
         let reward = self.game.make_action(action, self.config.frame_skip)?;
         self.episode_return += reward;
         self.episode_length += 1;
-        let mut step = EnvStep { reward, done: false, restarted: false, episode: None };
+        let mut step = EnvStep {
+            reward,
+            done: false,
+            restarted: false,
+            episode: None,
+        };
         if self.game.is_episode_finished()? {
             step.done = true;
             step.episode = Some((self.episode_return, self.episode_length));
@@ -118,14 +123,25 @@ impl<T> EnvLoop<T> {
 
     /// One step; an engine that fails is replaced and the step reports the restart.
     fn step(&mut self, action: &[f64], obs: &mut [f32]) -> Result<(EnvStep, T)> {
-        match self.advance(action).and_then(|step| Ok((step, self.observe(obs)?))) {
+        match self
+            .advance(action)
+            .and_then(|step| Ok((step, self.observe(obs)?)))
+        {
             Ok(done) => Ok(done),
             Err(_) => {
                 self.fresh_game()?;
                 self.episode_return = 0.0;
                 self.episode_length = 0;
                 let extra = self.observe(obs)?;
-                Ok((EnvStep { reward: 0.0, done: true, restarted: true, episode: None }, extra))
+                Ok((
+                    EnvStep {
+                        reward: 0.0,
+                        done: true,
+                        restarted: true,
+                        episode: None,
+                    },
+                    extra,
+                ))
             }
         }
     }
@@ -135,7 +151,15 @@ impl<T> EnvLoop<T> {
             let outcome = self.step(&action, &mut obs);
             let failed = outcome.is_err();
             let engine_pid = self.game.engine_pid();
-            if replies.send(Reply { outcome, obs, engine_pid }).is_err() || failed {
+            if replies
+                .send(Reply {
+                    outcome,
+                    obs,
+                    engine_pid,
+                })
+                .is_err()
+                || failed
+            {
                 return;
             }
         }
@@ -144,12 +168,20 @@ impl<T> EnvLoop<T> {
 
 impl<T: Send + 'static> VecEnv<T> {
     /// Starts `config.envs` engines with `factory` and observes their first states.
-    pub fn new(config: VecEnvConfig, factory: Arc<GameFactory>, observer: Arc<Observer<T>>) -> Result<VecEnv<T>> {
+    pub fn new(
+        config: VecEnvConfig,
+        factory: Arc<GameFactory>,
+        observer: Arc<Observer<T>>,
+    ) -> Result<VecEnv<T>> {
         let mut workers = Vec::with_capacity(config.envs);
         let mut obs = vec![0.0; config.envs * config.obs_len];
         let mut extras = Vec::with_capacity(config.envs);
         let mut engine_pids = Vec::with_capacity(config.envs);
-        for (index, out) in obs.chunks_mut(config.obs_len.max(1)).enumerate().take(config.envs) {
+        for (index, out) in obs
+            .chunks_mut(config.obs_len.max(1))
+            .enumerate()
+            .take(config.envs)
+        {
             let mut game = factory(index)?;
             game.new_episode()?;
             let mut env = EnvLoop {
@@ -168,10 +200,24 @@ impl<T: Send + 'static> VecEnv<T> {
             let thread = std::thread::Builder::new()
                 .name(format!("vizdoom-env-{index}"))
                 .spawn(move || env.run(command_rx, reply_tx))?;
-            workers.push(Worker { commands: command_tx, replies: reply_rx, thread: Some(thread) });
+            workers.push(Worker {
+                commands: command_tx,
+                replies: reply_rx,
+                thread: Some(thread),
+            });
         }
-        let spare = (0..config.envs).map(|_| vec![0.0; config.obs_len]).collect();
-        Ok(VecEnv { config, workers, obs, spare, extras, engine_pids, restarts: 0 })
+        let spare = (0..config.envs)
+            .map(|_| vec![0.0; config.obs_len])
+            .collect();
+        Ok(VecEnv {
+            config,
+            workers,
+            obs,
+            spare,
+            extras,
+            engine_pids,
+            restarts: 0,
+        })
     }
 
     pub fn len(&self) -> usize {
@@ -205,7 +251,8 @@ impl<T: Send + 'static> VecEnv<T> {
     /// Steps every env with its action (engine button values).
     pub fn step(&mut self, actions: &[Vec<f64>]) -> Result<Vec<EnvStep>> {
         assert_eq!(actions.len(), self.workers.len(), "one action per env");
-        for ((worker, action), buffer) in self.workers.iter().zip(actions).zip(self.spare.drain(..)) {
+        for ((worker, action), buffer) in self.workers.iter().zip(actions).zip(self.spare.drain(..))
+        {
             worker
                 .commands
                 .send(Command::Step(action.clone(), buffer))
