@@ -610,6 +610,14 @@ fn load_groups<'a>(
         .collect()
 }
 
+/// One group's curve on the common frame grid.
+struct Band {
+    label: String,
+    color: RGBColor,
+    /// (frames, mean, std) per grid point.
+    points: Vec<(f64, f64, f64)>,
+}
+
 /// Draws Fig. 3 style ablation curves: each group's seeds are smoothed, resampled by linear
 /// interpolation onto a common 50-point frame grid spanning the frames every run covers, and
 /// drawn as the mean with a ±1 std band. Groups with no data are named in the title.
@@ -633,12 +641,13 @@ pub fn plot_runs(
     let grid: Vec<f64> = (0..GRID_POINTS)
         .map(|i| lo + (hi - lo) * i as f64 / (GRID_POINTS - 1) as f64)
         .collect();
-    let bands: Vec<(String, Vec<(f64, f64, f64)>)> = loaded
+    let bands: Vec<Band> = loaded
         .iter()
-        .filter(|g| !g.runs.is_empty())
-        .map(|g| {
+        .enumerate()
+        .filter(|(_, g)| !g.runs.is_empty())
+        .map(|(i, g)| {
             let curves: Vec<Vec<(f64, f64)>> = g.runs.iter().map(|r| smoothed(&r.1)).collect();
-            let band = grid
+            let points = grid
                 .iter()
                 .map(|&x| {
                     let ys: Vec<f64> = curves.iter().map(|c| interpolate(c, x)).collect();
@@ -646,7 +655,12 @@ pub fn plot_runs(
                     (x, mean, std)
                 })
                 .collect();
-            (format!("{} (n={})", g.label, g.runs.len()), band)
+            Band {
+                label: format!("{} (n={})", g.label, g.runs.len()),
+                // By position in `groups`, so a group keeps its colour across figures.
+                color: PALETTE[i % PALETTE.len()],
+                points,
+            }
         })
         .collect();
     let mut title = format!("{name}: mean ± 1 std over seeds");
@@ -661,39 +675,34 @@ pub fn plot_runs(
     draw_bands(out_png, &title, short_name(name), &bands).map_err(|e| plot_err(out_png, e))
 }
 
-fn draw_bands(
-    out_png: &Path,
-    title: &str,
-    y_desc: &str,
-    bands: &[(String, Vec<(f64, f64, f64)>)],
-) -> DrawResult {
+fn draw_bands(out_png: &Path, title: &str, y_desc: &str, bands: &[Band]) -> DrawResult {
     let root = BitMapBackend::new(out_png, RUNS_PLOT).into_drawing_area();
     root.fill(&WHITE)?;
-    let (x_lo, x_hi) = bounds(bands.iter().flat_map(|b| &b.1).map(|p| p.0));
+    let (x_lo, x_hi) = bounds(bands.iter().flat_map(|b| &b.points).map(|p| p.0));
     let (y_lo, y_hi) = bounds(
         bands
             .iter()
-            .flat_map(|b| &b.1)
+            .flat_map(|b| &b.points)
             .flat_map(|&(_, m, s)| [m - s, m + s]),
     );
     let mut chart = build_chart(&root, title, padded(x_lo, x_hi), padded(y_lo, y_hi))?;
     draw_mesh(&mut chart, y_desc)?;
     // Bands first, so no group's band covers another group's mean line.
-    for (i, (_, band)) in bands.iter().enumerate() {
-        let upper = band.iter().map(|&(x, m, s)| (x, m + s));
-        let lower = band.iter().rev().map(|&(x, m, s)| (x, m - s));
+    for band in bands {
+        let upper = band.points.iter().map(|&(x, m, s)| (x, m + s));
+        let lower = band.points.iter().rev().map(|&(x, m, s)| (x, m - s));
         let outline: Vec<(f64, f64)> = upper.chain(lower).collect();
-        let fill = PALETTE[i % PALETTE.len()].mix(0.2).filled();
+        let fill = band.color.mix(0.2).filled();
         chart.draw_series(std::iter::once(Polygon::new(outline, fill)))?;
     }
-    for (i, (label, band)) in bands.iter().enumerate() {
-        let color = PALETTE[i % PALETTE.len()];
+    for band in bands {
+        let color = band.color;
         chart
             .draw_series(LineSeries::new(
-                band.iter().map(|&(x, m, _)| (x, m)),
+                band.points.iter().map(|&(x, m, _)| (x, m)),
                 color.stroke_width(3),
             ))?
-            .label(label)
+            .label(&band.label)
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 24, y)], color.stroke_width(3)));
     }
     chart
