@@ -37,7 +37,7 @@ clean-engines:
 
 lint:
 	$(CARGO) fmt --all -- --check
-	$(CARGO) clippy --workspace --all-targets -- -D warnings
+	$(CARGO) clippy --workspace --all-targets --release -- -D warnings
 
 fmt:
 	$(CARGO) fmt --all

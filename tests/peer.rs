@@ -15,8 +15,7 @@ fn run(args: &[String]) -> vizdoom::Result<String> {
     game.set_window_visible(false)?;
     game.set_screen_resolution(ScreenResolution::Res160x120)?;
     let step_timeout = |s: &str| Duration::from_secs_f64(s.parse().expect("step timeout seconds"));
-    let bots;
-    match args[0].as_str() {
+    let bots = match args[0].as_str() {
         "host" => {
             let host = HostSettings {
                 players: args[2].parse::<u32>().expect("joining players") + 1,
@@ -33,7 +32,7 @@ fn run(args: &[String]) -> vizdoom::Result<String> {
                 init: host.init_timeout(),
                 step: step_timeout(&args[4]),
             });
-            bots = args.get(5).map(|b| b.parse().expect("bots")).unwrap_or(0);
+            args.get(5).map(|b| b.parse().expect("bots")).unwrap_or(0)
         }
         "join" => {
             let join = JoinSettings {
@@ -47,10 +46,10 @@ fn run(args: &[String]) -> vizdoom::Result<String> {
                 init: Duration::from_secs(30),
                 step: step_timeout(&args[3]),
             });
-            bots = 0;
+            0
         }
         other => panic!("unknown role {other}"),
-    }
+    };
     game.init()?;
     println!("ready {}", game.engine_pid().unwrap_or(0));
     if bots > 0 {

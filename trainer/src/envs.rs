@@ -48,7 +48,8 @@ impl ObsLayout {
     /// D(s)·s, the target screen of Eq 4 and 7, after the HUD.
     pub const DSCREEN: usize = SCREEN_LEN + HUD_DIM;
 
-    pub fn len(self) -> usize {
+    /// f32 values per env.
+    pub fn per_env(self) -> usize {
         if self.privileged {
             2 * SCREEN_LEN + HUD_DIM
         } else {
@@ -173,7 +174,7 @@ pub fn vector_env(
     let config = VecEnvConfig {
         envs,
         frame_skip,
-        obs_len: layout.len(),
+        obs_len: layout.per_env(),
         restart_attempts: 3,
     };
     VecEnv::new(config, factory, observer)

@@ -362,68 +362,6 @@ impl Geometry {
         }
     }
 
-    /// Position-major im2col of one sample, `[HO*WO, C*KH*KW]`: each output position's
-    /// patch is contiguous, made of contiguous kernel-row copies from the input.
-    fn im2col_t(&self, x: &[f32], colt: &mut [f32]) {
-        self.for_each_patch_row(|dst, src| match src {
-            Some((at, lo, hi)) => {
-                dst[..lo].fill(0.0);
-                dst[lo..hi].copy_from_slice(&x[at..at + hi - lo]);
-                dst[hi..].fill(0.0);
-            }
-            None => dst.fill(0.0),
-        }, colt);
-    }
-
-    /// Adds one sample's position-major im2col gradient back into its input gradient.
-    fn col2im_t(&self, colt: &[f32], gx: &mut [f32]) {
-        let kw = self.kw;
-        let mut seg = 0;
-        self.visit_patch_rows(|src| {
-            if let Some((at, lo, hi)) = src {
-                add_into(&mut gx[at..at + hi - lo], &colt[seg * kw + lo..seg * kw + hi]);
-            }
-            seg += 1;
-        });
-    }
-
-    /// Calls `f(dst, src)` for each kernel row of each position's patch in `colt`, where
-    /// `src` is `(input index, kj_lo, kj_hi)` of the valid kernel columns, or `None` for a
-    /// kernel row that lies in the padding.
-    fn for_each_patch_row(
-        &self,
-        mut f: impl FnMut(&mut [f32], Option<(usize, usize, usize)>),
-        colt: &mut [f32],
-    ) {
-        let mut rows = colt.chunks_mut(self.kw);
-        self.visit_patch_rows(|src| f(rows.next().expect("colt holds every patch row"), src));
-    }
-
-    /// Visits the kernel rows of every output position's patch in position-major order.
-    #[inline(always)]
-    fn visit_patch_rows(&self, mut f: impl FnMut(Option<(usize, usize, usize)>)) {
-        let (s, p, kw) = (self.stride, self.pad, self.kw);
-        for oy in 0..self.ho {
-            for ox in 0..self.wo {
-                // Padded coordinates: input index + pad.
-                let x0 = ox * s;
-                let lo = p.saturating_sub(x0).min(kw);
-                let hi = (self.w + p).saturating_sub(x0).min(kw).max(lo);
-                for c in 0..self.c {
-                    for ki in 0..self.kh {
-                        let y = oy * s + ki;
-                        if y < p || y >= self.h + p || lo == hi {
-                            f(None);
-                        } else {
-                            let at = (c * self.h + y - p) * self.w + x0 + lo - p;
-                            f(Some((at, lo, hi)));
-                        }
-                    }
-                }
-            }
-        }
-    }
-
     /// Adds one sample's im2col-shaped gradient (rows `ld` apart) back into its input
     /// gradient.
     fn col2im(&self, col: &[f32], ld: usize, gx: &mut [f32]) {
@@ -460,10 +398,6 @@ struct Conv2d {
     act: Activation,
 }
 
-fn transposed_bwd() -> bool {
-    std::env::var("D2AH_TBWD").is_ok()
-}
-
 /// Floats of im2col buffer per gemm: samples are grouped up to this, so that the weights
 /// are packed once per group rather than per sample, while the buffer stays in L2.
 const GROUP_FLOATS: usize = 1 << 18;
@@ -476,6 +410,28 @@ impl Geometry {
             1
         } else {
             (GROUP_FLOATS / (self.patch() * self.out_hw())).clamp(1, 32)
+        }
+    }
+
+    /// The im2col matrix `[C*KH*KW, len*HO*WO]` of `len` consecutive samples `xs`, side by
+    /// side in `col` (or the input itself for a pointwise conv, where `len` is 1).
+    fn im2col_group<'a>(&self, xs: &'a [f32], col: &'a mut [f32], len: usize) -> MatRef<'a> {
+        let (hw, in_len) = (self.out_hw(), self.in_len());
+        let ld = len * hw;
+        let data: &[f32] = if self.pointwise() {
+            xs
+        } else {
+            for j in 0..len {
+                self.im2col(&xs[j * in_len..][..in_len], &mut col[j * hw..], ld);
+            }
+            col
+        };
+        MatRef {
+            data,
+            rows: self.patch(),
+            cols: ld,
+            row_stride: ld,
+            col_stride: 1,
         }
     }
 }
@@ -502,21 +458,7 @@ impl Conv2d {
                     let len = group.min(count - start);
                     let ld = len * hw;
                     let xs = &x[(first + start) * in_len..][..len * in_len];
-                    let cols = if g.pointwise() {
-                        xs
-                    } else {
-                        for j in 0..len {
-                            g.im2col(&xs[j * in_len..][..in_len], &mut col[j * hw..], ld);
-                        }
-                        &col[..]
-                    };
-                    let cm = MatRef {
-                        data: cols,
-                        rows: g.patch(),
-                        cols: ld,
-                        row_stride: ld,
-                        col_stride: 1,
-                    };
+                    let cm = g.im2col_group(xs, &mut col, len);
                     gemm_into(&mut tmp, false, MatRef::new(w, g.o, g.patch()), cm, false);
                     for j in 0..len {
                         let out_n = &mut out_c[(start + j) * out_len..][..out_len];
@@ -579,37 +521,8 @@ impl Conv2d {
                         }
                     }
                     let xs = &x[(first + start) * in_len..][..len * in_len];
+                    let cm = g.im2col_group(xs, &mut col, len);
                     let gm = MatRef::new(&gpre[..g.o * ld], g.o, ld);
-                    if !g.pointwise() && transposed_bwd() {
-                        let patch = g.patch();
-                        for j in 0..len {
-                            g.im2col_t(&xs[j * in_len..][..in_len], &mut col[j * hw * patch..][..hw * patch]);
-                        }
-                        gemm_into(&mut gw, true, gm, MatRef::new(&col[..ld * patch], ld, patch), false);
-                        if want_gx {
-                            let gx_g = &mut gx_c[start * in_len..][..len * in_len];
-                            gemm_into(&mut gcol, false, gm.t(), MatRef::new(w, g.o, patch), false);
-                            for j in 0..len {
-                                g.col2im_t(&gcol[j * hw * patch..][..hw * patch], &mut gx_g[j * in_len..][..in_len]);
-                            }
-                        }
-                        continue;
-                    }
-                    let cols = if g.pointwise() {
-                        xs
-                    } else {
-                        for j in 0..len {
-                            g.im2col(&xs[j * in_len..][..in_len], &mut col[j * hw..], ld);
-                        }
-                        &col[..]
-                    };
-                    let cm = MatRef {
-                        data: cols,
-                        rows: g.patch(),
-                        cols: ld,
-                        row_stride: ld,
-                        col_stride: 1,
-                    };
                     gemm_into(&mut gw, true, gm, cm.t(), false);
                     if want_gx {
                         let gx_g = &mut gx_c[start * in_len..][..len * in_len];

@@ -397,7 +397,7 @@ pub fn train(
             let mut actions = Vec::with_capacity(n);
             for i in 0..n {
                 let row = t * n + i;
-                let base = i * layout.len();
+                let base = i * layout.per_env();
                 store.screen[row * SCREEN_LEN..(row + 1) * SCREEN_LEN]
                     .copy_from_slice(&obs[base..base + SCREEN_LEN]);
                 store.hud[row * HUD_DIM..(row + 1) * HUD_DIM]
@@ -729,7 +729,7 @@ fn shuffle(rng: &mut SplitMix64, items: &mut [usize]) {
 fn gather_field(obs: &[f32], layout: ObsLayout, offset: usize, width: usize, n: usize) -> Vec<f32> {
     let mut out = Vec::with_capacity(n * width);
     for i in 0..n {
-        let base = i * layout.len() + offset;
+        let base = i * layout.per_env() + offset;
         out.extend_from_slice(&obs[base..base + width]);
     }
     out
