@@ -161,15 +161,19 @@ fn a_player_killed_mid_match_is_a_forfeit_and_nothing_hangs() {
     assert!(
         vizdoom::process::all_engines()
             .iter()
-            .all(|pid| !is_python_engine(*pid)),
+            .all(|pid| !engine_of_player(*pid, "Doomed")),
         "the crashed bot's engine was reaped"
     );
 }
 
-/// Engines whose parent is gone or is not one of our tests' processes.
-fn is_python_engine(pid: i32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/cmdline"))
-        .map(|c| c.contains("site-packages"))
+/// Whether engine `pid` plays as `name` (its command line carries `+name NAME`).
+fn engine_of_player(pid: i32, name: &str) -> bool {
+    std::fs::read(format!("/proc/{pid}/cmdline"))
+        .map(|raw| {
+            let args: Vec<&[u8]> = raw.split(|b| *b == 0).collect();
+            args.windows(2)
+                .any(|w| w[0] == b"+name" && w[1] == name.as_bytes())
+        })
         .unwrap_or(false)
 }
 
