@@ -381,14 +381,7 @@ pub fn train(
         // --- rollout ---
         for t in 0..t_max {
             let obs = env.obs().to_vec();
-            let screen = tensor(
-                gather_field(&obs, layout, ObsLayout::SCREEN, SCREEN_LEN, n),
-                &[n, 3, 72, 128],
-            )?;
-            let hud = tensor(
-                gather_field(&obs, layout, ObsLayout::HUD, HUD_DIM, n),
-                &[n, HUD_DIM],
-            )?;
+            let (screen, hud) = obs_tensors(&obs, layout, n)?;
             let out = policy.forward(&screen, &hud)?;
             let option_logits = out.option_logits.to_vec2::<f32>()?;
             let action_logits = out.action_logits.flatten_from(1)?.to_vec2::<f32>()?;
@@ -538,15 +531,7 @@ pub fn train(
         state.restarts = env.restarts();
 
         // --- bootstrap and advantages ---
-        let obs = env.obs().to_vec();
-        let screen = tensor(
-            gather_field(&obs, layout, ObsLayout::SCREEN, SCREEN_LEN, n),
-            &[n, 3, 72, 128],
-        )?;
-        let hud = tensor(
-            gather_field(&obs, layout, ObsLayout::HUD, HUD_DIM, n),
-            &[n, HUD_DIM],
-        )?;
+        let (screen, hud) = obs_tensors(env.obs(), layout, n)?;
         let last_values = policy.forward(&screen, &hud)?.values.to_vec2::<f32>()?;
         let mut advantages = vec![0f32; rows];
         let mut returns = vec![0f32; rows];
@@ -724,6 +709,19 @@ fn shuffle(rng: &mut SplitMix64, items: &mut [usize]) {
     for i in (1..items.len()).rev() {
         items.swap(i, rng.below(i + 1));
     }
+}
+
+/// The policy inputs of every env's observation: screens `[n, 3, 72, 128]` and HUDs.
+fn obs_tensors(obs: &[f32], layout: ObsLayout, n: usize) -> candle_core::Result<(Tensor, Tensor)> {
+    let screen = tensor(
+        gather_field(obs, layout, ObsLayout::SCREEN, SCREEN_LEN, n),
+        &[n, 3, 72, 128],
+    )?;
+    let hud = tensor(
+        gather_field(obs, layout, ObsLayout::HUD, HUD_DIM, n),
+        &[n, HUD_DIM],
+    )?;
+    Ok((screen, hud))
 }
 
 fn gather_field(obs: &[f32], layout: ObsLayout, offset: usize, width: usize, n: usize) -> Vec<f32> {
