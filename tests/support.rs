@@ -73,26 +73,7 @@ impl Drop for Peer {
 }
 
 /// Engine processes whose parent is `pid`.
-pub fn engines_of(pid: i32) -> Vec<i32> {
-    let mut found = Vec::new();
-    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Ok(child) = entry.file_name().to_string_lossy().parse::<i32>() else {
-            continue;
-        };
-        let Ok(stat) = std::fs::read_to_string(format!("/proc/{child}/stat")) else {
-            continue;
-        };
-        let Some(close) = stat.rfind(')') else {
-            continue;
-        };
-        let comm = &stat[stat.find('(').unwrap() + 1..close];
-        let fields: Vec<&str> = stat[close + 1..].split_whitespace().collect();
-        if comm == "vizdoom" && fields[0] != "Z" && fields[1].parse::<i32>().ok() == Some(pid) {
-            found.push(child);
-        }
-    }
-    found
-}
+pub use vizdoom::process::engines_of;
 
 /// Waits until `pid` is gone (or a zombie), up to `limit`.
 pub fn wait_gone(pid: i32, limit: Duration) -> bool {

@@ -42,15 +42,19 @@ fn all_pids() -> Vec<i32> {
         .collect()
 }
 
-/// Live engine processes whose parent is this process.
-pub(crate) fn own_engines() -> Vec<i32> {
-    let me = std::process::id() as i32;
+/// Live engine processes whose parent is `parent`.
+pub fn engines_of(parent: i32) -> Vec<i32> {
     all_pids()
         .into_iter()
         .filter_map(read_stat)
-        .filter(|s| s.ppid == me && s.comm == ENGINE_COMM && s.state != 'Z')
+        .filter(|s| s.ppid == parent && s.comm == ENGINE_COMM && s.state != 'Z')
         .map(|s| s.pid)
         .collect()
+}
+
+/// Live engine processes whose parent is this process.
+pub(crate) fn own_engines() -> Vec<i32> {
+    engines_of(std::process::id() as i32)
 }
 
 /// Our live engines that no `Game` has claimed yet.
