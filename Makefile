@@ -4,7 +4,7 @@ CARGO ?= cargo
 export CARGO_TERM_COLOR ?= never
 
 .PHONY: setup setup-engine setup-python build run test lint fmt bench bench-engine \
-        bench-trainer maps eval no-engines-left clean-engines
+        bench-trainer setup-bench bench-bot maps eval ablation train-deathmatch no-engines-left clean-engines
 
 setup: setup-engine setup-python
 
@@ -42,16 +42,63 @@ lint:
 fmt:
 	$(CARGO) fmt --all
 
-bench: bench-engine bench-trainer
+bench: bench-engine bench-trainer bench-bot
 
 bench-engine: setup
 	$(CARGO) bench -p vizdoom --bench engine
 	@$(MAKE) --no-print-directory no-engines-left
 
-# Our training step (kernels + fused Adam) against candle's stock ops, same policy, batch 256.
-bench-trainer: setup
+# Baselines for bench-trainer (torch, Sample Factory 2.1.1) in .deps/venv-bench.
+setup-bench:
+	@scripts/setup-bench.sh
+
+# Our trainer against PyTorch (training step, batch 256, 2 threads) and Sample Factory
+# (frames/s on ViZDoom basic, 2 envs) in one run: target/bench/trainer.json and a table.
+bench-trainer: setup setup-bench
 	$(CARGO) build --release -p d2ah-trainer
-	target/release/d2ah-train --threads 2 bench-step --batch 256 --iters 5 --out target/bench/trainer-step.json
+	.deps/venv-bench/bin/python trainer/benches/bench_trainer.py --out target/bench/trainer.json
+
+# Per-decision latency of the bot's policy (batch 1, one thread): tract through the bot's own
+# loading path against onnxruntime on the same file, interleaved rounds; p50/p99 in
+# target/bench/bot.json. BENCH_BOT_ARGS passes flags, e.g. `--cpu 1 --rounds 80`.
+BENCH_BOT_ARGS ?=
+bench-bot: setup
+	$(CARGO) bench -p d2ah-bot --bench inference -- $(BENCH_BOT_ARGS)
+
+# The paper's ablation (Fig. 3): full D2AH-PPO and w/o D2A, IRS, RBAM, each with 3 seeds on
+# maps/train for ABLATION_FRAMES frames; runs resume when rerun. Curves PNG and JSON summary
+# in ABLATION_DIR.
+ABLATION_FRAMES ?= 200000
+ABLATION_SEEDS ?= 1 2 3
+ABLATION_DIR ?= runs/ablation
+ablation: build
+	@for variant in full no-d2a no-irs no-rbam; do for seed in $(ABLATION_SEEDS); do \
+	  run=$(ABLATION_DIR)/$${variant}__seed$${seed}; \
+	  flag=$$([ $$variant = full ] || echo --$$variant); \
+	  resume=$$([ -f $$run/config.json ] && echo --resume); \
+	  echo "== $$variant seed $$seed -> $$run"; \
+	  target/release/d2ah-train d2ah --maps maps/train --bots 7 --timelimit 2 --envs 2 \
+	    --rollout 32 --frames $(ABLATION_FRAMES) --seed $$seed $$flag --run-dir $$run $$resume \
+	    || exit 1; \
+	done; done
+	target/release/d2ah-train ablation-report --runs $(ABLATION_DIR) --metric charts/episodic_return \
+	  --png $(ABLATION_DIR)/fig3.png --json $(ABLATION_DIR)/summary.json
+
+# The shipped deathmatch agent's recipe: demonstrations by the scripted demonstrator, Eq 2
+# pre-training (controller, aux heads, workers by imitation), then D2AH-PPO on maps/train
+# against 7 built-in bots with a bot-skill curriculum. Each step is skipped when its output
+# exists; the run resumes when rerun. Export: DM_DIR/d2ah/model.onnx.
+DM_DIR ?= runs/deathmatch
+DM_FRAMES ?= 600000
+train-deathmatch: build
+	test -f $(DM_DIR)/demos/demos.safetensors || target/release/d2ah-train demos --maps maps/train \
+	  --envs 2 --bots 7 --timelimit 3 --samples 30000 --seed 11 --out $(DM_DIR)/demos
+	test -f $(DM_DIR)/pretrained.safetensors || target/release/d2ah-train pretrain \
+	  --demos $(DM_DIR)/demos --out $(DM_DIR)/pretrained.safetensors --epochs 4 --batch 128 --workers --seed 1
+	target/release/d2ah-train d2ah --maps maps/train --bots 7 --timelimit 3 --envs 2 --rollout 32 \
+	  --frames $(DM_FRAMES) --lr 1e-4 --ent-coef 0.003 --curriculum 0.5,0.75,1 --seed 1 \
+	  --init-from $(DM_DIR)/pretrained.safetensors --checkpoint-every 5 --run-dir $(DM_DIR)/d2ah \
+	  $$([ -f $(DM_DIR)/d2ah/config.json ] && echo --resume)
 
 # Regenerates maps/train, maps/test and maps/MANIFEST from fixed seeds (builds Oblige once).
 maps: setup

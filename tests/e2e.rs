@@ -10,6 +10,8 @@ mod maps;
 mod matches;
 /// Host and clients in separate processes over 127.0.0.1; a peer killed mid-match.
 mod multiplayer;
+/// `match --record` demos and `d2ah-bot replay` GIFs.
+mod replay;
 /// `d2ah-train`: kill and resume, an engine killed mid-run, a short D2AH run.
 mod training;
 /// N engines in parallel, auto-reset, an engine killed mid-run.

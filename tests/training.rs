@@ -187,3 +187,275 @@ fn a_short_d2ah_run_on_a_training_map_lowers_the_mask_and_projection_losses() {
     );
     assert_eq!(code, Some(0), "{out} {err}");
 }
+
+fn json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap()
+}
+
+fn train01() -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../maps/train/train01.wad")
+        .display()
+        .to_string()
+}
+
+#[test]
+fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_saliency() {
+    let dir = tempfile::tempdir().unwrap();
+    let demos = dir.path().join("demos");
+    let map = train01();
+    let (code, out, err) = run_bin(
+        "d2ah-train",
+        &[
+            "--threads",
+            "1",
+            "demos",
+            "--maps",
+            &map,
+            "--bots",
+            "3",
+            "--timelimit",
+            "1",
+            "--envs",
+            "1",
+            "--samples",
+            "1300",
+            "--out",
+            demos.to_str().unwrap(),
+        ],
+        Duration::from_secs(300),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    let summary = json(&demos.join("demos.json"));
+    assert_eq!(summary["samples"], 1300);
+    let counts: Vec<u64> = summary["option_counts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_u64().unwrap())
+        .collect();
+    assert_eq!(counts.iter().sum::<u64>(), 1300);
+    assert!(
+        counts.iter().filter(|c| **c > 0).count() >= 2,
+        "the labeller names more than one sub-task: {counts:?}"
+    );
+
+    let checkpoint = dir.path().join("pre.safetensors");
+    let (code, out, err) = run_bin(
+        "d2ah-train",
+        &[
+            "--threads",
+            "1",
+            "pretrain",
+            "--demos",
+            demos.to_str().unwrap(),
+            "--out",
+            checkpoint.to_str().unwrap(),
+            "--epochs",
+            "3",
+            "--batch",
+            "64",
+            "--holdout",
+            "0.2",
+            "--workers",
+        ],
+        Duration::from_secs(600),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    assert!(out.contains("held-out accuracy"), "{out}");
+    let report = json(&checkpoint.with_extension("json"));
+    // Blocks 0 and 1 of 256 steps are held out.
+    assert_eq!(report["heldout_samples"], 512);
+    let epochs = report["epochs"].as_array().unwrap();
+    assert_eq!(epochs.len(), 3);
+    let nll = |e: &serde_json::Value| e["heldout_nll"].as_f64().unwrap();
+    let train = |e: &serde_json::Value| e["train_loss"].as_f64().unwrap();
+    // One short game is no i.i.d. sample (the held-out blocks are its first 512 steps), so
+    // the check is that fitting goes the right way, not a level.
+    assert!(
+        nll(&epochs[2]) < nll(&epochs[0]),
+        "held-out NLL falls: {epochs:?}"
+    );
+    assert!(train(&epochs[2]) < train(&epochs[0]), "{epochs:?}");
+
+    // The pre-trained weights start a D2AH run.
+    let run = dir.path().join("run");
+    let (code, out, err) = run_bin(
+        "d2ah-train",
+        &[
+            "--threads",
+            "1",
+            "d2ah",
+            "--maps",
+            &map,
+            "--bots",
+            "1",
+            "--timelimit",
+            "1",
+            "--envs",
+            "1",
+            "--rollout",
+            "32",
+            "--frames",
+            "256",
+            "--init-from",
+            checkpoint.to_str().unwrap(),
+            "--run-dir",
+            run.to_str().unwrap(),
+        ],
+        Duration::from_secs(300),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    assert!(json(&run.join("config.json"))["init_from"].is_string());
+    assert!(run.join("model.onnx").exists());
+
+    // Saliency pictures: four panels of 256x144, a real screen in the first.
+    let pictures = dir.path().join("saliency");
+    let (code, out, err) = run_bin(
+        "d2ah-train",
+        &[
+            "--threads",
+            "1",
+            "saliency",
+            "--model",
+            run.join("checkpoint.safetensors").to_str().unwrap(),
+            "--frames",
+            "2",
+            "--every",
+            "5",
+            "--map",
+            &map,
+            "--bots",
+            "1",
+            "--out",
+            pictures.to_str().unwrap(),
+        ],
+        Duration::from_secs(300),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    for k in 1..=2 {
+        let img = image::open(pictures.join(format!("frame_{k:04}.png")))
+            .unwrap()
+            .to_rgb8();
+        assert_eq!((img.width(), img.height()), (4 * 256 + 3 * 4, 144));
+        let first: std::collections::HashSet<[u8; 3]> =
+            (0..256).map(|x| img.get_pixel(x, 72).0).collect();
+        assert!(first.len() > 10, "the screen panel shows a scene");
+    }
+    // An exported model cannot give gradients: a clear refusal.
+    let (code, _, err) = run_bin(
+        "d2ah-train",
+        &[
+            "saliency",
+            "--model",
+            run.join("model.onnx").to_str().unwrap(),
+            "--out",
+            pictures.to_str().unwrap(),
+        ],
+        Duration::from_secs(60),
+    );
+    assert_ne!(code, Some(0));
+    assert!(err.contains("checkpoint"), "{err}");
+}
+
+#[test]
+fn a_curriculum_run_meets_weaker_bots_first_and_ablation_runs_make_fig3() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().join("ablation");
+    let map = train01();
+    let full = runs.join("full__seed1");
+    let (code, out, err) = run_bin(
+        "d2ah-train",
+        &[
+            "--threads",
+            "1",
+            "d2ah",
+            "--maps",
+            &map,
+            "--bots",
+            "2",
+            "--timelimit",
+            "0.5",
+            "--envs",
+            "1",
+            "--rollout",
+            "32",
+            "--frames",
+            "2048",
+            "--curriculum",
+            "0.25,1",
+            "--run-dir",
+            full.to_str().unwrap(),
+        ],
+        Duration::from_secs(600),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    let stage1 = std::fs::read_to_string(full.join("bots-stage1.cfg")).unwrap();
+    let stage2 = std::fs::read_to_string(full.join("bots-stage2.cfg")).unwrap();
+    // Rambo's aiming 67 in the engine's bots.cfg.
+    assert!(stage1.contains("aiming 17"), "{stage1}");
+    assert!(stage2.contains("aiming 67"), "{stage2}");
+    let skills: Vec<f64> = scalar(&full, "charts/bot_skill")
+        .into_iter()
+        .map(|(_, v)| v)
+        .collect();
+    assert_eq!(skills.first(), Some(&0.25));
+    assert_eq!(skills.last(), Some(&1.0));
+
+    let ablated = runs.join("no-rbam__seed1");
+    let (code, out, err) = run_bin(
+        "d2ah-train",
+        &[
+            "--threads",
+            "1",
+            "d2ah",
+            "--maps",
+            &map,
+            "--bots",
+            "2",
+            "--timelimit",
+            "0.5",
+            "--envs",
+            "1",
+            "--rollout",
+            "32",
+            "--frames",
+            "2048",
+            "--no-rbam",
+            "--run-dir",
+            ablated.to_str().unwrap(),
+        ],
+        Duration::from_secs(600),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    let png = dir.path().join("fig3.png");
+    let summary = dir.path().join("summary.json");
+    let (code, out, err) = run_bin(
+        "d2ah-train",
+        &[
+            "ablation-report",
+            "--runs",
+            runs.to_str().unwrap(),
+            "--metric",
+            "losses/value_loss",
+            "--png",
+            png.to_str().unwrap(),
+            "--json",
+            summary.to_str().unwrap(),
+        ],
+        Duration::from_secs(60),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    let groups = json(&summary)["groups"].as_array().unwrap().clone();
+    let names: Vec<&str> = groups
+        .iter()
+        .map(|g| g["group"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["full", "no-rbam"]);
+    assert!(groups
+        .iter()
+        .all(|g| g["seeds"] == 1 && g["final_mean"].is_f64()));
+    let img = image::open(&png).unwrap();
+    assert!(img.width() > 400 && img.height() > 300);
+}

@@ -197,6 +197,7 @@ mod tests {
             object_id: 1,
             class,
             crosshair_distance: 0.1,
+            bearing: 0.1,
             depth: 50,
             pixels: 4,
         }

@@ -157,6 +157,10 @@ pub struct Sighting {
     /// Pixels from the screen centre (the crosshair) to the bounding box centre, divided by
     /// the screen diagonal: 0 on the crosshair, about 0.5 in a corner.
     pub crosshair_distance: f32,
+    /// Signed horizontal offset of the box centre from the crosshair, divided by the screen
+    /// width: negative to the left, about -0.5..0.5 (with a 90 degree field of view, about
+    /// `bearing * 90` degrees to turn).
+    pub bearing: f32,
     /// Lower median of the depth buffer over the object's own pixels (labels buffer equal to
     /// its label value, inside its box): robust to the odd pixel of a neighbour's edge.
     pub depth: u8,
@@ -324,6 +328,7 @@ pub fn perceive(frame: &Frame) -> Result<FrameInfo> {
             object_id: object.object_id,
             class,
             crosshair_distance: (bx - centre.0).hypot(by - centre.1) / diagonal,
+            bearing: (bx - centre.0) / frame.width as f32,
             depth,
             pixels,
         };
@@ -334,6 +339,12 @@ pub fn perceive(frame: &Frame) -> Result<FrameInfo> {
         }
     }
     Ok(info)
+}
+
+/// The source pixel under the centre of output pixel `out` when `src_len` pixels are
+/// resampled to `out_len` (nearest neighbour, along one axis).
+pub fn nearest_source(out: usize, out_len: usize, src_len: usize) -> usize {
+    ((2 * out + 1) * src_len / (2 * out_len)).min(src_len.saturating_sub(1))
 }
 
 /// Writes D(s) at the policy's resolution (`SCREEN_HEIGHT x SCREEN_WIDTH`, row-major), so the
@@ -357,9 +368,9 @@ pub fn depth_detection_map(frame: &Frame, out: &mut [f32]) -> Result<()> {
         }
     }
     for (oy, row) in out.chunks_exact_mut(SCREEN_WIDTH).enumerate() {
-        let sy = (2 * oy + 1) * frame.height / (2 * SCREEN_HEIGHT);
+        let sy = nearest_source(oy, SCREEN_HEIGHT, frame.height);
         for (ox, weight) in row.iter_mut().enumerate() {
-            let sx = (2 * ox + 1) * frame.width / (2 * SCREEN_WIDTH);
+            let sx = nearest_source(ox, SCREEN_WIDTH, frame.width);
             let at = sy * frame.width + sx;
             *weight = if crucial[frame.labels[at] as usize] {
                 detection_weight(frame.depth[at])
@@ -472,6 +483,8 @@ mod tests {
         assert_eq!(enemy.depth, 20);
         // Box centre (2, 2), screen centre (4, 3): sqrt(5) / sqrt(100).
         assert!((enemy.crosshair_distance - 5f32.sqrt() / 10.0).abs() < 1e-6);
+        // Two pixels left of the centre column, of 8.
+        assert!((enemy.bearing + 0.25).abs() < 1e-6);
         assert_eq!(info.resources.len(), 1, "the hidden clip is not in view");
         assert_eq!(info.resources[0].class, ObjectClass::Health);
         assert_eq!(info.resources[0].depth, 50);

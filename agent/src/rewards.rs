@@ -200,6 +200,7 @@ mod tests {
             object_id: 0,
             class,
             crosshair_distance,
+            bearing: crosshair_distance,
             depth,
             pixels: 1,
         }

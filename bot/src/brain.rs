@@ -52,6 +52,7 @@ pub fn pixel_frame(out: &PolicyOutput) -> FrameInfo {
         object_id: 0,
         class,
         crosshair_distance: 0.0,
+        bearing: 0.0,
         depth: 0,
         pixels: 0,
     };

@@ -91,16 +91,32 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
     };
     settings.apply(&mut game);
     game.add_game_args(&format!("+name {HOST_NAME}"));
-    if let Some(dir) = &config.record {
-        std::fs::create_dir_all(dir)?;
-        let demo = dir.join(format!(
-            "{}-seed{}.lmp",
-            config.map.label().replace([':', '.'], "_"),
-            config.seed.unwrap_or(0)
-        ));
-        game.add_game_args(&format!("-record {}", demo.display()));
-        result.demo = Some(demo);
-    }
+    // The engine records from the first tic and writes the file when told to stop, which
+    // `close` does: only a match that ends properly leaves a demo.
+    let demo = match &config.record {
+        Some(dir) => {
+            std::fs::create_dir_all(dir)?;
+            let demo = std::path::absolute(dir.join(format!(
+                "{}-seed{}.lmp",
+                config.map.label().replace([':', '.'], "_"),
+                config.seed.unwrap_or(0)
+            )))?;
+            if demo
+                .to_str()
+                .is_none_or(|d| d.contains(char::is_whitespace))
+            {
+                return Err(crate::BotError::Replay(format!(
+                    "the demo path must be UTF-8 without spaces (engine arguments): {}",
+                    demo.display()
+                )));
+            }
+            // A stale demo of an earlier match must not pass for this one's.
+            let _ = std::fs::remove_file(&demo);
+            game.add_game_args(&format!("-record {}", demo.display()));
+            Some(demo)
+        }
+        None => None,
+    };
     game.set_timeouts(Timeouts {
         init: settings.init_timeout(),
         step: Duration::from_secs(config.step_timeout_s),
@@ -117,13 +133,10 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
     let mut log = FragLog::default();
     // Everyone seen in the match, including players who left before its end.
     let mut seen: Vec<String> = Vec::new();
-    let mut names: Vec<String> = game
-        .server_state()?
-        .players
-        .into_iter()
-        .map(|p| p.name)
-        .collect();
-    remember(&mut seen, &names);
+    // Who held each player number, for the demo's sidecar.
+    let mut slots: Vec<DemoPlayer> = Vec::new();
+    let mut names: Vec<String> = Vec::new();
+    refresh(&mut game, &mut names, &mut seen, &mut slots)?;
     let outcome = (|| -> Result<()> {
         while !game.is_episode_finished()? {
             game.advance_action(1, true)?;
@@ -131,13 +144,7 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
             let tic = state.tic;
             let notes = state.notifications.into_owned();
             if !notes.is_empty() {
-                names = game
-                    .server_state()?
-                    .players
-                    .into_iter()
-                    .map(|p| p.name)
-                    .collect();
-                remember(&mut seen, &names);
+                refresh(&mut game, &mut names, &mut seen, &mut slots)?;
                 log.record(&notes, &names);
             }
             result.tics = tic;
@@ -156,13 +163,24 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
     };
     // After an abort the engine is gone: the names seen while it ran are all there is.
     if outcome.is_ok() {
-        names = game
-            .server_state()?
-            .players
-            .into_iter()
-            .map(|p| p.name)
-            .collect();
-        remember(&mut seen, &names);
+        refresh(&mut game, &mut names, &mut seen, &mut slots)?;
+        if let Some(demo) = &demo {
+            // A gentle close stops the recording, which writes the demo. (Dropping a game
+            // kills its engine first, and libvizdoom then waits forever for the engine to
+            // confirm the stop of a recording: never drop a recording game whose match
+            // completed.)
+            game.close()?;
+            if demo.exists() {
+                DemoInfo {
+                    wad: std::path::absolute(&config.map.wad)?,
+                    map: config.map.map.clone(),
+                    seed: config.seed,
+                    players: slots.clone(),
+                }
+                .write(demo)?;
+                result.demo = Some(demo.clone());
+            }
+        }
     }
     result.players = seen
         .iter()
@@ -171,6 +189,69 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
         .collect();
     progress(result.tics, timelimit_tics);
     Ok(result)
+}
+
+/// What a replay needs to know about a demo besides the file: written beside it as
+/// `DEMO.json` (the `.lmp` names the map lump, not the WAD it came from).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DemoInfo {
+    pub wad: PathBuf,
+    pub map: String,
+    pub seed: Option<u32>,
+    /// Who played under which number (`d2ah-bot replay --player N`); number 1 is the
+    /// spectating host.
+    pub players: Vec<DemoPlayer>,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DemoPlayer {
+    pub number: u32,
+    pub name: String,
+}
+
+impl DemoInfo {
+    /// The sidecar file of `demo`.
+    pub fn path_for(demo: &std::path::Path) -> PathBuf {
+        demo.with_extension("json")
+    }
+
+    pub fn write(&self, demo: &std::path::Path) -> Result<()> {
+        crate::write_json(&Self::path_for(demo), self)
+    }
+
+    /// The sidecar of `demo`, if there is one.
+    pub fn read(demo: &std::path::Path) -> Result<Option<DemoInfo>> {
+        match std::fs::read_to_string(Self::path_for(demo)) {
+            Ok(text) => Ok(Some(serde_json::from_str(&text)?)),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(e.into()),
+        }
+    }
+}
+
+/// Reads the players in game now: their names (for the obituaries), everyone seen so far,
+/// and who holds which player number.
+fn refresh(
+    game: &mut Game,
+    names: &mut Vec<String>,
+    seen: &mut Vec<String>,
+    slots: &mut Vec<DemoPlayer>,
+) -> Result<()> {
+    let players = game.server_state()?.players;
+    for p in &players {
+        let number = p.slot as u32 + 1;
+        if !slots.iter().any(|s| s.number == number && s.name == p.name) {
+            slots.retain(|s| s.number != number);
+            slots.push(DemoPlayer {
+                number,
+                name: p.name.clone(),
+            });
+        }
+    }
+    slots.sort_by_key(|s| s.number);
+    *names = players.into_iter().map(|p| p.name).collect();
+    remember(seen, names);
+    Ok(())
 }
 
 fn remember(seen: &mut Vec<String>, names: &[String]) {

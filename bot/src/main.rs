@@ -5,7 +5,7 @@ use d2ah_bot::brain::Sampling;
 use d2ah_bot::harness::{self, Entrant, MatchPlan};
 use d2ah_bot::host::{host, HostConfig};
 use d2ah_bot::player::{play, Arena, PlayConfig};
-use d2ah_bot::replay::{replay, ReplayConfig};
+use d2ah_bot::replay::{replay, target as replay_target, ReplayConfig};
 use d2ah_bot::setup::{MapRef, Timing};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -193,15 +193,17 @@ struct MatchArgs {
 struct ReplayArgs {
     /// The demo (.lmp).
     demo: PathBuf,
-    /// The map it was recorded on, WAD[:MAPNN].
-    #[arg(long, default_value = "cig.wad:map01")]
-    map: String,
+    /// The map it was recorded on, WAD[:MAPNN] (default: what the demo's DEMO.json says,
+    /// else cig.wad:map01).
+    #[arg(long)]
+    map: Option<String>,
     /// Write an animated GIF instead of opening a window.
     #[arg(long)]
     gif: Option<PathBuf>,
-    /// Whose eyes to watch through (multiplayer demos).
-    #[arg(long, default_value_t = 1)]
-    player: u32,
+    /// Whose eyes to watch through: the engine's player number, 1 being the spectating
+    /// host of a `host --record` demo (default: the first player who is not the host).
+    #[arg(long)]
+    player: Option<u32>,
     /// One GIF frame every N tics.
     #[arg(long, default_value_t = 4)]
     every: u32,
@@ -396,18 +398,25 @@ fn run_match(args: MatchArgs) -> Result<()> {
 
 fn run_replay(args: ReplayArgs) -> Result<()> {
     let runtime = Runtime::locate()?;
-    let map = MapRef::parse(&args.map, &runtime)?;
+    let target = replay_target(&args.demo, args.map.as_deref(), args.player, &runtime)?;
     let config = ReplayConfig {
-        player: args.player,
+        player: target.player,
         every: args.every,
         max_tics: args.seconds.map(|s| (s * 35.0) as u32),
         window: args.gif.is_none(),
     };
-    let tics = replay(&args.demo, &map, args.gif.as_deref(), &config)?;
+    let tics = replay(&args.demo, &target.map, args.gif.as_deref(), &config)?;
     println!(
-        "replayed {tics} tics ({:.1} s of game time)",
-        f64::from(tics) / 35.0
+        "replayed {tics} tics ({:.1} s of game time) of {} on {} as player {}{}",
+        f64::from(tics) / 35.0,
+        args.demo.display(),
+        target.map.label(),
+        target.player,
+        target.name.map(|n| format!(" ({n})")).unwrap_or_default()
     );
+    if let Some(gif) = &args.gif {
+        println!("wrote {}", gif.display());
+    }
     Ok(())
 }
 

@@ -3,7 +3,9 @@
 //! depth-detection target D(s)·s in each env's own thread.
 use d2ah_agent::contract::{ModelCard, HUD_DIM, SCREEN_HEIGHT, SCREEN_WIDTH};
 use d2ah_agent::obs::{screen_to_input, Hud, HUD_VARIABLES, SCREEN_LEN};
-use d2ah_agent::perception::{depth_detection_map, perceive, Frame, FrameInfo, SeenObject};
+use d2ah_agent::perception::{
+    depth_detection_map, nearest_source, perceive, Frame, FrameInfo, SeenObject,
+};
 use d2ah_agent::rewards::EXTRINSIC_VARIABLES;
 use d2ah_bot::setup::{pixel_game, use_map, MapRef, Timing};
 use std::path::PathBuf;
@@ -34,6 +36,9 @@ pub struct Extra {
     pub frame: Option<FrameInfo>,
     /// [`EXTRINSIC_VARIABLES`] values, for the deathmatch reward table.
     pub extrinsic: Vec<f64>,
+    /// The depth buffer at the policy's resolution, nearest-sampled (privileged envs only):
+    /// the saliency pictures show it beside the screen.
+    pub depth: Option<Vec<u8>>,
 }
 
 /// Layout of one env's observation in the batch buffer.
@@ -124,8 +129,10 @@ pub fn vector_env(
         out[ObsLayout::HUD..ObsLayout::HUD + HUD_DIM].copy_from_slice(&hud.features());
         let extrinsic = pick(&extrinsic_at);
         let mut frame_info = None;
+        let mut small_depth = None;
         if layout.privileged {
             if let (Some(depth), Some(labels)) = (state.depth, state.labels_buffer) {
+                small_depth = Some(nearest_resize(depth, w, h, SCREEN_WIDTH, SCREEN_HEIGHT));
                 let objects: Vec<SeenObject> = state
                     .labels
                     .iter()
@@ -169,6 +176,7 @@ pub fn vector_env(
             hud,
             frame: frame_info,
             extrinsic,
+            depth: small_depth,
         }
     });
     let config = VecEnvConfig {
@@ -178,6 +186,41 @@ pub fn vector_env(
         restart_attempts: 3,
     };
     VecEnv::new(config, factory, observer)
+}
+
+/// Samples a `w x h` single-channel image at `out_w x out_h`, each output pixel taking the
+/// source pixel under its centre.
+pub fn nearest_resize(src: &[u8], w: usize, h: usize, out_w: usize, out_h: usize) -> Vec<u8> {
+    let mut out = Vec::with_capacity(out_w * out_h);
+    for y in 0..out_h {
+        let sy = nearest_source(y, out_h, h);
+        for x in 0..out_w {
+            let sx = nearest_source(x, out_w, w);
+            out.push(src[sy * w + sx]);
+        }
+    }
+    out
+}
+
+/// The deathmatch arena of `maps` (`WAD[:MAPNN]`, standard names or files).
+pub fn deathmatch_arena(
+    maps: &[String],
+    bots: usize,
+    timelimit_minutes: f64,
+    bots_cfg: Option<PathBuf>,
+) -> anyhow::Result<Arena> {
+    anyhow::ensure!(!maps.is_empty(), "a deathmatch run needs --maps");
+    let runtime = vizdoom::Runtime::locate()?;
+    let maps = maps
+        .iter()
+        .map(|m| MapRef::parse(m, &runtime))
+        .collect::<std::result::Result<Vec<_>, _>>()?;
+    Ok(Arena::Deathmatch {
+        maps,
+        bots,
+        timelimit_minutes,
+        bots_cfg,
+    })
 }
 
 fn make_game(

@@ -823,6 +823,53 @@ impl Adam {
         self.config.lr = lr;
     }
 
+    /// Writes the moments and the step count (safetensors: `m.<i>`, `v.<i>` per variable in
+    /// order, `steps`), so a resumed run continues with the optimizer it stopped with.
+    pub fn save(&self, path: &std::path::Path) -> Result<()> {
+        let dev = &candle_core::Device::Cpu;
+        let mut tensors = std::collections::HashMap::new();
+        for (i, (m, v)) in self.moments.iter().enumerate() {
+            tensors.insert(format!("m.{i}"), Tensor::from_slice(m, m.len(), dev)?);
+            tensors.insert(format!("v.{i}"), Tensor::from_slice(v, v.len(), dev)?);
+        }
+        tensors.insert(
+            "steps".to_string(),
+            Tensor::from_slice(&[self.steps as f64], 1, dev)?,
+        );
+        candle_core::safetensors::save(&tensors, path)
+    }
+
+    /// Reads what [`Adam::save`] wrote; every moment must match its variable's size, and
+    /// nothing changes unless all of them do.
+    pub fn load(&mut self, path: &std::path::Path) -> Result<()> {
+        let mut t = candle_core::safetensors::load(path, &candle_core::Device::Cpu)?;
+        let mut take = |name: String, len: usize| -> Result<Vec<f32>> {
+            let tensor = t.remove(&name).ok_or_else(|| {
+                candle_core::Error::Msg(format!("{}: no `{name}`", path.display()))
+            })?;
+            if tensor.elem_count() != len {
+                candle_core::bail!(
+                    "{}: `{name}` has {} values, the variable {len}",
+                    path.display(),
+                    tensor.elem_count()
+                );
+            }
+            tensor.to_vec1::<f32>()
+        };
+        let mut moments = Vec::with_capacity(self.vars.len());
+        for (i, var) in self.vars.iter().enumerate() {
+            let n = var.elem_count();
+            moments.push((take(format!("m.{i}"), n)?, take(format!("v.{i}"), n)?));
+        }
+        let steps = t
+            .remove("steps")
+            .ok_or_else(|| candle_core::Error::Msg(format!("{}: no `steps`", path.display())))?
+            .to_vec1::<f64>()?;
+        self.moments = moments;
+        self.steps = steps.first().copied().unwrap_or(0.0) as u64;
+        Ok(())
+    }
+
     /// Applies one step from `grads` (variables without a gradient stay as they are) and
     /// returns the global gradient norm before any clipping.
     pub fn step(&mut self, grads: &GradStore) -> Result<f64> {
@@ -1323,5 +1370,60 @@ mod tests {
                 assert!(d < 1e-6, "{max_grad_norm:?}: {d}");
             }
         }
+    }
+
+    #[test]
+    fn a_saved_and_reloaded_adam_steps_exactly_like_the_original() {
+        let mut rng = SplitMix64::new(4);
+        let init = [
+            rand_tensor(&mut rng, &[300], 1.0),
+            rand_tensor(&mut rng, &[4, 5], 1.0),
+        ];
+        let loss = |vs: &[Var]| {
+            let mut total = Tensor::zeros((), candle_core::DType::F32, &Device::Cpu).unwrap();
+            for v in vs {
+                let t = v.as_tensor();
+                total = (total + (t.sqr().unwrap() * 3.0).unwrap().sum_all().unwrap()).unwrap();
+            }
+            total
+        };
+        let config = AdamConfig {
+            lr: 1e-2,
+            ..AdamConfig::default()
+        };
+        let original_vars = vars(&init);
+        let mut original = Adam::new(original_vars.clone(), config).unwrap();
+        for _ in 0..3 {
+            original
+                .step(&loss(&original_vars).backward().unwrap())
+                .unwrap();
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("optimizer.safetensors");
+        original.save(&path).unwrap();
+        let now: Vec<Tensor> = original_vars
+            .iter()
+            .map(|v| v.as_tensor().copy().unwrap())
+            .collect();
+        let resumed_vars = vars(&now);
+        let mut resumed = Adam::new(resumed_vars.clone(), config).unwrap();
+        resumed.load(&path).unwrap();
+        original
+            .step(&loss(&original_vars).backward().unwrap())
+            .unwrap();
+        resumed
+            .step(&loss(&resumed_vars).backward().unwrap())
+            .unwrap();
+        for (a, b) in original_vars.iter().zip(&resumed_vars) {
+            assert_eq!(rel_diff(a.as_tensor(), b.as_tensor()), 0.0);
+        }
+        // A fresh optimizer (zero moments, step 1) would have moved differently.
+        let mut fresh = Adam::new(vars(&now), config).unwrap();
+        let fresh_vars = fresh.vars.clone();
+        fresh.step(&loss(&fresh_vars).backward().unwrap()).unwrap();
+        assert!(rel_diff(fresh_vars[0].as_tensor(), resumed_vars[0].as_tensor()) > 1e-6);
+        // Moments of another policy's shapes are refused.
+        let mut other = Adam::new(vars(&[rand_tensor(&mut rng, &[7], 1.0)]), config).unwrap();
+        assert!(other.load(&path).is_err());
     }
 }

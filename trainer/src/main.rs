@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use d2ah_trainer::train::{self, TrainConfig};
-use d2ah_trainer::{bench, onnx, policy::Policy, policy::PolicyConfig};
+use d2ah_trainer::{bench, demos, onnx, policy::Policy, policy::PolicyConfig, saliency};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
@@ -112,6 +112,13 @@ struct RunArgs {
     /// Start from these weights (e.g. a controller pre-trained by `pretrain`).
     #[arg(long)]
     init_from: Option<PathBuf>,
+    /// Built-in bots' definitions (a bots.cfg) instead of the engine's own.
+    #[arg(long)]
+    bots_cfg: Option<PathBuf>,
+    /// Bot skill curriculum: comma-separated skill factors (e.g. 0.25,0.5,1), each for an
+    /// equal share of the frames; the bots' aiming, perfection, reaction and isp are scaled.
+    #[arg(long, value_delimiter = ',')]
+    curriculum: Vec<f64>,
     /// Rule-based action masks in a flat `ppo` run.
     #[arg(long)]
     masks: bool,
@@ -137,22 +144,7 @@ impl RunArgs {
             }
             (None, None) => None,
         };
-        let mut maps = Vec::new();
-        for m in &self.maps {
-            let path = Path::new(m);
-            if path.is_dir() {
-                let mut wads: Vec<String> = std::fs::read_dir(path)?
-                    .filter_map(|e| e.ok().map(|e| e.path()))
-                    .filter(|p| p.extension().is_some_and(|x| x == "wad"))
-                    .map(|p| p.display().to_string())
-                    .collect();
-                wads.sort();
-                anyhow::ensure!(!wads.is_empty(), "no .wad files in {}", path.display());
-                maps.extend(wads);
-            } else {
-                maps.push(m.clone());
-            }
-        }
+        let maps = expand_maps(&self.maps)?;
         anyhow::ensure!(
             scenario.is_some() || !maps.is_empty(),
             "give --scenario, --config or --maps"
@@ -197,7 +189,14 @@ impl RunArgs {
             aux_coef: self.aux_coef,
             option_max_steps: self.option_max_steps,
             init_from: self.init_from.clone(),
-            bots_cfg: None,
+            bots_cfg: match &self.bots_cfg {
+                Some(path) => Some(
+                    std::fs::canonicalize(path)
+                        .with_context(|| format!("--bots-cfg {}", path.display()))?,
+                ),
+                None => None,
+            },
+            curriculum: self.curriculum.clone(),
         })
     }
 
@@ -213,6 +212,36 @@ impl RunArgs {
     }
 }
 
+/// `WAD[:MAPNN]` arguments, each folder among them replaced by its `.wad` files (sorted).
+fn expand_maps(args: &[String]) -> Result<Vec<String>> {
+    let mut maps = Vec::new();
+    for m in args {
+        let path = Path::new(m);
+        if path.is_dir() {
+            let mut wads: Vec<String> = std::fs::read_dir(path)?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "wad"))
+                .map(|p| p.display().to_string())
+                .collect();
+            wads.sort();
+            anyhow::ensure!(!wads.is_empty(), "no .wad files in {}", path.display());
+            maps.extend(wads);
+        } else {
+            maps.push(m.clone());
+        }
+    }
+    Ok(maps)
+}
+
+/// A flag that Ctrl-C sets: long commands finish their step, save, and exit.
+fn stop_on_ctrl_c() -> Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
+        .context("installing the Ctrl-C handler")?;
+    Ok(stop)
+}
+
 fn scenario_is_some(scenario: &Option<String>, config: &Option<PathBuf>) -> bool {
     scenario.is_some() || config.is_some()
 }
@@ -220,11 +249,7 @@ fn scenario_is_some(scenario: &Option<String>, config: &Option<PathBuf>) -> bool
 fn run_training(args: &RunArgs, hierarchical: bool) -> Result<()> {
     let config = args.config(hierarchical)?;
     let run_dir = args.run_dir(if hierarchical { "d2ah" } else { "ppo" });
-    let stop = Arc::new(AtomicBool::new(false));
-    let flag = Arc::clone(&stop);
-    // Ctrl-C: finish the step, checkpoint and exit.
-    ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst))
-        .context("installing the Ctrl-C handler")?;
+    let stop = stop_on_ctrl_c()?;
     let command = std::env::args().collect::<Vec<_>>().join(" ");
     let model = train::train(&config, &run_dir, args.resume, &command, Arc::clone(&stop))?;
     if stop.load(Ordering::SeqCst) {
@@ -289,6 +314,77 @@ enum Command {
         #[arg(long)]
         card: Option<PathBuf>,
     },
+    /// Record state-option demonstrations: the scripted demonstrator plays deathmatch and
+    /// the scripted labeller tags each state with its sub-task (Eq 2's data).
+    Demos {
+        /// Deathmatch maps WAD[:MAPNN] (repeatable, or a folder such as maps/train).
+        #[arg(long, required = true)]
+        maps: Vec<String>,
+        #[arg(long, default_value_t = 7)]
+        bots: usize,
+        /// Game minutes per episode.
+        #[arg(long, default_value_t = 3.0)]
+        timelimit: f64,
+        #[arg(long, default_value_t = 2)]
+        envs: usize,
+        /// Steps (state-option pairs) to record.
+        #[arg(long, default_value_t = 20_000)]
+        samples: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Chance per sub-space of executing a random allowed choice instead of the
+        /// demonstrator's (the recorded label stays the demonstrator's).
+        #[arg(long, default_value_t = 0.1)]
+        explore: f32,
+        /// Output folder (demos.safetensors, demos.json).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Pre-train the controller on demonstrations by negative log-likelihood (Eq 2),
+    /// reporting held-out accuracy; the result is a checkpoint for `d2ah --init-from`.
+    Pretrain {
+        /// A demos folder (or its demos.safetensors).
+        #[arg(long)]
+        demos: PathBuf,
+        /// Checkpoint to write (.safetensors; the report goes beside it as .json).
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        config: demos::PretrainConfig,
+    },
+    /// Fig. 4: screen | depth | m(s) | |grad_s m(s)| as PNGs, from a trainer checkpoint.
+    Saliency {
+        /// A trainer checkpoint (.safetensors).
+        #[arg(long)]
+        model: PathBuf,
+        #[arg(long, default_value_t = 8)]
+        frames: usize,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value = "maps/test/test01.wad")]
+        map: String,
+        #[arg(long, default_value_t = 7)]
+        bots: usize,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Steps between pictured frames.
+        #[arg(long, default_value_t = 10)]
+        every: usize,
+    },
+    /// Fig. 3: mean and spread over seeds of runs grouped by variant, as a PNG and a JSON
+    /// summary (`make ablation` calls it on runs/ablation).
+    AblationReport {
+        /// Folder whose sub-folders are runs named `<variant>__seed<N>`.
+        #[arg(long)]
+        runs: PathBuf,
+        /// The metric drawn and summarised.
+        #[arg(long, default_value = "charts/episodic_return")]
+        metric: String,
+        #[arg(long)]
+        png: PathBuf,
+        #[arg(long)]
+        json: PathBuf,
+    },
     /// Time training steps of our kernels against candle's stock ops.
     BenchStep {
         #[arg(long, default_value_t = 256)]
@@ -320,22 +416,6 @@ fn set_threads(threads: Option<usize>) -> Result<()> {
     Ok(())
 }
 
-/// Keeps freed memory in the heap: the kernels' large per-step buffers otherwise come from
-/// fresh mmaps every step, and their page faults (and TLB shootdowns on unmap) cost a
-/// tenth or more of a training step.
-#[cfg(all(target_os = "linux", target_env = "gnu"))]
-fn tune_allocator() {
-    // SAFETY: mallopt only changes glibc's allocation thresholds; no allocation is live
-    // across the call in a way these settings could invalidate.
-    unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
-        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
-    }
-}
-
-#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
-fn tune_allocator() {}
-
 /// The card to embed: a given file, or the deathmatch card (whatever the policy's own
 /// action total: a mismatch is how tests make a model the bot must refuse).
 fn card_json(card: Option<&Path>, seed: u64) -> Result<String> {
@@ -357,7 +437,8 @@ fn card_json(card: Option<&Path>, seed: u64) -> Result<String> {
 }
 
 fn main() -> Result<()> {
-    tune_allocator();
+    // The kernels' large per-step buffers would otherwise come from fresh mmaps each step.
+    vizdoom::keep_freed_memory();
     let cli = Cli::parse();
     set_threads(cli.threads)?;
     match cli.command {
@@ -449,6 +530,106 @@ fn main() -> Result<()> {
             onnx::write_model(&policy, &card, &out)?;
             println!("wrote {} from {}", out.display(), checkpoint.display());
         }
+        Command::Demos {
+            maps,
+            bots,
+            timelimit,
+            envs,
+            samples,
+            seed,
+            explore,
+            out,
+        } => {
+            let config = demos::DemoConfig {
+                maps: expand_maps(&maps)?,
+                bots,
+                timelimit_minutes: timelimit,
+                envs,
+                samples,
+                seed,
+                explore,
+                bots_cfg: None,
+            };
+            let summary = demos::record(&config, &out, stop_on_ctrl_c()?)?;
+            let counts: Vec<String> = summary
+                .option_counts
+                .iter()
+                .enumerate()
+                .map(|(w, c)| format!("{} {c}", demos::option_name(w)))
+                .collect();
+            println!(
+                "recorded {} steps ({} frames) in {}: {}; demonstrator's frags per episode {:?}",
+                summary.samples,
+                summary.frames,
+                out.display(),
+                counts.join(", "),
+                summary.episode_frags
+            );
+        }
+        Command::Pretrain {
+            demos: path,
+            out,
+            config,
+        } => {
+            let data = demos::Demos::load(&path)?;
+            let report = demos::pretrain(&data, &config, &out, stop_on_ctrl_c()?)?;
+            if let Some(last) = report.epochs.last() {
+                println!(
+                    "controller held-out accuracy {:.3} over {} samples (majority baseline {:.3}); wrote {} and {}",
+                    last.heldout_accuracy,
+                    report.heldout_samples,
+                    report.majority_baseline_accuracy,
+                    out.display(),
+                    out.with_extension("json").display()
+                );
+            }
+        }
+        Command::Saliency {
+            model,
+            frames,
+            out,
+            map,
+            bots,
+            seed,
+            every,
+        } => {
+            let written = saliency::write_saliency(&saliency::SaliencyConfig {
+                checkpoint: model,
+                frames,
+                out: out.clone(),
+                map,
+                bots,
+                seed,
+                every,
+            })?;
+            println!(
+                "wrote {} pictures (screen | depth | m(s) | |grad m|) to {}",
+                written.len(),
+                out.display()
+            );
+        }
+        Command::AblationReport {
+            runs,
+            metric,
+            png,
+            json,
+        } => {
+            let groups = ablation_groups(&runs)?;
+            d2ah_trainer::metrics::plot_runs(&groups, &metric, &png)?;
+            let summary = d2ah_trainer::metrics::summarize_runs(&groups, &metric)?;
+            std::fs::write(&json, serde_json::to_string_pretty(&summary)?)
+                .with_context(|| format!("writing {}", json.display()))?;
+            for g in summary["groups"].as_array().into_iter().flatten() {
+                println!(
+                    "{:<10} seeds {}  final {:.3} ± {:.3}",
+                    g["group"].as_str().unwrap_or("?"),
+                    g["seeds"],
+                    g["final_mean"].as_f64().unwrap_or(f64::NAN),
+                    g["final_std"].as_f64().unwrap_or(f64::NAN)
+                );
+            }
+            println!("wrote {} and {}", png.display(), json.display());
+        }
         Command::BenchStep {
             batch,
             iters,
@@ -488,6 +669,46 @@ fn main() -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// Run folders `<variant>__seed<N>` under `dir`, grouped by variant in the paper's order
+/// (full, w/o D2A, w/o IRS, w/o RBAM), then any others by name.
+fn ablation_groups(dir: &Path) -> Result<Vec<(String, Vec<PathBuf>)>> {
+    let mut groups: Vec<(String, Vec<PathBuf>)> = Vec::new();
+    let entries =
+        std::fs::read_dir(dir).with_context(|| format!("reading runs in {}", dir.display()))?;
+    let mut runs: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_dir())
+        .collect();
+    runs.sort();
+    for run in runs {
+        let name = run
+            .file_name()
+            .unwrap_or_default()
+            .to_string_lossy()
+            .to_string();
+        let Some((variant, _)) = name.split_once("__seed") else {
+            continue;
+        };
+        match groups.iter_mut().find(|(g, _)| g == variant) {
+            Some((_, dirs)) => dirs.push(run),
+            None => groups.push((variant.to_string(), vec![run])),
+        }
+    }
+    anyhow::ensure!(
+        !groups.is_empty(),
+        "no runs named <variant>__seed<N> in {}",
+        dir.display()
+    );
+    const ORDER: [&str; 4] = ["full", "no-d2a", "no-irs", "no-rbam"];
+    groups.sort_by_key(|(g, _)| {
+        (
+            ORDER.iter().position(|o| o == g).unwrap_or(ORDER.len()),
+            g.clone(),
+        )
+    });
+    Ok(groups)
 }
 
 fn median(xs: impl Iterator<Item = f64>) -> f64 {

@@ -4,13 +4,13 @@
 //! D2AH adds the controller (options over a semi-MDP, Eq 2 pre-training optional), the
 //! depth-detection augmentation (Eq 4-7), intrinsic rewards (Eq 8-11) and rule-based
 //! action masks; each is a switch, for the paper's ablations.
-use crate::envs::{vector_env, Arena, Extra, ObsLayout};
+use crate::envs::{deathmatch_arena, vector_env, Arena, Extra, ObsLayout};
 use crate::kernels::{Adam, AdamConfig};
 use crate::metrics::Metrics;
 use crate::policy::{Policy, PolicyConfig};
 use crate::ppo;
 use crate::rng::SplitMix64;
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 use candle_core::{DType, Device, Tensor};
 use d2ah_agent::actions::{masked_sample, ActionSpace};
 use d2ah_agent::contract::{
@@ -26,6 +26,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
+use vizdoom::multiplayer::scale_bot_skills;
 
 /// Every setting of a run; written to `config.json` in the run directory.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -82,6 +83,10 @@ pub struct TrainConfig {
     pub init_from: Option<PathBuf>,
     /// Built-in bots' definitions (the curriculum writes weaker ones).
     pub bots_cfg: Option<PathBuf>,
+    /// Bot skill curriculum: skill factors (e.g. 0.25, 0.5, 1.0), each used for an equal
+    /// share of the frames, in order; empty trains against the bots as defined.
+    #[serde(default)]
+    pub curriculum: Vec<f64>,
 }
 
 impl TrainConfig {
@@ -251,25 +256,41 @@ pub fn model_card(
     )
 }
 
-fn arena(config: &TrainConfig) -> Result<Arena> {
+/// The curriculum stage at `frames` of `total`: equal shares of the frames per stage.
+pub fn curriculum_stage(stages: usize, frames: u64, total: u64) -> usize {
+    if stages == 0 || total == 0 {
+        return 0;
+    }
+    ((frames as u128 * stages as u128 / total as u128) as usize).min(stages - 1)
+}
+
+/// The arena of a run; in curriculum stage `stage`, bots from `run_dir/bots-stageK.cfg`
+/// (the base bots.cfg with skills scaled by the stage's factor).
+fn arena(config: &TrainConfig, run_dir: &Path, stage: usize) -> Result<Arena> {
     match &config.scenario {
         Some(cfg) => Ok(Arena::Scenario(cfg.clone())),
         None => {
-            if config.maps.is_empty() {
-                bail!("a deathmatch run needs --maps");
-            }
-            let runtime = vizdoom::Runtime::locate()?;
-            let maps = config
-                .maps
-                .iter()
-                .map(|m| d2ah_bot::setup::MapRef::parse(m, &runtime))
-                .collect::<std::result::Result<Vec<_>, _>>()?;
-            Ok(Arena::Deathmatch {
-                maps,
-                bots: config.bots,
-                timelimit_minutes: config.timelimit_minutes,
-                bots_cfg: config.bots_cfg.clone(),
-            })
+            let bots_cfg = match config.curriculum.get(stage) {
+                None => config.bots_cfg.clone(),
+                Some(&factor) => {
+                    let base = match &config.bots_cfg {
+                        Some(path) => path.clone(),
+                        None => vizdoom::Runtime::locate()?.bots_cfg(),
+                    };
+                    let text = std::fs::read_to_string(&base)
+                        .with_context(|| format!("reading bots {}", base.display()))?;
+                    let path = run_dir.join(format!("bots-stage{}.cfg", stage + 1));
+                    std::fs::write(&path, scale_bot_skills(&text, factor))
+                        .with_context(|| format!("writing {}", path.display()))?;
+                    Some(std::fs::canonicalize(&path)?)
+                }
+            };
+            deathmatch_arena(
+                &config.maps,
+                config.bots,
+                config.timelimit_minutes,
+                bots_cfg,
+            )
         }
     }
 }
@@ -342,16 +363,27 @@ pub fn train(
             ..AdamConfig::default()
         },
     )?;
+    let optimizer = run_dir.join("optimizer.safetensors");
+    if resume && optimizer.exists() {
+        adam.load(&optimizer)
+            .with_context(|| format!("--resume: loading {}", optimizer.display()))?;
+    }
     let mut metrics = Metrics::create(run_dir, resume)?;
     let privileged = config.privileged();
     let layout = ObsLayout { privileged };
-    let mut env = vector_env(
-        &card,
-        &arena(config)?,
-        config.envs,
-        privileged,
-        config.seed as u32 + state.update as u32,
-    )?;
+    ensure!(
+        config.curriculum.iter().all(|f| *f > 0.0 && f.is_finite()),
+        "--curriculum: skill factors must be positive"
+    );
+    let stages = config.curriculum.len();
+    let mut stage = curriculum_stage(stages, state.frames, config.frames);
+    // Engines for a curriculum stage, seeded by the update they start at.
+    let start_envs = |stage: usize, update: usize| -> Result<vizdoom::VecEnv<Extra>> {
+        let arena = arena(config, run_dir, stage)?;
+        let seed = config.seed as u32 + update as u32;
+        Ok(vector_env(&card, &arena, config.envs, privileged, seed)?)
+    };
+    let mut env = start_envs(stage, state.update)?;
     let n = config.envs;
     let t_max = config.rollout;
     let rows = n * t_max;
@@ -668,15 +700,33 @@ pub fn train(
             ));
             recent_frags.clear();
         }
+        if let Some(&factor) = config.curriculum.get(stage) {
+            scalars.push(("charts/bot_skill", factor));
+        }
         metrics.log(state.frames, &scalars)?;
+        // Next curriculum stage: engines restart against the new bots.
+        let next = curriculum_stage(stages, state.frames, config.frames);
+        if next != stage && state.update < updates {
+            stage = next;
+            bar.println(format!(
+                "curriculum stage {}: bot skill x{}",
+                stage + 1,
+                config.curriculum[stage]
+            ));
+            drop(env);
+            env = start_envs(stage, state.update)?;
+            previous = env.extras().to_vec();
+            options.iter_mut().for_each(|o| *o = None);
+            episode_reward.iter_mut().for_each(|r| *r = 0.0);
+        }
         if state.update % config.checkpoint_every.max(1) == 0
             || state.update == updates
             || stop.load(Ordering::SeqCst)
         {
-            save_checkpoint(&policy, &checkpoint, &state_path, &state)?;
+            save_checkpoint(&policy, &adam, &checkpoint, &state_path, &state)?;
         }
     }
-    save_checkpoint(&policy, &checkpoint, &state_path, &state)?;
+    save_checkpoint(&policy, &adam, &checkpoint, &state_path, &state)?;
     bar.finish_and_clear();
     let mut card = model_card(
         space,
@@ -901,16 +951,37 @@ fn minibatch_loss(
 
 fn save_checkpoint(
     policy: &Policy,
+    adam: &Adam,
     checkpoint: &Path,
     state_path: &Path,
     state: &RunState,
 ) -> Result<()> {
-    // Write then rename: a crash mid-write never leaves a broken checkpoint.
+    // Write then rename: a crash mid-write never leaves a broken checkpoint. The state goes
+    // last, so it never names an update whose weights were not written.
     let tmp = checkpoint.with_extension("safetensors.tmp");
     policy.save(&tmp)?;
     std::fs::rename(&tmp, checkpoint)?;
+    let optimizer = checkpoint.with_file_name("optimizer.safetensors");
+    let tmp = optimizer.with_extension("safetensors.tmp");
+    adam.save(&tmp)?;
+    std::fs::rename(&tmp, &optimizer)?;
     let tmp_state = state_path.with_extension("json.tmp");
     std::fs::write(&tmp_state, serde_json::to_string_pretty(state)?)?;
     std::fs::rename(&tmp_state, state_path)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn curriculum_stages_split_the_frames_equally() {
+        assert_eq!(curriculum_stage(0, 500, 1000), 0);
+        let stages: Vec<usize> = [0, 332, 334, 666, 667, 999, 1000, 5000]
+            .iter()
+            .map(|&f| curriculum_stage(3, f, 1000))
+            .collect();
+        assert_eq!(stages, [0, 0, 1, 1, 2, 2, 2, 2]);
+    }
 }

@@ -6,7 +6,9 @@
 //! last failure on the calling thread comes from [`vzd_last_error`].
 #![allow(non_camel_case_types)]
 
+mod allocator;
 mod raw_game;
+pub use allocator::keep_freed_memory;
 pub use raw_game::{
     kill_process, process_alive, RawBuffers, RawError, RawGame, RawLabel, RawServerState,
 };

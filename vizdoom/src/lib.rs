@@ -16,3 +16,6 @@ pub use game::{Game, Label, PlayerSlot, ServerState, State, Timeouts};
 pub use runtime::{Runtime, RUNTIME_ENV};
 pub use types::*;
 pub use vector::{EnvStep, GameFactory, Observer, VecEnv, VecEnvConfig};
+/// Allocator tuning for processes that churn large buffers (the trainer); its FFI call
+/// lives in `vizdoom-sys` with the rest.
+pub use vizdoom_sys::keep_freed_memory;

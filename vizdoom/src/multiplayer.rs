@@ -277,8 +277,52 @@ impl FragLog {
     }
 }
 
+/// The skill fields of a built-in bot's entry in `bots.cfg` (0 to 100 each).
+pub const BOT_SKILL_FIELDS: [&str; 4] = ["aiming", "perfection", "reaction", "isp"];
+
+/// `bots.cfg` text with every bot's skill fields multiplied by `factor` (rounded, kept in
+/// 0..=100); everything else, comments included, stays as it was. A curriculum against
+/// weaker bots (as F1 trained) writes such copies and points `+viz_bots_path` at them.
+pub fn scale_bot_skills(bots_cfg: &str, factor: f64) -> String {
+    let mut out = String::with_capacity(bots_cfg.len());
+    for line in bots_cfg.lines() {
+        let mut words = line.split_whitespace();
+        let (key, value) = (words.next(), words.next());
+        let scaled = match (key, value.and_then(|v| v.parse::<f64>().ok())) {
+            (Some(key), Some(v)) if BOT_SKILL_FIELDS.contains(&key) && words.next().is_none() => {
+                let indent = &line[..line.len() - line.trim_start().len()];
+                Some(format!(
+                    "{indent}{key} {}",
+                    (v * factor).round().clamp(0.0, 100.0)
+                ))
+            }
+            _ => None,
+        };
+        out.push_str(scaled.as_deref().unwrap_or(line));
+        out.push('\n');
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn bot_skills_scale_and_nothing_else_changes() {
+        let cfg = "{\n    name        Rambo\n    aiming      67\n    reaction    70\n    \
+                   //weaponpref    012385678\n    color       \"40 cf 00\"\n}\n";
+        let half = super::scale_bot_skills(cfg, 0.5);
+        assert!(half.contains("    aiming 34\n"), "{half}");
+        assert!(half.contains("    reaction 35\n"), "{half}");
+        assert!(half.contains("name        Rambo"));
+        assert!(half.contains("//weaponpref    012385678"));
+        assert!(half.contains("color       \"40 cf 00\""));
+        assert!(super::scale_bot_skills(cfg, 3.0).contains("aiming 100\n"));
+        assert_eq!(
+            super::scale_bot_skills(cfg, 1.0).lines().count(),
+            cfg.lines().count()
+        );
+    }
+
     use super::*;
 
     #[test]

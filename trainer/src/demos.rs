@@ -1,0 +1,633 @@
+//! State-option demonstrations and the controller's pre-training (Eq 2 of the paper).
+//!
+//! `record`: the scripted demonstrator plays deathmatch against built-in bots with privileged
+//! perception; at every step the scripted labeller names the sub-task that fits the state
+//! (`label_option`) and the demonstrator acts as that worker would. Each step keeps the
+//! pixels and HUD the policy sees, the option label, the demonstrator's joint action with
+//! the masks in force, and the aux targets (enemy visible, obstacle ahead).
+//!
+//! `pretrain`: fits the controller by negative log-likelihood of the labelled options,
+//! `L(theta) = -sum log pi_c(o | s)`, with the aux heads alongside; optionally the workers
+//! imitate the demonstrator's actions too. Held-out accuracy is reported against the
+//! majority-option baseline.
+use crate::envs::{deathmatch_arena, vector_env, ObsLayout};
+use crate::kernels::{Adam, AdamConfig};
+use crate::policy::{Policy, PolicyConfig};
+use crate::ppo;
+use crate::rng::SplitMix64;
+use anyhow::{ensure, Context, Result};
+use candle_core::{DType, Device, Tensor, D};
+use d2ah_agent::actions::{masked_sample, ActionSpace};
+use d2ah_agent::contract::{AUX_COUNT, HUD_DIM, WORKER_COUNT};
+use d2ah_agent::masks::{action_mask, MaskInfo, MASKED_LOGIT};
+use d2ah_agent::obs::SCREEN_LEN;
+use d2ah_agent::options::{label_option, Worker};
+use d2ah_agent::scripted::scripted_action;
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+/// The dataset file inside a demos directory.
+pub const DEMOS_FILE: &str = "demos.safetensors";
+/// Its summary.
+pub const SUMMARY_FILE: &str = "demos.json";
+/// Held-out samples come in blocks this long, so neighbouring frames do not leak across.
+const HOLDOUT_BLOCK: usize = 256;
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DemoConfig {
+    pub maps: Vec<String>,
+    pub bots: usize,
+    pub timelimit_minutes: f64,
+    pub envs: usize,
+    /// Steps (state-option pairs) to record.
+    pub samples: usize,
+    pub seed: u64,
+    /// Chance per sub-space that the executed choice is a random allowed one instead of the
+    /// demonstrator's, so the recorded states cover its mistakes too.
+    pub explore: f32,
+    pub bots_cfg: Option<PathBuf>,
+}
+
+/// What `demos.json` says about a recording.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct DemoSummary {
+    pub config: DemoConfig,
+    pub samples: usize,
+    pub frames: u64,
+    /// Samples per option, in worker order.
+    pub option_counts: [usize; WORKER_COUNT],
+    pub sub_spaces: Vec<String>,
+    pub episodes: u64,
+    /// The demonstrator's frags in each finished episode.
+    pub episode_frags: Vec<i32>,
+}
+
+/// Demonstrations in memory: screens quantised to bytes, one row per step.
+pub struct Demos {
+    pub screen: Vec<u8>,
+    pub hud: Vec<f32>,
+    pub option: Vec<u32>,
+    pub joint: Vec<u32>,
+    pub allowed: Vec<u8>,
+    pub aux: Vec<f32>,
+    pub sub_spaces: usize,
+    pub total: usize,
+}
+
+impl Demos {
+    pub fn len(&self) -> usize {
+        self.option.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.option.is_empty()
+    }
+
+    fn save(&self, path: &Path) -> Result<()> {
+        let n = self.len();
+        let dev = &Device::Cpu;
+        let tensors = HashMap::from([
+            (
+                "screen".to_string(),
+                Tensor::from_slice(&self.screen, (n, SCREEN_LEN), dev)?,
+            ),
+            (
+                "hud".into(),
+                Tensor::from_slice(&self.hud, (n, HUD_DIM), dev)?,
+            ),
+            ("option".into(), Tensor::from_slice(&self.option, n, dev)?),
+            (
+                "joint".into(),
+                Tensor::from_slice(&self.joint, (n, self.sub_spaces), dev)?,
+            ),
+            (
+                "allowed".into(),
+                Tensor::from_slice(&self.allowed, (n, self.total), dev)?,
+            ),
+            (
+                "aux".into(),
+                Tensor::from_slice(&self.aux, (n, AUX_COUNT), dev)?,
+            ),
+        ]);
+        let tmp = path.with_extension("safetensors.tmp");
+        candle_core::safetensors::save(&tensors, &tmp)?;
+        std::fs::rename(&tmp, path)?;
+        Ok(())
+    }
+
+    /// Reads `dir/demos.safetensors` (or the file itself), checking every tensor's shape.
+    pub fn load(path: &Path) -> Result<Demos> {
+        let file = if path.is_dir() {
+            path.join(DEMOS_FILE)
+        } else {
+            path.to_path_buf()
+        };
+        let mut t = candle_core::safetensors::load(&file, &Device::Cpu)
+            .with_context(|| format!("reading demonstrations {}", file.display()))?;
+        let mut take = |name: &str| {
+            t.remove(name).with_context(|| {
+                format!("{}: no `{name}` tensor (not a demos file?)", file.display())
+            })
+        };
+        let (screen, hud, option, joint, allowed, aux) = (
+            take("screen")?,
+            take("hud")?,
+            take("option")?,
+            take("joint")?,
+            take("allowed")?,
+            take("aux")?,
+        );
+        let n = option.dim(0)?;
+        ensure!(
+            screen.dims() == [n, SCREEN_LEN]
+                && hud.dims() == [n, HUD_DIM]
+                && aux.dims() == [n, AUX_COUNT]
+                && joint.dim(0)? == n
+                && allowed.dim(0)? == n,
+            "{}: tensors disagree on the sample count or the policy's input sizes",
+            file.display()
+        );
+        Ok(Demos {
+            sub_spaces: joint.dim(1)?,
+            total: allowed.dim(1)?,
+            screen: screen.flatten_all()?.to_vec1()?,
+            hud: hud.flatten_all()?.to_vec1()?,
+            option: option.to_vec1()?,
+            joint: joint.flatten_all()?.to_vec1()?,
+            allowed: allowed.flatten_all()?.to_vec1()?,
+            aux: aux.flatten_all()?.to_vec1()?,
+        })
+    }
+
+    /// The policy inputs and targets of `rows`.
+    fn batch(&self, rows: &[usize]) -> Result<DemoBatch> {
+        let b = rows.len();
+        let dev = &Device::Cpu;
+        let mut screen = Vec::with_capacity(b * SCREEN_LEN);
+        for &r in rows {
+            screen.extend(
+                self.screen[r * SCREEN_LEN..(r + 1) * SCREEN_LEN]
+                    .iter()
+                    .map(|&v| f32::from(v) / 255.0),
+            );
+        }
+        let pick = |data: &[f32], width: usize| -> Vec<f32> {
+            rows.iter()
+                .flat_map(|&r| data[r * width..(r + 1) * width].iter().copied())
+                .collect()
+        };
+        let bias: Vec<f32> = rows
+            .iter()
+            .flat_map(|&r| self.allowed[r * self.total..(r + 1) * self.total].iter())
+            .map(|&a| if a == 1 { 0.0 } else { MASKED_LOGIT })
+            .collect();
+        let joint: Vec<u32> = rows
+            .iter()
+            .flat_map(|&r| self.joint[r * self.sub_spaces..(r + 1) * self.sub_spaces].to_vec())
+            .collect();
+        let option: Vec<u32> = rows.iter().map(|&r| self.option[r]).collect();
+        Ok(DemoBatch {
+            screen: Tensor::from_vec(screen, (b, 3, 72, 128), dev)?,
+            hud: Tensor::from_vec(pick(&self.hud, HUD_DIM), (b, HUD_DIM), dev)?,
+            option: Tensor::from_vec(option, (b, 1), dev)?,
+            joint: Tensor::from_vec(joint, (b, self.sub_spaces), dev)?,
+            bias: Tensor::from_vec(bias, (b, self.total), dev)?,
+            aux: Tensor::from_vec(pick(&self.aux, AUX_COUNT), (b, AUX_COUNT), dev)?,
+        })
+    }
+}
+
+struct DemoBatch {
+    screen: Tensor,
+    hud: Tensor,
+    option: Tensor,
+    joint: Tensor,
+    bias: Tensor,
+    aux: Tensor,
+}
+
+/// Records demonstrations into `out_dir` (`demos.safetensors`, `demos.json`).
+pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Result<DemoSummary> {
+    ensure!(config.samples > 0, "--samples must be at least 1");
+    ensure!(config.envs > 0, "--envs must be at least 1");
+    std::fs::create_dir_all(out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
+    let space = ActionSpace::deathmatch();
+    let (total, offsets) = (space.total(), space.offsets());
+    let card = crate::train::model_card(space.clone(), config.maps.clone(), config.seed, "", 0);
+    let arena = deathmatch_arena(
+        &config.maps,
+        config.bots,
+        config.timelimit_minutes,
+        config.bots_cfg.clone(),
+    )?;
+    let mut env = vector_env(&card, &arena, config.envs, true, config.seed as u32)?;
+    let layout = ObsLayout { privileged: true };
+    let mut rng = SplitMix64::new(config.seed ^ 0xd3e0);
+    let mut demos = Demos {
+        screen: Vec::with_capacity(config.samples * SCREEN_LEN),
+        hud: Vec::new(),
+        option: Vec::new(),
+        joint: Vec::new(),
+        allowed: Vec::new(),
+        aux: Vec::new(),
+        sub_spaces: space.sub_spaces.len(),
+        total,
+    };
+    let mut counts = [0usize; WORKER_COUNT];
+    let mut frames = 0u64;
+    let mut episode_frags = Vec::new();
+    let bar = ProgressBar::new(config.samples as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} demonstration steps  {msg}").unwrap(),
+    );
+    while demos.len() < config.samples && !stop.load(Ordering::SeqCst) {
+        let obs = env.obs().to_vec();
+        let extras = env.extras().to_vec();
+        let mut actions = Vec::with_capacity(config.envs);
+        for (i, extra) in extras.iter().enumerate() {
+            let frame = extra.frame.clone().unwrap_or_default();
+            let worker = label_option(&frame, &extra.hud);
+            let allowed = action_mask(&space, worker, &MaskInfo::privileged(&frame, extra.hud));
+            let expert = scripted_action(&space, worker, &frame, &extra.hud, rng.unit());
+            let executed: Vec<usize> = expert
+                .iter()
+                .zip(&offsets)
+                .zip(&space.sub_spaces)
+                .map(|((&pick, &start), sub)| {
+                    if rng.unit() < config.explore {
+                        let end = start + sub.choices.len();
+                        let uniform = vec![0f32; sub.choices.len()];
+                        masked_sample(&uniform, &allowed[start..end], rng.unit())
+                    } else {
+                        pick
+                    }
+                })
+                .collect();
+            if demos.len() < config.samples {
+                let base = i * layout.per_env();
+                demos.screen.extend(
+                    obs[base..base + SCREEN_LEN]
+                        .iter()
+                        .map(|&v| (v * 255.0).round().clamp(0.0, 255.0) as u8),
+                );
+                demos.hud.extend_from_slice(
+                    &obs[base + ObsLayout::HUD..base + ObsLayout::HUD + HUD_DIM],
+                );
+                demos.option.push(worker.index() as u32);
+                demos.joint.extend(expert.iter().map(|&c| c as u32));
+                demos.allowed.extend(allowed.iter().map(|&a| u8::from(a)));
+                demos.aux.push(f32::from(u8::from(frame.enemy_visible())));
+                demos.aux.push(f32::from(u8::from(frame.obstacle_ahead)));
+                counts[worker.index()] += 1;
+            }
+            actions.push(space.decode(&executed)?);
+        }
+        let steps = env.step(&actions)?;
+        for (step, extra) in steps.iter().zip(&extras) {
+            if step.done && !step.restarted {
+                episode_frags.push(extra.hud.frags);
+            }
+        }
+        let episodes = episode_frags.len();
+        frames += u64::from(card.inputs.frame_skip) * config.envs as u64;
+        bar.set_position(demos.len() as u64);
+        bar.set_message(format!("{episodes} episodes, frags {episode_frags:?}"));
+    }
+    bar.finish_and_clear();
+    ensure!(!demos.is_empty(), "stopped before any step was recorded");
+    demos.save(&out_dir.join(DEMOS_FILE))?;
+    let summary = DemoSummary {
+        config: config.clone(),
+        samples: demos.len(),
+        frames,
+        option_counts: counts,
+        sub_spaces: space.sub_spaces.iter().map(|s| s.name.clone()).collect(),
+        episodes: episode_frags.len() as u64,
+        episode_frags,
+    };
+    std::fs::write(
+        out_dir.join(SUMMARY_FILE),
+        serde_json::to_string_pretty(&summary)?,
+    )?;
+    Ok(summary)
+}
+
+/// `d2ah-train pretrain`'s settings; also recorded in the report.
+#[derive(Debug, Clone, Serialize, Deserialize, clap::Args)]
+pub struct PretrainConfig {
+    #[arg(long, default_value_t = 4)]
+    pub epochs: usize,
+    #[arg(long, default_value_t = 128)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 3e-4)]
+    pub lr: f64,
+    /// Share of the samples held out for the accuracy report (in blocks of 256 steps).
+    #[arg(long, default_value_t = 0.1)]
+    pub holdout: f32,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Also fit the workers' heads to the demonstrator's actions (imitation start).
+    #[arg(long)]
+    pub workers: bool,
+    /// Weight of the enemy-visible / obstacle-ahead heads' loss.
+    #[arg(long, default_value_t = 0.5)]
+    pub aux_coef: f64,
+}
+
+/// Held-out numbers after one epoch.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EpochReport {
+    pub epoch: usize,
+    pub train_loss: f32,
+    /// Mean -log pi_c(o|s) on the held-out samples (Eq 2's loss per sample).
+    pub heldout_nll: f32,
+    pub heldout_accuracy: f32,
+    pub heldout_aux_accuracy: f32,
+    /// Share of sub-space choices where the labelled worker's most likely allowed choice is
+    /// the demonstrator's (only with `workers`).
+    pub heldout_action_accuracy: Option<f32>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PretrainReport {
+    pub config: PretrainConfig,
+    pub train_samples: usize,
+    pub heldout_samples: usize,
+    /// Accuracy of always answering the most frequent option of the training split.
+    pub majority_baseline_accuracy: f32,
+    pub epochs: Vec<EpochReport>,
+}
+
+/// Which samples are held out: every block of [`HOLDOUT_BLOCK`] whose position falls in
+/// the first `holdout` share of each ten blocks.
+pub fn holdout_split(n: usize, holdout: f32) -> (Vec<usize>, Vec<usize>) {
+    let per_ten = (holdout.clamp(0.0, 1.0) * 10.0).round() as usize;
+    (0..n).partition(|&i| (i / HOLDOUT_BLOCK) % 10 >= per_ten)
+}
+
+/// Fits a fresh policy to `demos`; saves the weights to `out` (a
+/// checkpoint that `d2ah-train d2ah --init-from` starts from) and `out.json` (the report).
+pub fn pretrain(
+    demos: &Demos,
+    config: &PretrainConfig,
+    out: &Path,
+    stop: Arc<AtomicBool>,
+) -> Result<PretrainReport> {
+    ensure!(
+        config.batch > 0 && config.epochs > 0,
+        "--batch and --epochs must be at least 1"
+    );
+    let space = ActionSpace::deathmatch();
+    ensure!(
+        demos.total == space.total() && demos.sub_spaces == space.sub_spaces.len(),
+        "the demonstrations use another action space ({} choices in {} sub-spaces, the \
+         deathmatch space has {} in {})",
+        demos.total,
+        demos.sub_spaces,
+        space.total(),
+        space.sub_spaces.len()
+    );
+    let (train, heldout) = holdout_split(demos.len(), config.holdout);
+    ensure!(
+        !train.is_empty() && !heldout.is_empty(),
+        "{} samples leave no training or no held-out split at --holdout {}",
+        demos.len(),
+        config.holdout
+    );
+    let mut counts = [0usize; WORKER_COUNT];
+    for &r in &train {
+        counts[demos.option[r] as usize] += 1;
+    }
+    let majority = (0..WORKER_COUNT).max_by_key(|&w| counts[w]).unwrap_or(0) as u32;
+    let majority_baseline_accuracy = heldout
+        .iter()
+        .filter(|&&r| demos.option[r] == majority)
+        .count() as f32
+        / heldout.len() as f32;
+
+    let policy = Policy::new(PolicyConfig::new(space.total(), config.seed))?;
+    let mut adam = Adam::new(
+        policy.vars(),
+        AdamConfig {
+            lr: config.lr,
+            max_grad_norm: Some(4.0),
+            ..AdamConfig::default()
+        },
+    )?;
+    let offsets = space.offsets();
+    let mut rng = SplitMix64::new(config.seed ^ 0x9e7a);
+    let mut report = PretrainReport {
+        config: config.clone(),
+        train_samples: train.len(),
+        heldout_samples: heldout.len(),
+        majority_baseline_accuracy,
+        epochs: Vec::new(),
+    };
+    let steps = config.epochs * train.len().div_ceil(config.batch);
+    let bar = ProgressBar::new(steps as u64);
+    bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}").unwrap());
+    for epoch in 1..=config.epochs {
+        let mut order = train.clone();
+        for i in (1..order.len()).rev() {
+            order.swap(i, rng.below(i + 1));
+        }
+        let (mut loss_sum, mut batches) = (0f32, 0usize);
+        for rows in order.chunks(config.batch) {
+            if stop.load(Ordering::SeqCst) {
+                break;
+            }
+            let batch = demos.batch(rows)?;
+            let losses = batch_losses(&policy, &batch, &offsets, space.total(), config)?;
+            let loss = losses.total()?;
+            loss_sum += loss.to_scalar::<f32>()?;
+            batches += 1;
+            adam.step(&loss.backward()?)?;
+            bar.inc(1);
+        }
+        let epoch_report = evaluate(&policy, demos, &heldout, &offsets, config, epoch, {
+            loss_sum / batches.max(1) as f32
+        })?;
+        bar.set_message(format!(
+            "epoch {epoch}: held-out accuracy {:.3} (majority {:.3})",
+            epoch_report.heldout_accuracy, majority_baseline_accuracy
+        ));
+        bar.println(format!(
+            "epoch {epoch}: train loss {:.4}, held-out NLL {:.4}, option accuracy {:.3} \
+             (majority baseline {:.3}), aux accuracy {:.3}{}",
+            epoch_report.train_loss,
+            epoch_report.heldout_nll,
+            epoch_report.heldout_accuracy,
+            majority_baseline_accuracy,
+            epoch_report.heldout_aux_accuracy,
+            epoch_report
+                .heldout_action_accuracy
+                .map(|a| format!(", action accuracy {a:.3}"))
+                .unwrap_or_default()
+        ));
+        report.epochs.push(epoch_report);
+        if stop.load(Ordering::SeqCst) {
+            break;
+        }
+    }
+    bar.finish_and_clear();
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)?;
+    }
+    let tmp = out.with_extension("safetensors.tmp");
+    policy.save(&tmp)?;
+    std::fs::rename(&tmp, out)?;
+    std::fs::write(
+        out.with_extension("json"),
+        serde_json::to_string_pretty(&report)?,
+    )?;
+    Ok(report)
+}
+
+struct Losses {
+    /// Eq 2: mean -log pi_c(o|s).
+    controller: Tensor,
+    aux: Tensor,
+    workers: Option<Tensor>,
+    aux_coef: f64,
+    option_logits: Tensor,
+    aux_logits: Tensor,
+    worker_logits: Tensor,
+}
+
+impl Losses {
+    fn total(&self) -> candle_core::Result<Tensor> {
+        let mut loss = (&self.controller + (&self.aux * self.aux_coef)?)?;
+        if let Some(w) = &self.workers {
+            loss = (loss + w)?;
+        }
+        Ok(loss)
+    }
+}
+
+fn batch_losses(
+    policy: &Policy,
+    batch: &DemoBatch,
+    offsets: &[usize],
+    total: usize,
+    config: &PretrainConfig,
+) -> Result<Losses> {
+    let b = batch.option.dim(0)?;
+    let out = policy.forward(&batch.screen, &batch.hud)?;
+    let no_mask = Tensor::zeros((b, WORKER_COUNT), DType::F32, &Device::Cpu)?;
+    let (lp, _) = ppo::factorized_log_prob(
+        &out.option_logits,
+        &no_mask,
+        &batch.option,
+        &[0],
+        WORKER_COUNT,
+    )?;
+    let controller = lp.mean_all()?.neg()?;
+    let aux = ppo::bce_with_logits(&out.aux_logits, &batch.aux)?;
+    let pick = batch
+        .option
+        .unsqueeze(2)?
+        .broadcast_as((b, 1, total))?
+        .contiguous()?;
+    let worker_logits = out.action_logits.gather(&pick, 1)?.squeeze(1)?;
+    let workers = if config.workers {
+        let (lp, _) =
+            ppo::factorized_log_prob(&worker_logits, &batch.bias, &batch.joint, offsets, total)?;
+        Some(lp.mean_all()?.neg()?)
+    } else {
+        None
+    };
+    Ok(Losses {
+        controller,
+        aux,
+        workers,
+        aux_coef: config.aux_coef,
+        option_logits: out.option_logits,
+        aux_logits: out.aux_logits,
+        worker_logits,
+    })
+}
+
+fn evaluate(
+    policy: &Policy,
+    demos: &Demos,
+    heldout: &[usize],
+    offsets: &[usize],
+    config: &PretrainConfig,
+    epoch: usize,
+    train_loss: f32,
+) -> Result<EpochReport> {
+    let total = demos.total;
+    let (mut nll, mut right, mut aux_right, mut action_right, mut action_count) =
+        (0f64, 0usize, 0usize, 0usize, 0usize);
+    for rows in heldout.chunks(config.batch) {
+        let batch = demos.batch(rows)?;
+        let losses = batch_losses(policy, &batch, offsets, total, config)?;
+        nll += f64::from(losses.controller.to_scalar::<f32>()?) * rows.len() as f64;
+        let predicted = losses.option_logits.argmax(D::Minus1)?.to_vec1::<u32>()?;
+        right += predicted
+            .iter()
+            .zip(rows)
+            .filter(|(p, &r)| **p == demos.option[r])
+            .count();
+        let aux = losses.aux_logits.to_vec2::<f32>()?;
+        let targets = batch.aux.to_vec2::<f32>()?;
+        for (a, t) in aux.iter().zip(&targets) {
+            aux_right += a
+                .iter()
+                .zip(t)
+                .filter(|(logit, target)| (**logit > 0.0) == (**target > 0.5))
+                .count();
+        }
+        if config.workers {
+            let logits = (losses.worker_logits + &batch.bias)?.to_vec2::<f32>()?;
+            let joint = batch.joint.to_vec2::<u32>()?;
+            for (l, j) in logits.iter().zip(&joint) {
+                for (s, &start) in offsets.iter().enumerate() {
+                    let end = offsets.get(s + 1).copied().unwrap_or(total);
+                    let best = (start..end)
+                        .max_by(|&a, &b| l[a].total_cmp(&l[b]))
+                        .unwrap_or(start);
+                    action_right += usize::from(best - start == j[s] as usize);
+                    action_count += 1;
+                }
+            }
+        }
+    }
+    let n = heldout.len() as f32;
+    Ok(EpochReport {
+        epoch,
+        train_loss,
+        heldout_nll: (nll / f64::from(n)) as f32,
+        heldout_accuracy: right as f32 / n,
+        heldout_aux_accuracy: aux_right as f32 / (n * AUX_COUNT as f32),
+        heldout_action_accuracy: config
+            .workers
+            .then(|| action_right as f32 / action_count.max(1) as f32),
+    })
+}
+
+/// The worker a labelled option names (for reports).
+pub fn option_name(index: usize) -> &'static str {
+    Worker::from_index(index).map_or("?", Worker::name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn holdout_takes_whole_blocks() {
+        let (train, held) = holdout_split(10 * HOLDOUT_BLOCK, 0.1);
+        assert_eq!(held, (0..HOLDOUT_BLOCK).collect::<Vec<_>>());
+        assert_eq!(train.len(), 9 * HOLDOUT_BLOCK);
+        let (train, held) = holdout_split(25 * HOLDOUT_BLOCK, 0.2);
+        // Blocks 0, 1, 10, 11, 20, 21 are held out.
+        assert_eq!(held.len(), 6 * HOLDOUT_BLOCK);
+        assert!(held.contains(&(10 * HOLDOUT_BLOCK)) && !held.contains(&(12 * HOLDOUT_BLOCK)));
+        assert_eq!(train.len() + held.len(), 25 * HOLDOUT_BLOCK);
+    }
+}
