@@ -1,4 +1,5 @@
 //! Shared helpers for the end-to-end tests: ports, child processes, engine checks.
+#![forbid(unsafe_code)]
 use std::net::UdpSocket;
 use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;

@@ -1,4 +1,5 @@
 //! Shared D2AH agent logic: no ML framework, no engine handle; plain data in, plain data out.
+#![forbid(unsafe_code)]
 pub mod actions;
 pub mod contract;
 pub mod masks;

@@ -1,4 +1,5 @@
 //! `d2ah-bot`: play, host, match and replay from the command line.
+#![forbid(unsafe_code)]
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use d2ah_bot::brain::Sampling;

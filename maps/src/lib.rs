@@ -1,6 +1,7 @@
 //! Doom WAD files and the maps inside them: reading and writing the WAD container,
 //! decoding the Doom-format map lumps, and making a generated map ready for
 //! deathmatch (no monsters, spread-out deathmatch starts on reachable floor).
+#![forbid(unsafe_code)]
 
 pub mod deathmatch;
 pub mod map;

@@ -16,6 +16,7 @@ use candle_core::{
     StorageRef, Tensor, Var,
 };
 use rayon::prelude::*;
+use vizdoom_sys::matmul::{gemm_into, MatRef};
 
 /// Elementwise activation fused into a layer's output.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -53,91 +54,6 @@ impl Activation {
             Activation::Relu => it.for_each(|((o, &y), &g)| *o = if y > 0.0 { g } else { 0.0 }),
             Activation::Sigmoid => it.for_each(|((o, &y), &g)| *o = g * y * (1.0 - y)),
         }
-    }
-}
-
-/// A row-major view into a slice, possibly transposed (through its strides).
-#[derive(Clone, Copy)]
-struct MatRef<'a> {
-    data: &'a [f32],
-    rows: usize,
-    cols: usize,
-    row_stride: usize,
-    col_stride: usize,
-}
-
-impl<'a> MatRef<'a> {
-    fn new(data: &'a [f32], rows: usize, cols: usize) -> Self {
-        Self {
-            data,
-            rows,
-            cols,
-            row_stride: cols,
-            col_stride: 1,
-        }
-    }
-
-    fn t(self) -> Self {
-        Self {
-            data: self.data,
-            rows: self.cols,
-            cols: self.rows,
-            row_stride: self.col_stride,
-            col_stride: self.row_stride,
-        }
-    }
-
-    fn fits(&self) -> bool {
-        self.rows == 0
-            || self.cols == 0
-            || (self.rows - 1) * self.row_stride + (self.cols - 1) * self.col_stride
-                < self.data.len()
-    }
-}
-
-/// `dst = [dst +] a × b` for a contiguous row-major `dst` of `a.rows × b.cols`.
-/// `parallel` lets gemm split the product over the current rayon pool.
-fn gemm_into(dst: &mut [f32], accumulate: bool, a: MatRef, b: MatRef, parallel: bool) {
-    let (m, n, k) = (a.rows, b.cols, a.cols);
-    assert!(b.rows == k && dst.len() >= m * n && a.fits() && b.fits());
-    if m == 0 || n == 0 {
-        return;
-    }
-    if k == 0 {
-        if !accumulate {
-            dst[..m * n].fill(0.0);
-        }
-        return;
-    }
-    let parallelism = if parallel && rayon::current_num_threads() > 1 {
-        gemm::Parallelism::Rayon(0)
-    } else {
-        gemm::Parallelism::None
-    };
-    // SAFETY: the asserts above keep every index gemm forms from these shapes and
-    // strides inside the three slices, and `dst` is borrowed mutably, apart from a and b.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            n as isize,
-            accumulate,
-            a.data.as_ptr(),
-            a.col_stride as isize,
-            a.row_stride as isize,
-            b.data.as_ptr(),
-            b.col_stride as isize,
-            b.row_stride as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            parallelism,
-        )
     }
 }
 
@@ -426,13 +342,7 @@ impl Geometry {
             }
             col
         };
-        MatRef {
-            data,
-            rows: self.patch(),
-            cols: ld,
-            row_stride: ld,
-            col_stride: 1,
-        }
+        MatRef::new(data, self.patch(), ld)
     }
 }
 

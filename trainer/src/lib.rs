@@ -1,5 +1,6 @@
 //! D2AH-PPO trainer library: fast CPU kernels, the policy network, ONNX export and the
 //! training-step benchmark.
+#![forbid(unsafe_code)]
 pub mod bench;
 pub mod demos;
 pub mod envs;

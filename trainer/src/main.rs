@@ -1,4 +1,5 @@
 //! `d2ah-train`: the D2AH-PPO trainer's command line.
+#![forbid(unsafe_code)]
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};

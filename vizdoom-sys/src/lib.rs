@@ -7,6 +7,8 @@
 #![allow(non_camel_case_types)]
 
 mod allocator;
+#[cfg(feature = "matmul")]
+pub mod matmul;
 mod raw_game;
 pub use allocator::keep_freed_memory;
 pub use raw_game::{
