@@ -105,11 +105,14 @@ maps: setup
 	scripts/maps.sh
 
 # The shipped model on the three held-out maps and on cig.wad map01, 15 game-minutes each
-# against 7 built-in bots; results under models/results/.
+# against 7 built-in bots, EVAL_SEEDS repeats per map (the spread the results report);
+# results under models/results/.
 EVAL_MODEL ?= models/d2ah_deathmatch.onnx
+EVAL_SEEDS ?= --seed 1 --seed 2 --seed 3
 eval: build
 	mkdir -p models/results
 	target/release/d2ah-bot match --model $(EVAL_MODEL) --map maps/test/test01.wad --map maps/test/test02.wad \
-	  --map maps/test/test03.wad --bots 7 --timelimit 15 --json models/results/test_maps.json --csv models/results/test_maps.csv
-	target/release/d2ah-bot match --model $(EVAL_MODEL) --map cig.wad:map01 --bots 7 --timelimit 15 \
+	  --map maps/test/test03.wad $(EVAL_SEEDS) --bots 7 --timelimit 15 \
+	  --json models/results/test_maps.json --csv models/results/test_maps.csv
+	target/release/d2ah-bot match --model $(EVAL_MODEL) --map cig.wad:map01 $(EVAL_SEEDS) --bots 7 --timelimit 15 \
 	  --json models/results/cig_map01.json --csv models/results/cig_map01.csv

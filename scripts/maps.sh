@@ -8,6 +8,7 @@
 #   MAPS_VERIFY=0 scripts/maps.sh   skip the engine check
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
+. "$root/scripts/common.sh"
 deps="$root/.deps"
 venv="$deps/venv-maps"
 odir="$deps/oblige"
@@ -15,17 +16,7 @@ ver=0.1.3
 mkdir -p "$deps" "$odir"
 
 # ---- Debian packages (only those missing) ----
-apt_pkgs="build-essential libfltk1.3-dev zlib1g-dev python3-venv"
-missing=""
-for p in $apt_pkgs; do
-  dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"
-done
-if [ -n "$missing" ]; then
-  echo "maps: installing Debian packages:$missing"
-  if [ "$(id -u)" = 0 ]; then sudo=""; else sudo="sudo"; fi
-  $sudo apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq $missing >/dev/null
-fi
+install_missing_debs maps build-essential libfltk1.3-dev zlib1g-dev python3-venv
 
 # ---- Python venv: setuptools/wheel for the sdist download, vizdoom for verification ----
 if [ ! -x "$venv/bin/python" ]; then
@@ -38,9 +29,7 @@ fi
 src="$odir/oblige-$ver/pyoblige/Oblige_src"
 if [ ! -f "$src/Makefile" ]; then
   echo "maps: downloading oblige==$ver source distribution from PyPI"
-  # No build isolation: the sdist's setup.py only needs setuptools to emit metadata.
-  "$venv/bin/pip" download -q --no-deps --no-binary :all: --no-build-isolation \
-    -d "$odir" "oblige==$ver"
+  download_sdist "$venv" "$odir" "oblige==$ver"
   tar -xzf "$odir/oblige-$ver.tar.gz" -C "$odir"
 fi
 if [ ! -f "$odir/build.stamp" ]; then

@@ -3,24 +3,15 @@
 # git-ignored). Idempotent: each stage leaves a stamp and is skipped when present.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
+. "$root/scripts/common.sh"
 deps="$root/.deps"
 ver=1.3.2
 mkdir -p "$deps"
 
-apt_pkgs="cmake build-essential pkg-config libboost-filesystem-dev libboost-thread-dev \
-libboost-system-dev libboost-date-time-dev libboost-chrono-dev libboost-regex-dev \
-libboost-iostreams-dev libboost-program-options-dev libsdl2-dev zlib1g-dev libjpeg-dev \
-libbz2-dev python3-venv"
-missing=""
-for p in $apt_pkgs; do
-  dpkg -s "$p" >/dev/null 2>&1 || missing="$missing $p"
-done
-if [ -n "$missing" ]; then
-  echo "setup: installing Debian packages:$missing"
-  if [ "$(id -u)" = 0 ]; then sudo=""; else sudo="sudo"; fi
-  $sudo apt-get update -qq
-  DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq $missing >/dev/null
-fi
+install_missing_debs setup cmake build-essential pkg-config libboost-filesystem-dev \
+  libboost-thread-dev libboost-system-dev libboost-date-time-dev libboost-chrono-dev \
+  libboost-regex-dev libboost-iostreams-dev libboost-program-options-dev libsdl2-dev \
+  zlib1g-dev libjpeg-dev libbz2-dev python3-venv
 
 src="$deps/vizdoom-$ver"
 if [ ! -f "$src/CMakeLists.txt" ]; then
@@ -31,8 +22,7 @@ if [ ! -f "$src/CMakeLists.txt" ]; then
   venv="$deps/venv-build"
   [ -x "$venv/bin/pip" ] || python3 -m venv "$venv"
   "$venv/bin/pip" install -q wheel setuptools
-  "$venv/bin/pip" download -q --no-deps --no-binary :all: --no-build-isolation \
-    -d "$dl" "vizdoom==$ver"
+  download_sdist "$venv" "$dl" "vizdoom==$ver"
   tar -xzf "$dl/vizdoom-$ver.tar.gz" -C "$deps"
 fi
 

@@ -1,4 +1,4 @@
-use d2ah_e2e::{engines_of, free_port, random_model, run_bin, workspace_bin, Peer};
+use d2ah_e2e::{engines_of, free_port, random_model, read_json, run_bin, workspace_bin, Peer};
 use std::time::Duration;
 
 fn one_line_error(code: Option<i32>, stderr: &str, expect: &str) {
@@ -70,8 +70,7 @@ fn play_joins_a_host_on_loopback_and_finishes_a_one_minute_match() {
     );
     assert_eq!(code, Some(0), "{out} {err}");
     assert!(out.contains("Joiner: frags"), "score printed: {out}");
-    let score: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&score).unwrap()).unwrap();
+    let score = read_json(&score);
     let (frags, kills, suicides) = (
         score["frags"].as_i64().unwrap(),
         score["kills"].as_i64().unwrap(),
@@ -87,8 +86,7 @@ fn play_joins_a_host_on_loopback_and_finishes_a_one_minute_match() {
     assert!(score["decisions"].as_u64().unwrap() > 100, "{score}");
     let (host_code, host_out, host_err) = host.finish(Duration::from_secs(30));
     assert_eq!(host_code, Some(0), "{host_out} {host_err}");
-    let hosted: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&host_json).unwrap()).unwrap();
+    let hosted = read_json(&host_json);
     assert_eq!(hosted["status"], "completed");
     assert_eq!(
         hosted["players"].as_array().unwrap().len(),
@@ -136,8 +134,7 @@ fn a_model_asking_for_depth_is_refused() {
         Duration::from_secs(60),
     );
     assert_eq!(code, Some(0), "{out} {err}");
-    let mut json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&card).unwrap()).unwrap();
+    let mut json = read_json(&card);
     json["inputs"]["tensors"]
         .as_array_mut()
         .unwrap()

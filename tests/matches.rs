@@ -1,13 +1,17 @@
-use d2ah_e2e::{random_model, run_bin, venv_python};
+use d2ah_e2e::{play_match, random_model, venv_python};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-fn report(path: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
-}
-
 fn rows(report: &serde_json::Value) -> &Vec<serde_json::Value> {
     report["players"].as_array().unwrap()
+}
+
+/// The report's row of player `name`.
+fn row<'a>(report: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
+    rows(report)
+        .iter()
+        .find(|r| r["name"] == name)
+        .unwrap_or_else(|| panic!("no row for {name}: {report}"))
 }
 
 fn assert_frags_are_kills_minus_suicides(report: &serde_json::Value) {
@@ -32,32 +36,16 @@ fn outside_bot(extra: &str) -> String {
 fn a_one_minute_match_of_two_bots_and_two_builtin_bots_reports_four_rows() {
     let dir = tempfile::tempdir().unwrap();
     let model = random_model(dir.path(), 11);
-    let json = dir.path().join("report.json");
     let csv = dir.path().join("report.csv");
     let start = Instant::now();
-    let (code, out, err) = run_bin(
-        "d2ah-bot",
-        &[
-            "match",
-            "--model",
-            model.to_str().unwrap(),
-            "--copies",
-            "2",
-            "--map",
-            "cig.wad:map01",
-            "--bots",
-            "2",
-            "--timelimit",
-            "1",
-            "--json",
-            json.to_str().unwrap(),
-            "--csv",
-            csv.to_str().unwrap(),
-        ],
+    let (report, out) = play_match(
+        &model,
+        "2",
+        "1",
+        &["--copies", "2", "--csv", csv.to_str().unwrap()],
+        &dir.path().join("report.json"),
         Duration::from_secs(240),
     );
-    assert_eq!(code, Some(0), "{out} {err}");
-    let report = report(&json);
     assert_eq!(rows(&report).len(), 4, "{report}");
     assert!(
         rows(&report)
@@ -84,33 +72,16 @@ fn a_one_minute_match_of_two_bots_and_two_builtin_bots_reports_four_rows() {
 fn an_outside_python_bot_joins_through_agent_and_appears_in_the_report() {
     let dir = tempfile::tempdir().unwrap();
     let model = random_model(dir.path(), 12);
-    let json = dir.path().join("report.json");
     let agent = format!("Rando={}", outside_bot(""));
-    let (code, out, err) = run_bin(
-        "d2ah-bot",
-        &[
-            "match",
-            "--model",
-            model.to_str().unwrap(),
-            "--agent",
-            &agent,
-            "--map",
-            "cig.wad:map01",
-            "--bots",
-            "1",
-            "--timelimit",
-            "0.5",
-            "--json",
-            json.to_str().unwrap(),
-        ],
+    let (report, _) = play_match(
+        &model,
+        "1",
+        "0.5",
+        &["--agent", &agent],
+        &dir.path().join("report.json"),
         Duration::from_secs(240),
     );
-    assert_eq!(code, Some(0), "{out} {err}");
-    let report = report(&json);
-    let rando = rows(&report)
-        .iter()
-        .find(|r| r["name"] == "Rando")
-        .unwrap_or_else(|| panic!("Rando missing: {report}"));
+    let rando = row(&report, "Rando");
     assert!(!rando["forfeit"].as_bool().unwrap(), "{report}");
     assert_eq!(rows(&report).len(), 3);
     assert_frags_are_kills_minus_suicides(&report);
@@ -120,37 +91,19 @@ fn an_outside_python_bot_joins_through_agent_and_appears_in_the_report() {
 fn a_player_killed_mid_match_is_a_forfeit_and_nothing_hangs() {
     let dir = tempfile::tempdir().unwrap();
     let model = random_model(dir.path(), 13);
-    let json = dir.path().join("report.json");
     let agent = format!("Doomed={}", outside_bot("--die-after 150"));
     let start = Instant::now();
-    let (code, out, err) = run_bin(
-        "d2ah-bot",
-        &[
-            "match",
-            "--model",
-            model.to_str().unwrap(),
-            "--agent",
-            &agent,
-            "--map",
-            "cig.wad:map01",
-            "--bots",
-            "1",
-            "--timelimit",
-            "3",
-            "--json",
-            json.to_str().unwrap(),
-        ],
+    let (report, _) = play_match(
+        &model,
+        "1",
+        "3",
+        &["--agent", &agent],
+        &dir.path().join("report.json"),
         Duration::from_secs(240),
     );
-    assert_eq!(code, Some(0), "{out} {err}");
-    let report = report(&json);
-    let doomed = rows(&report)
-        .iter()
-        .find(|r| r["name"] == "Doomed")
-        .unwrap_or_else(|| panic!("{report}"));
+    let doomed = row(&report, "Doomed");
     assert!(doomed["forfeit"].as_bool().unwrap(), "{report}");
-    let d2ah = rows(&report).iter().find(|r| r["name"] == "D2AH").unwrap();
-    assert!(!d2ah["forfeit"].as_bool().unwrap());
+    assert!(!row(&report, "D2AH")["forfeit"].as_bool().unwrap());
     assert_eq!(report["matches"][0]["status"], "aborted", "{report}");
     // Called off by the host's 10 s step watchdog, long before 3 game minutes.
     assert!(
@@ -181,33 +134,16 @@ fn engine_of_player(pid: i32, name: &str) -> bool {
 fn a_player_that_never_joins_forfeits_and_the_match_ends_cleanly() {
     let dir = tempfile::tempdir().unwrap();
     let model = random_model(dir.path(), 14);
-    let json = dir.path().join("report.json");
-    let (code, out, err) = run_bin(
-        "d2ah-bot",
-        &[
-            "match",
-            "--model",
-            model.to_str().unwrap(),
-            "--agent",
-            "Ghost=sleep 30",
-            "--map",
-            "cig.wad:map01",
-            "--bots",
-            "1",
-            "--timelimit",
-            "1",
-            "--join-timeout",
-            "5",
-            "--json",
-            json.to_str().unwrap(),
-        ],
+    let (report, _) = play_match(
+        &model,
+        "1",
+        "1",
+        &["--agent", "Ghost=sleep 30", "--join-timeout", "5"],
+        &dir.path().join("report.json"),
         Duration::from_secs(120),
     );
-    assert_eq!(code, Some(0), "{out} {err}");
-    let report = report(&json);
     assert_eq!(report["matches"][0]["status"], "not_started", "{report}");
-    let ghost = rows(&report).iter().find(|r| r["name"] == "Ghost").unwrap();
-    assert!(ghost["forfeit"].as_bool().unwrap());
+    assert!(row(&report, "Ghost")["forfeit"].as_bool().unwrap());
     // The host cannot tell who was missing (the engine names players only once all are
     // in), so it says why the match did not start.
     let detail = report["matches"][0]["detail"].as_str().unwrap();

@@ -143,3 +143,39 @@ pub fn random_model(dir: &std::path::Path, seed: u64) -> std::path::PathBuf {
     assert_eq!(code, Some(0), "d2ah-train init failed: {stdout} {stderr}");
     out
 }
+
+/// A JSON file a binary wrote (a match report, a run's config, a demo's sidecar).
+pub fn read_json(path: &std::path::Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// Plays `d2ah-bot match` of `model` against `bots` built-in bots on cig.wad MAP01 for
+/// `minutes` game minutes (`extra`: more players, recording, limits), asserts a clean exit
+/// and returns the report it wrote to `report` and its stdout.
+pub fn play_match(
+    model: &std::path::Path,
+    bots: &str,
+    minutes: &str,
+    extra: &[&str],
+    report: &std::path::Path,
+    limit: Duration,
+) -> (serde_json::Value, String) {
+    let mut args = vec![
+        "match",
+        "--model",
+        model.to_str().unwrap(),
+        "--map",
+        "cig.wad:map01",
+        "--bots",
+        bots,
+        "--timelimit",
+        minutes,
+        "--json",
+        report.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let (code, out, err) = run_bin("d2ah-bot", &args, limit);
+    assert_eq!(code, Some(0), "{out} {err}");
+    (read_json(report), out)
+}

@@ -1,4 +1,4 @@
-use d2ah_e2e::{engines_of, run_bin, workspace_bin, Peer};
+use d2ah_e2e::{engines_of, read_json, run_bin, workspace_bin, Peer};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -22,8 +22,8 @@ fn updates_done(run: &Path) -> u64 {
         .unwrap_or(0)
 }
 
-fn basic_args(run: &Path, frames: &str) -> Vec<String> {
-    [
+fn basic_args<'a>(run: &'a Path, frames: &'a str) -> Vec<&'a str> {
+    vec![
         "ppo",
         "--scenario",
         "basic",
@@ -38,28 +38,64 @@ fn basic_args(run: &Path, frames: &str) -> Vec<String> {
         "--threads",
         "1",
         "--run-dir",
+        run.to_str().unwrap(),
     ]
-    .iter()
-    .map(|s| s.to_string())
-    .chain([run.display().to_string()])
-    .collect()
+}
+
+/// Starts `d2ah-train ARGS` and waits, up to two minutes, until its run in `run` has
+/// checkpointed `updates` updates.
+fn spawn_until_updates(argv: &[&str], run: &Path, updates: u64) -> Peer {
+    let trainer = Peer::spawn(workspace_bin("d2ah-train").to_str().unwrap(), argv);
+    let start = Instant::now();
+    while updates_done(run) < updates {
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "no checkpoint of update {updates} in time"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    trainer
+}
+
+fn train01() -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../maps/train/train01.wad")
+        .display()
+        .to_string()
+}
+
+/// A short one-env `d2ah` run on `map` against `bots` bots (`extra`: curriculum, ablation,
+/// initial weights) into `run`, asserted to finish cleanly.
+fn short_d2ah_run(map: &str, bots: &str, minutes: &str, frames: &str, extra: &[&str], run: &Path) {
+    let mut args = vec![
+        "--threads",
+        "1",
+        "d2ah",
+        "--maps",
+        map,
+        "--bots",
+        bots,
+        "--timelimit",
+        minutes,
+        "--envs",
+        "1",
+        "--rollout",
+        "32",
+        "--frames",
+        frames,
+    ];
+    args.extend_from_slice(extra);
+    args.extend_from_slice(&["--run-dir", run.to_str().unwrap()]);
+    let (code, out, err) = run_bin("d2ah-train", &args, Duration::from_secs(600));
+    assert_eq!(code, Some(0), "{out} {err}");
 }
 
 #[test]
 fn a_killed_run_resumes_from_its_checkpoint_and_continues() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let args = basic_args(&run, "8192");
-    let argv: Vec<&str> = args.iter().map(String::as_str).collect();
-    let trainer = Peer::spawn(workspace_bin("d2ah-train").to_str().unwrap(), &argv);
-    let start = Instant::now();
-    while updates_done(&run) < 2 {
-        assert!(
-            start.elapsed() < Duration::from_secs(120),
-            "no checkpoint in time"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    let argv = basic_args(&run, "8192");
+    let trainer = spawn_until_updates(&argv, &run, 2);
     let pid = trainer.pid();
     drop(trainer); // SIGKILL, mid-run
     for engine in engines_of(pid) {
@@ -97,17 +133,7 @@ fn a_killed_run_resumes_from_its_checkpoint_and_continues() {
 fn an_engine_killed_mid_run_is_replaced_and_the_run_goes_on() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let args = basic_args(&run, "6144");
-    let argv: Vec<&str> = args.iter().map(String::as_str).collect();
-    let trainer = Peer::spawn(workspace_bin("d2ah-train").to_str().unwrap(), &argv);
-    let start = Instant::now();
-    while updates_done(&run) < 1 {
-        assert!(
-            start.elapsed() < Duration::from_secs(120),
-            "no progress in time"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    let trainer = spawn_until_updates(&basic_args(&run, "6144"), &run, 1);
     let engines = engines_of(trainer.pid());
     assert_eq!(engines.len(), 2, "one engine per env");
     assert!(vizdoom::process::kill_hard(
@@ -127,32 +153,9 @@ fn an_engine_killed_mid_run_is_replaced_and_the_run_goes_on() {
 fn a_short_d2ah_run_on_a_training_map_lowers_the_mask_and_projection_losses() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let map = Path::new(env!("CARGO_MANIFEST_DIR")).join("../maps/train/train01.wad");
-    let args = [
-        "d2ah",
-        "--maps",
-        map.to_str().unwrap(),
-        "--bots",
-        "3",
-        "--timelimit",
-        "1",
-        "--envs",
-        "1",
-        "--rollout",
-        "32",
-        "--frames",
-        "6144",
-        "--projection-pretrain-updates",
-        "2",
-        "--lr",
-        "3e-4",
-        "--threads",
-        "1",
-        "--run-dir",
-        run.to_str().unwrap(),
-    ];
-    let (code, out, err) = run_bin("d2ah-train", &args, Duration::from_secs(600));
-    assert_eq!(code, Some(0), "{out} {err}");
+    let map = train01();
+    let extra = ["--projection-pretrain-updates", "2", "--lr", "3e-4"];
+    short_d2ah_run(&map, "3", "1", "6144", &extra, &run);
     for name in ["losses/mask_loss", "losses/projection_loss"] {
         let values: Vec<f64> = scalar(&run, name)
             .into_iter()
@@ -177,7 +180,7 @@ fn a_short_d2ah_run_on_a_training_map_lowers_the_mask_and_projection_losses() {
             "--model",
             run.join("model.onnx").to_str().unwrap(),
             "--map",
-            map.to_str().unwrap(),
+            &map,
             "--bots",
             "1",
             "--timelimit",
@@ -186,18 +189,6 @@ fn a_short_d2ah_run_on_a_training_map_lowers_the_mask_and_projection_losses() {
         Duration::from_secs(120),
     );
     assert_eq!(code, Some(0), "{out} {err}");
-}
-
-fn json(path: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    serde_json::from_str(&text).unwrap()
-}
-
-fn train01() -> String {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../maps/train/train01.wad")
-        .display()
-        .to_string()
 }
 
 #[test]
@@ -227,7 +218,7 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         Duration::from_secs(300),
     );
     assert_eq!(code, Some(0), "{out} {err}");
-    let summary = json(&demos.join("demos.json"));
+    let summary = read_json(&demos.join("demos.json"));
     assert_eq!(summary["samples"], 1300);
     let counts: Vec<u64> = summary["option_counts"]
         .as_array()
@@ -264,7 +255,7 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
     );
     assert_eq!(code, Some(0), "{out} {err}");
     assert!(out.contains("held-out accuracy"), "{out}");
-    let report = json(&checkpoint.with_extension("json"));
+    let report = read_json(&checkpoint.with_extension("json"));
     // Blocks 0 and 1 of 256 steps are held out.
     assert_eq!(report["heldout_samples"], 512);
     let epochs = report["epochs"].as_array().unwrap();
@@ -281,33 +272,9 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
 
     // The pre-trained weights start a D2AH run.
     let run = dir.path().join("run");
-    let (code, out, err) = run_bin(
-        "d2ah-train",
-        &[
-            "--threads",
-            "1",
-            "d2ah",
-            "--maps",
-            &map,
-            "--bots",
-            "1",
-            "--timelimit",
-            "1",
-            "--envs",
-            "1",
-            "--rollout",
-            "32",
-            "--frames",
-            "256",
-            "--init-from",
-            checkpoint.to_str().unwrap(),
-            "--run-dir",
-            run.to_str().unwrap(),
-        ],
-        Duration::from_secs(300),
-    );
-    assert_eq!(code, Some(0), "{out} {err}");
-    assert!(json(&run.join("config.json"))["init_from"].is_string());
+    let init = ["--init-from", checkpoint.to_str().unwrap()];
+    short_d2ah_run(&map, "1", "1", "256", &init, &run);
+    assert!(read_json(&run.join("config.json"))["init_from"].is_string());
     assert!(run.join("model.onnx").exists());
 
     // Saliency pictures: four panels of 256x144, a real screen in the first.
@@ -365,32 +332,7 @@ fn a_curriculum_run_meets_weaker_bots_first_and_ablation_runs_make_fig3() {
     let runs = dir.path().join("ablation");
     let map = train01();
     let full = runs.join("full__seed1");
-    let (code, out, err) = run_bin(
-        "d2ah-train",
-        &[
-            "--threads",
-            "1",
-            "d2ah",
-            "--maps",
-            &map,
-            "--bots",
-            "2",
-            "--timelimit",
-            "0.5",
-            "--envs",
-            "1",
-            "--rollout",
-            "32",
-            "--frames",
-            "2048",
-            "--curriculum",
-            "0.25,1",
-            "--run-dir",
-            full.to_str().unwrap(),
-        ],
-        Duration::from_secs(600),
-    );
-    assert_eq!(code, Some(0), "{out} {err}");
+    short_d2ah_run(&map, "2", "0.5", "2048", &["--curriculum", "0.25,1"], &full);
     let stage1 = std::fs::read_to_string(full.join("bots-stage1.cfg")).unwrap();
     let stage2 = std::fs::read_to_string(full.join("bots-stage2.cfg")).unwrap();
     // Rambo's aiming 67 in the engine's bots.cfg.
@@ -404,31 +346,7 @@ fn a_curriculum_run_meets_weaker_bots_first_and_ablation_runs_make_fig3() {
     assert_eq!(skills.last(), Some(&1.0));
 
     let ablated = runs.join("no-rbam__seed1");
-    let (code, out, err) = run_bin(
-        "d2ah-train",
-        &[
-            "--threads",
-            "1",
-            "d2ah",
-            "--maps",
-            &map,
-            "--bots",
-            "2",
-            "--timelimit",
-            "0.5",
-            "--envs",
-            "1",
-            "--rollout",
-            "32",
-            "--frames",
-            "2048",
-            "--no-rbam",
-            "--run-dir",
-            ablated.to_str().unwrap(),
-        ],
-        Duration::from_secs(600),
-    );
-    assert_eq!(code, Some(0), "{out} {err}");
+    short_d2ah_run(&map, "2", "0.5", "2048", &["--no-rbam"], &ablated);
     let png = dir.path().join("fig3.png");
     let summary = dir.path().join("summary.json");
     let (code, out, err) = run_bin(
@@ -447,7 +365,7 @@ fn a_curriculum_run_meets_weaker_bots_first_and_ablation_runs_make_fig3() {
         Duration::from_secs(60),
     );
     assert_eq!(code, Some(0), "{out} {err}");
-    let groups = json(&summary)["groups"].as_array().unwrap().clone();
+    let groups = read_json(&summary)["groups"].as_array().unwrap().clone();
     let names: Vec<&str> = groups
         .iter()
         .map(|g| g["group"].as_str().unwrap())

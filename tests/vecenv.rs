@@ -26,15 +26,20 @@ fn mean_pixel() -> Arc<vizdoom::Observer<u32>> {
     })
 }
 
-#[test]
-fn two_engines_step_in_parallel_and_reset_themselves() {
+/// Two basic-scenario engines at frame skip 4, each restarted up to twice.
+fn two_basic_envs() -> VecEnv<u32> {
     let config = VecEnvConfig {
         envs: 2,
         frame_skip: 4,
         obs_len: 1,
         restart_attempts: 2,
     };
-    let mut env = VecEnv::new(config, basic_factory(), mean_pixel()).unwrap();
+    VecEnv::new(config, basic_factory(), mean_pixel()).unwrap()
+}
+
+#[test]
+fn two_engines_step_in_parallel_and_reset_themselves() {
+    let mut env = two_basic_envs();
     assert!(
         env.obs().iter().all(|v| *v > 0.0),
         "first observations written: {:?}",
@@ -60,13 +65,7 @@ fn two_engines_step_in_parallel_and_reset_themselves() {
 
 #[test]
 fn an_engine_killed_mid_run_is_restarted_and_reported() {
-    let config = VecEnvConfig {
-        envs: 2,
-        frame_skip: 4,
-        obs_len: 1,
-        restart_attempts: 2,
-    };
-    let mut env = VecEnv::new(config, basic_factory(), mean_pixel()).unwrap();
+    let mut env = two_basic_envs();
     env.step(&[vec![0.0; 3], vec![0.0; 3]]).unwrap();
     let victim = env.engine_pids()[1].expect("env 1 has an engine");
     assert!(vizdoom::process::kill_hard(victim, Duration::from_secs(2)));

@@ -1035,86 +1035,60 @@ mod tests {
     }
 
     type Geom = ([usize; 4], [usize; 4], ConvParams);
+    /// Input shape, weight shape, stride and padding of one test convolution.
+    const fn geom(xs: [usize; 4], ws: [usize; 4], stride: usize, padding: usize) -> Geom {
+        (xs, ws, ConvParams { stride, padding })
+    }
     /// Strided cases leave trailing input rows and columns unused, in the same number along
     /// both axes: candle 0.11's conv2d backward takes the width's output padding from the
     /// height and fails otherwise.
     const GEOMETRIES: [Geom; 7] = [
         // Gemm groups of several samples, with a partial last group.
-        (
-            [11, 8, 30, 30],
-            [5, 8, 3, 3],
-            ConvParams {
-                stride: 1,
-                padding: 1,
-            },
-        ),
-        (
-            [2, 3, 20, 28],
-            [4, 3, 8, 8],
-            ConvParams {
-                stride: 4,
-                padding: 0,
-            },
-        ),
-        (
-            [3, 4, 9, 13],
-            [5, 4, 4, 4],
-            ConvParams {
-                stride: 2,
-                padding: 0,
-            },
-        ),
-        (
-            [2, 5, 7, 8],
-            [3, 5, 3, 3],
-            ConvParams {
-                stride: 1,
-                padding: 0,
-            },
-        ),
-        (
-            [2, 5, 5, 6],
-            [4, 5, 3, 3],
-            ConvParams {
-                stride: 1,
-                padding: 1,
-            },
-        ),
-        (
-            [3, 2, 6, 8],
-            [3, 2, 3, 3],
-            ConvParams {
-                stride: 2,
-                padding: 1,
-            },
-        ),
-        (
-            [2, 6, 5, 6],
-            [1, 6, 1, 1],
-            ConvParams {
-                stride: 1,
-                padding: 0,
-            },
-        ),
+        geom([11, 8, 30, 30], [5, 8, 3, 3], 1, 1),
+        geom([2, 3, 20, 28], [4, 3, 8, 8], 4, 0),
+        geom([3, 4, 9, 13], [5, 4, 4, 4], 2, 0),
+        geom([2, 5, 7, 8], [3, 5, 3, 3], 1, 0),
+        geom([2, 5, 5, 6], [4, 5, 3, 3], 1, 1),
+        geom([3, 2, 6, 8], [3, 2, 3, 3], 2, 1),
+        geom([2, 6, 5, 6], [1, 6, 1, 1], 1, 0),
     ];
     /// Unequal unused margins, which only the finite differences can check.
-    const UNEVEN: Geom = (
-        [2, 3, 9, 12],
-        [2, 3, 4, 4],
-        ConvParams {
-            stride: 2,
-            padding: 0,
-        },
-    );
+    const UNEVEN: Geom = geom([2, 3, 9, 12], [2, 3, 4, 4], 2, 0);
     const ACTS: [Activation; 3] = [Activation::Identity, Activation::Relu, Activation::Sigmoid];
 
-    fn conv_inputs(seed: u64, xs: &[usize], ws: &[usize]) -> Vec<Tensor> {
+    /// A layer's input x, weights w and one bias per output (w's first axis), the weights
+    /// and biases within ±`bound`.
+    fn layer_inputs(seed: u64, xs: &[usize], ws: &[usize], bound: f32) -> Vec<Tensor> {
         let mut rng = SplitMix64::new(seed);
         vec![
             rand_tensor(&mut rng, xs, 1.0),
-            rand_tensor(&mut rng, ws, 0.5),
-            rand_tensor(&mut rng, &[ws[0]], 0.5),
+            rand_tensor(&mut rng, ws, bound),
+            rand_tensor(&mut rng, &[ws[0]], bound),
         ]
+    }
+
+    fn conv_inputs(seed: u64, xs: &[usize], ws: &[usize]) -> Vec<Tensor> {
+        layer_inputs(seed, xs, ws, 0.5)
+    }
+
+    /// Asserts that `ours` agrees with candle's `reference` on the output (within
+    /// `forward_tol`) and on every input's gradient of sum(r ⊙ output).
+    fn assert_matches_reference(
+        ours: Op,
+        reference: Op,
+        inputs: &[Tensor],
+        r: &Tensor,
+        forward_tol: f32,
+        what: &str,
+    ) {
+        let (o1, g1) = grads_of(ours, inputs, r);
+        let (o2, g2) = grads_of(reference, inputs, r);
+        let d = rel_diff(&o1, &o2);
+        assert!(d < forward_tol, "{what} forward: {d}");
+        for (k, (a, b)) in g1.iter().zip(&g2).enumerate() {
+            let d = rel_diff(a, b);
+            assert!(d < 1e-5, "{what} grad {k}: {d}");
+        }
     }
 
     #[test]
@@ -1126,13 +1100,8 @@ mod tests {
                 let theirs = |t: &[Tensor]| stock::conv2d(&t[0], &t[1], &t[2], *p, act);
                 let out = ours(&inputs).unwrap();
                 let r = rand_tensor(&mut SplitMix64::new(99), out.dims(), 1.0);
-                let (o1, g1) = grads_of(&ours, &inputs, &r);
-                let (o2, g2) = grads_of(&theirs, &inputs, &r);
-                assert!(rel_diff(&o1, &o2) < 1e-5, "forward {gi} {act:?}");
-                for (k, (a, b)) in g1.iter().zip(&g2).enumerate() {
-                    let d = rel_diff(a, b);
-                    assert!(d < 1e-5, "geometry {gi} {act:?} grad {k}: {d}");
-                }
+                let what = format!("geometry {gi} {act:?}");
+                assert_matches_reference(&ours, &theirs, &inputs, &r, 1e-5, &what);
             }
         }
     }
@@ -1170,29 +1139,16 @@ mod tests {
         assert!(rel_diff(grads.get(b.as_tensor()).unwrap(), &g[2]) < 1e-5);
     }
 
-    fn linear_inputs(seed: u64, n: usize, i: usize, o: usize) -> Vec<Tensor> {
-        let mut rng = SplitMix64::new(seed);
-        vec![
-            rand_tensor(&mut rng, &[n, i], 1.0),
-            rand_tensor(&mut rng, &[o, i], 0.3),
-            rand_tensor(&mut rng, &[o], 0.3),
-        ]
-    }
-
     #[test]
     fn linear_matches_candle_and_finite_differences() {
         for (k, &(n, i, o)) in [(5, 7, 3), (33, 70, 40), (1, 4, 9)].iter().enumerate() {
             for act in ACTS {
-                let inputs = linear_inputs(k as u64, n, i, o);
+                let inputs = layer_inputs(k as u64, &[n, i], &[o, i], 0.3);
                 let ours = |t: &[Tensor]| linear(&t[0], &t[1], &t[2], act);
                 let theirs = |t: &[Tensor]| stock::linear(&t[0], &t[1], &t[2], act);
                 let r = rand_tensor(&mut SplitMix64::new(7), &[n, o], 1.0);
-                let (o1, g1) = grads_of(&ours, &inputs, &r);
-                let (o2, g2) = grads_of(&theirs, &inputs, &r);
-                assert!(rel_diff(&o1, &o2) < 1e-5, "forward {k} {act:?}");
-                for (j, (a, b)) in g1.iter().zip(&g2).enumerate() {
-                    assert!(rel_diff(a, b) < 1e-5, "linear {k} {act:?} grad {j}");
-                }
+                let what = format!("linear {k} {act:?}");
+                assert_matches_reference(&ours, &theirs, &inputs, &r, 1e-5, &what);
                 let pre = |t: &[Tensor]| linear(&t[0], &t[1], &t[2], Activation::Identity);
                 let kink: Option<Op> = (act == Activation::Relu).then_some(&pre);
                 fd_check(&ours, kink, &inputs, k as u64);
@@ -1209,12 +1165,7 @@ mod tests {
         let ours = |t: &[Tensor]| mask_gate(&t[0], &t[1]);
         let theirs = |t: &[Tensor]| stock::mask_gate(&t[0], &t[1]);
         let r = rand_tensor(&mut rng, &[3, 4, 5, 6], 1.0);
-        let (o1, g1) = grads_of(&ours, &inputs, &r);
-        let (o2, g2) = grads_of(&theirs, &inputs, &r);
-        assert!(rel_diff(&o1, &o2) < 1e-6);
-        for (a, b) in g1.iter().zip(&g2) {
-            assert!(rel_diff(a, b) < 1e-5);
-        }
+        assert_matches_reference(&ours, &theirs, &inputs, &r, 1e-6, "mask gate");
         fd_check(&ours, None, &inputs, 4);
     }
 

@@ -371,6 +371,9 @@ enum Command {
         /// Steps between pictured frames.
         #[arg(long, default_value_t = 10)]
         every: usize,
+        /// Picture only frames with an enemy in view (as the paper's Fig. 4).
+        #[arg(long)]
+        enemies_only: bool,
     },
     /// Fig. 3: mean and spread over seeds of runs grouped by variant, as a PNG and a JSON
     /// summary (`make ablation` calls it on runs/ablation).
@@ -593,6 +596,7 @@ fn main() -> Result<()> {
             bots,
             seed,
             every,
+            enemies_only,
         } => {
             let written = saliency::write_saliency(&saliency::SaliencyConfig {
                 checkpoint: model,
@@ -602,6 +606,7 @@ fn main() -> Result<()> {
                 bots,
                 seed,
                 every,
+                enemies_only,
             })?;
             println!(
                 "wrote {} pictures (screen | depth | m(s) | |grad m|) to {}",

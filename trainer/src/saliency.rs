@@ -33,6 +33,8 @@ pub struct SaliencyConfig {
     pub seed: u64,
     /// Steps between pictured frames.
     pub every: usize,
+    /// Picture only frames with an enemy in view (as the paper's Fig. 4 does).
+    pub enemies_only: bool,
 }
 
 /// Plays, and writes `out/frame_NNNN.png` for `frames` frames; returns the paths.
@@ -66,7 +68,11 @@ pub fn write_saliency(config: &SaliencyConfig) -> Result<Vec<PathBuf>> {
     let mut written = Vec::new();
     let mut step = 0usize;
     while written.len() < config.frames {
-        if step.is_multiple_of(config.every.max(1)) {
+        let enemy_in_view = env.extras()[0]
+            .frame
+            .as_ref()
+            .is_some_and(|f| f.enemy_visible());
+        if step.is_multiple_of(config.every.max(1)) && (enemy_in_view || !config.enemies_only) {
             let screen = env.obs()[..SCREEN_LEN].to_vec();
             let extra = &env.extras()[0];
             let depth = extra

@@ -739,18 +739,17 @@ pub fn train(
     card.action_masks = config.rbam;
     let model = run_dir.join("model.onnx");
     crate::onnx::write_model(&policy, &card.to_json()?, &model)?;
-    crate::metrics::plot_curves(
-        run_dir,
-        &run_dir.join("curves.png"),
-        &[
-            "charts/episodic_return",
-            "charts/episodic_frags",
-            "losses/value_loss",
-            "losses/mask_loss",
-            "losses/projection_loss",
-            "charts/SPS",
-        ],
-    )?;
+    // Only the curves this kind of run logs.
+    let mut curves = vec!["charts/episodic_return"];
+    if config.deathmatch() {
+        curves.push("charts/episodic_frags");
+    }
+    curves.extend(["losses/value_loss", "losses/entropy"]);
+    if config.d2a {
+        curves.extend(["losses/mask_loss", "losses/projection_loss"]);
+    }
+    curves.push("charts/SPS");
+    crate::metrics::plot_curves(run_dir, &run_dir.join("curves.png"), &curves)?;
     Ok(model)
 }
 

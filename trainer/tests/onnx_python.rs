@@ -1,7 +1,6 @@
-//! The exported file passes `onnx.checker` and onnxruntime agrees with candle, through a
-//! project-local venv with onnx and onnxruntime: `.venv-onnx` (`scripts/onnx-venv.sh`) or
-//! `make setup`'s `.deps/venv-py`. Without one the test fails under CI=true and is
-//! skipped, with a notice, elsewhere.
+//! The exported file passes `onnx.checker` and onnxruntime agrees with candle, through the
+//! project-local venv with onnx and onnxruntime that `make setup` makes (`.deps/venv-py`).
+//! Without it the test fails under CI=true and is skipped, with a notice, elsewhere.
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -19,15 +18,15 @@ fn entry(t: &Tensor) -> Value {
 #[test]
 fn onnx_checker_and_onnxruntime_agree() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
-    let venvs = [".venv-onnx", ".deps/venv-py"].map(|v| root.join(v).join("bin/python"));
-    let Some(python) = venvs.iter().find(|p| p.exists()) else {
-        let msg = format!("no venv with onnx at {venvs:?}: run scripts/onnx-venv.sh or make setup");
+    let python = root.join(".deps/venv-py/bin/python");
+    if !python.exists() {
+        let msg = format!("no venv with onnx at {}: run make setup", python.display());
         if std::env::var("CI").is_ok_and(|v| v == "true") {
             panic!("{msg}");
         }
         eprintln!("skipping the onnx/onnxruntime check: {msg}");
         return;
-    };
+    }
     let dir = tempfile::tempdir().unwrap();
     let model_path = dir.path().join("policy.onnx");
     let policy = Policy::new(PolicyConfig::new(24, 3)).unwrap();

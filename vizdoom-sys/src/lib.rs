@@ -12,7 +12,7 @@ pub mod matmul;
 mod raw_game;
 pub use allocator::keep_freed_memory;
 pub use raw_game::{
-    kill_process, process_alive, RawBuffers, RawError, RawGame, RawLabel, RawServerState,
+    kill_process, process_alive, Label, RawBuffers, RawError, RawGame, RawServerState,
 };
 
 use std::os::raw::{c_char, c_int};

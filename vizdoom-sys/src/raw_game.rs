@@ -43,22 +43,25 @@ fn name_of(raw: &[std::os::raw::c_char]) -> String {
     String::from_utf8_lossy(&bytes).into_owned()
 }
 
-/// One engine label (an object on screen), copied out of the state.
+/// One object on screen, from the labels list: copied out of the state, and what
+/// `vizdoom` hands out as its `Label` (a second copy would add nothing).
 #[derive(Debug, Clone, PartialEq)]
-pub struct RawLabel {
+pub struct Label {
+    /// The value of this object's pixels in the labels buffer.
     pub value: u8,
+    /// Bounding box on screen, in pixels.
     pub x: u32,
     pub y: u32,
     pub width: u32,
     pub height: u32,
     pub object_id: u32,
+    pub object_name: String,
+    pub object_category: String,
     pub position: [f64; 3],
     pub angle: f64,
     pub pitch: f64,
     pub roll: f64,
     pub velocity: [f64; 3],
-    pub name: String,
-    pub category: String,
 }
 
 /// The server's view of the players, slot by slot.
@@ -265,7 +268,7 @@ impl RawGame {
     pub fn update_state(
         &mut self,
         with_labels: bool,
-    ) -> RawResult<Option<(RawBuffers<'_>, Vec<RawLabel>)>> {
+    ) -> RawResult<Option<(RawBuffers<'_>, Vec<Label>)>> {
         let mut b = std::mem::MaybeUninit::<vzd_buffers>::zeroed();
         let status = unsafe { vzd_update_state(self.ptr, b.as_mut_ptr()) };
         if status == VZD_ERR_NO_STATE {
@@ -301,25 +304,25 @@ impl RawGame {
     }
 
     /// Label `index` of the state fetched by the last [`RawGame::update_state`].
-    fn state_label(&mut self, index: usize) -> RawResult<RawLabel> {
+    fn state_label(&mut self, index: usize) -> RawResult<Label> {
         let mut l = std::mem::MaybeUninit::<vzd_label>::zeroed();
         check(unsafe { vzd_state_label(self.ptr, index, l.as_mut_ptr()) })?;
         // SAFETY: filled by the shim on success.
         let l = unsafe { l.assume_init() };
-        Ok(RawLabel {
+        Ok(Label {
             value: l.value,
             x: l.x,
             y: l.y,
             width: l.width,
             height: l.height,
             object_id: l.object_id,
+            object_name: name_of(&l.name),
+            object_category: name_of(&l.category),
             position: l.position,
             angle: l.angle,
             pitch: l.pitch,
             roll: l.roll,
             velocity: l.velocity,
-            name: name_of(&l.name),
-            category: name_of(&l.category),
         })
     }
 

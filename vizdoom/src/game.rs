@@ -15,6 +15,7 @@ use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+pub use vizdoom_sys::Label;
 use vizdoom_sys::{flag, query, reward, string, uint, uint_query, RawGame};
 
 /// Engines start one at a time per process, so a new child engine can be told apart.
@@ -36,24 +37,6 @@ impl Default for Timeouts {
             step: Duration::from_secs(10),
         }
     }
-}
-
-/// One object on screen, from the labels list.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Label {
-    /// The value of this object's pixels in the labels buffer.
-    pub value: u8,
-    /// Bounding box on screen, in pixels.
-    pub x: u32,
-    pub y: u32,
-    pub width: u32,
-    pub height: u32,
-    pub object_id: u32,
-    pub object_name: String,
-    pub object_category: String,
-    pub position: [f64; 3],
-    pub angle: f64,
-    pub velocity: [f64; 3],
 }
 
 /// The current state: borrowed buffers, valid until the next call on the game.
@@ -663,25 +646,9 @@ impl Game {
     /// The current state, or `None` once the episode is over.
     pub fn state(&mut self) -> Result<Option<State<'_>>> {
         let labels_on = self.labels_on;
-        let Some((b, raw_labels)) = self.raw.update_state(labels_on)? else {
+        let Some((b, labels)) = self.raw.update_state(labels_on)? else {
             return Ok(None);
         };
-        let labels = raw_labels
-            .into_iter()
-            .map(|l| Label {
-                value: l.value,
-                x: l.x,
-                y: l.y,
-                width: l.width,
-                height: l.height,
-                object_id: l.object_id,
-                object_name: l.name,
-                object_category: l.category,
-                position: l.position,
-                angle: l.angle,
-                velocity: l.velocity,
-            })
-            .collect();
         Ok(Some(State {
             number: b.number,
             tic: b.tic,
