@@ -38,7 +38,9 @@ fn killing_one_peer_gives_the_other_a_timeout_and_leaves_no_engine() {
     let port = free_port().to_string();
     let host = Peer::spawn(PEER, &["host", &port, "1", "5", "3"]);
     std::thread::sleep(Duration::from_millis(300));
-    let mut client = Peer::spawn(PEER, &["join", &port, "Victim", "3"]);
+    // The victim's own step timeout is long: under load it must not give up before it is
+    // killed; the host's 3 s one is what the test is about.
+    let mut client = Peer::spawn(PEER, &["join", &port, "Victim", "10"]);
     // Wait until the client is in the game and playing.
     let mut line = String::new();
     {

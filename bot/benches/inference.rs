@@ -37,11 +37,26 @@ fn inputs() -> (Vec<f32>, Vec<f32>) {
     (screen, hud)
 }
 
-/// Worker mode: `run N` times N decisions and answers one line of nanoseconds.
-fn tract_worker(model: &Path) -> Result<(), Box<dyn std::error::Error>> {
+/// Worker mode: `run N` times N runs and answers one line of nanoseconds. `decision` times
+/// what the bot does per step: the engine's 160x120 RGB24 screen to the policy input, the
+/// tract run, masks from the model's heads, the worker's choices and their buttons.
+fn tract_worker(model: &Path, decision: bool) -> Result<(), Box<dyn std::error::Error>> {
+    use d2ah_agent::obs::{screen_to_input, Hud};
     let policy = d2ah_bot::policy::Policy::load(model)?;
     let (screen, hud) = inputs();
     let first = policy.run(&screen, &hud)?;
+    let (w, h) = (160usize, 120usize);
+    let raw: Vec<u8> = (0..w * h * 3).map(|i| ((i * 7919) % 256) as u8).collect();
+    let hud_state = Hud {
+        health: 100,
+        selected_weapon: 2,
+        selected_weapon_ammo: 50,
+        ammo: [50, 0, 0, 0],
+        weapons: [1, 1, 0, 0, 0, 0, 0],
+        ..Hud::default()
+    };
+    let mut input = vec![0f32; screen.len()];
+    let mut brain = d2ah_bot::brain::Brain::new(policy, d2ah_bot::brain::Sampling::Greedy, true);
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
     writeln!(
@@ -60,9 +75,13 @@ fn tract_worker(model: &Path) -> Result<(), Box<dyn std::error::Error>> {
         let mut times = Vec::with_capacity(n);
         for _ in 0..n {
             let start = Instant::now();
-            let decision = policy.run(&screen, &hud)?;
+            if decision {
+                screen_to_input(&raw, w, h, vizdoom::ScreenFormat::Rgb24, &mut input)?;
+                std::hint::black_box(brain.decide(&input, &hud, hud_state)?);
+            } else {
+                std::hint::black_box(brain.policy().run(&screen, &hud)?);
+            }
             times.push(start.elapsed().as_nanos() as u64);
-            std::hint::black_box(decision);
         }
         let text: Vec<String> = times.iter().map(u64::to_string).collect();
         writeln!(out, "{}", text.join(" "))?;
@@ -234,7 +253,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let Ok(kind) = std::env::var(WORKER_ENV) {
         let model = PathBuf::from(std::env::var("D2AH_BENCH_MODEL")?);
         return match kind.as_str() {
-            "tract" => tract_worker(&model),
+            "tract" => tract_worker(&model, false),
+            "decision" => tract_worker(&model, true),
             other => Err(format!("unknown worker {other}").into()),
         };
     }
@@ -249,9 +269,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/inference_ort.py");
     let exe = std::env::current_exe()?;
 
-    let tract = |isa: Option<&str>| {
+    let tract_kind = |kind: &str, isa: Option<&str>| {
         let mut c = command(&exe, o.cpu);
-        c.env(WORKER_ENV, "tract").env("D2AH_BENCH_MODEL", &o.model);
+        c.env(WORKER_ENV, kind).env("D2AH_BENCH_MODEL", &o.model);
         match isa {
             Some(isa) => c.env("TRACT_CPU_ISA", isa),
             None => c.env_remove("TRACT_CPU_ISA"),
@@ -267,12 +287,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         c
     };
     let mut workers = vec![
-        Worker::start("tract", tract(None))?,
+        Worker::start("tract", tract_kind("tract", None))?,
+        Worker::start("tract-decision", tract_kind("decision", None))?,
         Worker::start("ort", ort(false))?,
         Worker::start("ort-floor", ort(true))?,
     ];
     if o.avx2 {
-        workers.push(Worker::start("tract-avx2", tract(Some("-avx512f")))?);
+        workers.push(Worker::start(
+            "tract-avx2",
+            tract_kind("tract", Some("-avx512f")),
+        )?);
     }
     for w in &workers {
         println!("{:>13}: {}", w.name, w.ready);
@@ -294,6 +318,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let tract_s = get("tract").unwrap();
     let ort_s = get("ort").unwrap();
     let floor_s = get("ort-floor").unwrap();
+    let decision_s = get("tract-decision").unwrap();
 
     println!(
         "\nper-decision latency, batch 1, one thread, {} rounds x {} runs interleaved ({wall:.1} s){}",
@@ -316,8 +341,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let ratio_p50 = tract_s.p50_ms / ort_s.p50_ms;
     let ratio_p99 = tract_s.p99_ms / ort_s.p99_ms;
     println!(
-        "tract/onnxruntime: p50 {ratio_p50:.2}x (target <= 1.5), p99 {ratio_p99:.2}x; tract p50 {:.3} ms (target <= 1 ms)",
-        tract_s.p50_ms
+        "tract/onnxruntime: p50 {ratio_p50:.2}x (target <= 1.5), p99 {ratio_p99:.2}x; whole decision p50 {:.3} ms (target <= 1 ms)",
+        decision_s.p50_ms
     );
     println!(
         "(the onnxruntime times include about {:.3} ms of Python call overhead: ort-floor's p50)",
@@ -332,14 +357,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "runs_per_round": o.runs,
         "warmup": o.warmup,
         "pinned_cpu": o.cpu,
+        // The whole decision: screen preprocessing, tract run, masks, choices, buttons.
+        "tract_decision_ms_p50": decision_s.p50_ms,
+        "tract_decision_ms_p99": decision_s.p99_ms,
+        // The network alone, on both engines: the like-for-like comparison.
         "tract_p50_ms": tract_s.p50_ms,
         "tract_p99_ms": tract_s.p99_ms,
-        "ort_p50_ms": ort_s.p50_ms,
-        "ort_p99_ms": ort_s.p99_ms,
-        "ratio_p50": ratio_p50,
-        "ratio_p99": ratio_p99,
+        "onnxruntime_ms_p50": ort_s.p50_ms,
+        "onnxruntime_ms_p99": ort_s.p99_ms,
+        "ratio_tract_over_ort": ratio_p50,
+        "ratio_tract_over_ort_p99": ratio_p99,
+        "ratio_decision_over_ort": decision_s.p50_ms / ort_s.p50_ms,
         "ort_python_floor_p50_ms": floor_s.p50_ms,
-        "targets_met": ratio_p50 <= 1.5 && tract_s.p50_ms <= 1.0,
+        "targets_met": ratio_p50 <= 1.5 && decision_s.p50_ms <= 1.0,
     });
     if let Some(avx2) = get("tract-avx2") {
         json["tract_avx2_p50_ms"] = avx2.p50_ms.into();

@@ -278,6 +278,7 @@ fn play_match(
             timelimit_tics: (plan.timelimit_minutes * 2100.0) as u32,
             wall_s: wall,
             players: Vec::new(),
+            engine_frags: Default::default(),
             demo: None,
         },
     };

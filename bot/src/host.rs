@@ -7,7 +7,7 @@ use crate::Result;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::time::Duration;
-use vizdoom::multiplayer::{add_bots, FragLog, HostSettings};
+use vizdoom::multiplayer::{add_bots, notification_tics, FragLog, HostSettings};
 use vizdoom::{Game, Timeouts};
 
 /// The host's own name; it watches and is left out of the results.
@@ -55,6 +55,11 @@ pub struct HostedMatch {
     pub tics: u32,
     pub timelimit_tics: u32,
     pub players: Vec<PlayerRow>,
+    /// The engine's own frag count per player still in the game at the end of a completed
+    /// match, for comparison with the rows' obituary count (the rules differ: the rows count
+    /// every death without a killer, falls and slime included, as a suicide).
+    #[serde(default)]
+    pub engine_frags: std::collections::BTreeMap<String, i32>,
     pub demo: Option<PathBuf>,
 }
 
@@ -69,6 +74,7 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
         tics: 0,
         timelimit_tics,
         players: Vec::new(),
+        engine_frags: Default::default(),
         demo: None,
     };
     let mut game = Game::new()?;
@@ -77,7 +83,7 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
     game.set_mode(config.timing.player_mode())?;
     game.set_window_visible(false)?;
     game.set_screen_resolution(vizdoom::ScreenResolution::Res160x120)?;
-    game.set_notifications_buffer(true, 1)?;
+    game.set_notifications_buffer(true, notification_tics(1))?;
     if let Some(seed) = config.seed {
         game.set_seed(seed)?;
     }
@@ -145,8 +151,8 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
             let notes = state.notifications.into_owned();
             if !notes.is_empty() {
                 refresh(&mut game, &mut names, &mut seen, &mut slots)?;
-                log.record(&notes, &names);
             }
+            log.record(&notes, &names);
             result.tics = tic;
             if tic % 35 == 0 {
                 progress(tic, timelimit_tics);
@@ -164,6 +170,13 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
     // After an abort the engine is gone: the names seen while it ran are all there is.
     if outcome.is_ok() {
         refresh(&mut game, &mut names, &mut seen, &mut slots)?;
+        result.engine_frags = game
+            .server_state()?
+            .players
+            .into_iter()
+            .filter(|p| p.name != HOST_NAME)
+            .map(|p| (p.name, p.frags))
+            .collect();
         if let Some(demo) = &demo {
             // A gentle close stops the recording, which writes the demo. (Dropping a game
             // kills its engine first, and libvizdoom then waits forever for the engine to

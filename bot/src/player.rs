@@ -169,6 +169,7 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
     let format = game.screen_format()?;
     let mut screen = vec![0f32; SCREEN_CHANNELS * SCREEN_HEIGHT * SCREEN_WIDTH];
     let mut log = FragLog::default();
+    let mut names: Vec<String> = Vec::new();
     let mut score = Score {
         name: config.name.clone(),
         ..Score::default()
@@ -196,14 +197,16 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
         screen_to_input(state.screen, width, height, format, &mut screen)?;
         let hud = Hud::from_values(state.game_variables)?;
         let notes = state.notifications.into_owned();
-        if multiplayer && !notes.is_empty() {
+        if multiplayer {
             // Names change as players join; read them only when there is news.
-            let names: Vec<String> = game
-                .server_state()?
-                .players
-                .into_iter()
-                .map(|p| p.name)
-                .collect();
+            if !notes.is_empty() {
+                names = game
+                    .server_state()?
+                    .players
+                    .into_iter()
+                    .map(|p| p.name)
+                    .collect();
+            }
             log.record(&notes, &names);
         }
         let features = hud.features();

@@ -73,6 +73,9 @@ pub struct MatchReport {
     pub timelimit_tics: u32,
     pub wall_s: f64,
     pub players: Vec<PlayerRow>,
+    /// The engine's frag count per player (completed matches): a check on the rows.
+    #[serde(default)]
+    pub engine_frags: std::collections::BTreeMap<String, i32>,
     pub demo: Option<std::path::PathBuf>,
 }
 
@@ -87,6 +90,7 @@ impl MatchReport {
             timelimit_tics: hosted.timelimit_tics,
             wall_s,
             players: hosted.players,
+            engine_frags: hosted.engine_frags,
             demo: hosted.demo,
         }
     }
@@ -211,6 +215,7 @@ mod tests {
             timelimit_tics: 100,
             wall_s: 1.0,
             players,
+            engine_frags: Default::default(),
             demo: None,
         }
     }

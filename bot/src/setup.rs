@@ -6,6 +6,7 @@ use crate::{BotError, Result};
 use d2ah_agent::contract::ModelCard;
 use d2ah_agent::obs::HUD_VARIABLES;
 use std::path::{Path, PathBuf};
+use vizdoom::multiplayer::notification_tics;
 use vizdoom::{Game, Mode, Runtime, ScreenFormat, ScreenResolution};
 
 /// A map to play: a WAD (a path, or a standard scenario WAD such as `cig.wad`) and a map
@@ -98,7 +99,7 @@ pub fn pixel_game(card: &ModelCard, config: Option<&Path>, timing: Timing) -> Re
     game.set_render_particles(false)?;
     game.set_render_messages(false)?;
     // Obituaries are on-screen messages a human reads too; they give the bot its score.
-    game.set_notifications_buffer(true, card.inputs.frame_skip)?;
+    game.set_notifications_buffer(true, notification_tics(card.inputs.frame_skip))?;
     forbid_privileged(&mut game)?;
     Ok(game)
 }

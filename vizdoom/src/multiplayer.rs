@@ -249,16 +249,39 @@ impl PlayerRecord {
 }
 
 /// Per-player records from the notifications of a whole match.
+///
+/// Feed it every state's notifications, empty ones included, with the buffer one tic longer
+/// than a step ([`notification_tics`]): a buffer exactly a step long was seen to drop
+/// messages (an obituary the engine's frag count had, and the join messages). The windows
+/// then overlap by one tic, and what the previous state already showed (the longest tail of
+/// its lines that opens this one) is not counted twice.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct FragLog {
     records: std::collections::BTreeMap<String, PlayerRecord>,
+    previous: Vec<String>,
+}
+
+/// The notifications buffer, in tics, for states `step` tics apart (see [`FragLog`]).
+pub fn notification_tics(step: u32) -> u32 {
+    step + 1
 }
 
 impl FragLog {
-    /// Counts every obituary in `notifications` (one message per line).
+    /// Counts every obituary in `notifications` (one message per line) that the previous
+    /// call did not already show.
     pub fn record(&mut self, notifications: &str, names: &[String]) {
-        for line in notifications.lines() {
-            let Some(obituary) = parse_obituary(line.trim(), names) else {
+        let lines: Vec<String> = notifications
+            .lines()
+            .map(|l| l.trim().to_string())
+            .filter(|l| !l.is_empty())
+            .collect();
+        let prev = &self.previous;
+        let overlap = (0..=lines.len().min(prev.len()))
+            .rev()
+            .find(|&k| prev[prev.len() - k..] == lines[..k])
+            .unwrap_or(0);
+        for line in &lines[overlap..] {
+            let Some(obituary) = parse_obituary(line, names) else {
                 continue;
             };
             self.records
@@ -270,6 +293,7 @@ impl FragLog {
                 None => self.records.entry(obituary.victim).or_default().suicides += 1,
             }
         }
+        self.previous = lines;
     }
 
     pub fn get(&self, name: &str) -> PlayerRecord {
@@ -394,6 +418,36 @@ mod tests {
     }
 
     #[test]
+    fn overlapping_notification_windows_count_each_obituary_once() {
+        let n = names();
+        let mut log = FragLog::default();
+        let a = "Rambo was mutilated by D2AH's missile.";
+        let b = "D2AH killed himself.";
+        // Windows two tics long, states one tic apart: each message shows twice.
+        for notes in [
+            a.to_string(),
+            format!("{a}\n{b}"),
+            b.to_string(),
+            String::new(),
+        ] {
+            log.record(&notes, &n);
+        }
+        // The same words again later are a new death.
+        log.record(b, &n);
+        log.record(b, &n);
+        assert_eq!(
+            log.get("D2AH"),
+            PlayerRecord {
+                kills: 1,
+                suicides: 2,
+                deaths: 2
+            }
+        );
+        assert_eq!(log.get("Rambo").deaths, 1);
+        assert_eq!(super::notification_tics(4), 5);
+    }
+
+    #[test]
     fn frag_log_counts_kills_suicides_and_deaths() {
         let n = names();
         let mut log = FragLog::default();
@@ -401,6 +455,7 @@ mod tests {
             "Rambo was mutilated by D2AH's missile.\nD2AH killed himself.\n",
             &n,
         );
+        log.record("", &n);
         log.record("Bot was splattered by D2AH's rocket.\n", &n);
         let d2ah = log.get("D2AH");
         assert_eq!(
