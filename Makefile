@@ -66,10 +66,11 @@ bench-bot: setup
 	$(CARGO) bench -p d2ah-bot --bench inference -- $(BENCH_BOT_ARGS)
 
 # The paper's ablation (Fig. 3): full D2AH-PPO and w/o D2A, IRS, RBAM, each with 3 seeds on
-# maps/train for ABLATION_FRAMES frames; runs resume when rerun. Curves PNG and JSON summary
-# in ABLATION_DIR.
+# maps/train for ABLATION_FRAMES frames (episodes of ABLATION_TIMELIMIT game-minutes); runs
+# resume when rerun. Curves PNG and JSON summary in ABLATION_DIR.
 ABLATION_FRAMES ?= 200000
 ABLATION_SEEDS ?= 1 2 3
+ABLATION_TIMELIMIT ?= 2
 ABLATION_DIR ?= runs/ablation
 ablation: build
 	@for variant in full no-d2a no-irs no-rbam; do for seed in $(ABLATION_SEEDS); do \
@@ -77,7 +78,7 @@ ablation: build
 	  flag=$$([ $$variant = full ] || echo --$$variant); \
 	  resume=$$([ -f $$run/config.json ] && echo --resume); \
 	  echo "== $$variant seed $$seed -> $$run"; \
-	  target/release/d2ah-train d2ah --maps maps/train --bots 7 --timelimit 2 --envs 2 \
+	  target/release/d2ah-train d2ah --maps maps/train --bots 7 --timelimit $(ABLATION_TIMELIMIT) --envs 2 \
 	    --rollout 32 --frames $(ABLATION_FRAMES) --seed $$seed $$flag --run-dir $$run $$resume \
 	    || exit 1; \
 	done; done
