@@ -15,6 +15,7 @@ use crate::kernels::{Adam, AdamConfig};
 use crate::policy::{Policy, PolicyConfig};
 use crate::ppo;
 use crate::rng::SplitMix64;
+use crate::write_atomically;
 use anyhow::{ensure, Context, Result};
 use candle_core::{DType, Device, Tensor, D};
 use d2ah_agent::actions::{masked_sample, ActionSpace};
@@ -113,10 +114,9 @@ impl Demos {
                 Tensor::from_slice(&self.aux, (n, AUX_COUNT), dev)?,
             ),
         ]);
-        let tmp = path.with_extension("safetensors.tmp");
-        candle_core::safetensors::save(&tensors, &tmp)?;
-        std::fs::rename(&tmp, path)?;
-        Ok(())
+        write_atomically(path, |tmp| {
+            Ok(candle_core::safetensors::save(&tensors, tmp)?)
+        })
     }
 
     /// Reads `dir/demos.safetensors` (or the file itself), checking every tensor's shape.
@@ -224,7 +224,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         config.timelimit_minutes,
         config.bots_cfg.clone(),
     )?;
-    let mut env = vector_env(&card, &arena, config.envs, true, config.seed as u32)?;
+    let mut env = vector_env(&card, &arena, config.envs, true, false, config.seed as u32)?;
     let layout = ObsLayout { privileged: true };
     let mut rng = SplitMix64::new(config.seed ^ 0xd3e0);
     let mut demos = Demos {
@@ -309,10 +309,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         episodes: episode_frags.len() as u64,
         episode_frags,
     };
-    std::fs::write(
-        out_dir.join(SUMMARY_FILE),
-        serde_json::to_string_pretty(&summary)?,
-    )?;
+    d2ah_bot::write_json(&out_dir.join(SUMMARY_FILE), &summary)?;
     Ok(summary)
 }
 
@@ -432,9 +429,7 @@ pub fn pretrain(
     bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}").unwrap());
     for epoch in 1..=config.epochs {
         let mut order = train.clone();
-        for i in (1..order.len()).rev() {
-            order.swap(i, rng.below(i + 1));
-        }
+        rng.shuffle(&mut order);
         let (mut loss_sum, mut batches) = (0f32, 0usize);
         for rows in order.chunks(config.batch) {
             if stop.load(Ordering::SeqCst) {
@@ -477,13 +472,8 @@ pub fn pretrain(
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)?;
     }
-    let tmp = out.with_extension("safetensors.tmp");
-    policy.save(&tmp)?;
-    std::fs::rename(&tmp, out)?;
-    std::fs::write(
-        out.with_extension("json"),
-        serde_json::to_string_pretty(&report)?,
-    )?;
+    write_atomically(out, |tmp| Ok(policy.save(tmp)?))?;
+    d2ah_bot::write_json(&out.with_extension("json"), &report)?;
     Ok(report)
 }
 

@@ -36,8 +36,8 @@ pub struct Extra {
     pub frame: Option<FrameInfo>,
     /// [`EXTRINSIC_VARIABLES`] values, for the deathmatch reward table.
     pub extrinsic: Vec<f64>,
-    /// The depth buffer at the policy's resolution, nearest-sampled (privileged envs only):
-    /// the saliency pictures show it beside the screen.
+    /// The depth buffer at the policy's resolution, nearest-sampled, when asked for
+    /// (`keep_depth`): the saliency pictures show it beside the screen.
     pub depth: Option<Vec<u8>>,
 }
 
@@ -98,12 +98,14 @@ fn positions(wanted: &[GameVariable]) -> Vec<usize> {
         .collect()
 }
 
-/// Starts the vector env for `arena`.
+/// Starts the vector env for `arena`. `keep_depth` (privileged envs only) hands each step's
+/// depth buffer on in [`Extra::depth`]; training leaves it off, the copy is not free.
 pub fn vector_env(
     card: &ModelCard,
     arena: &Arena,
     envs: usize,
     privileged: bool,
+    keep_depth: bool,
     seed: u32,
 ) -> vizdoom::Result<VecEnv<Extra>> {
     let factory_card = card.clone();
@@ -132,7 +134,9 @@ pub fn vector_env(
         let mut small_depth = None;
         if layout.privileged {
             if let (Some(depth), Some(labels)) = (state.depth, state.labels_buffer) {
-                small_depth = Some(nearest_resize(depth, w, h, SCREEN_WIDTH, SCREEN_HEIGHT));
+                if keep_depth {
+                    small_depth = Some(nearest_resize(depth, w, h, SCREEN_WIDTH, SCREEN_HEIGHT));
+                }
                 let objects: Vec<SeenObject> = state
                     .labels
                     .iter()

@@ -12,3 +12,18 @@ pub mod ppo;
 pub mod rng;
 pub mod saliency;
 pub mod train;
+
+use std::path::Path;
+
+/// Writes `path` through `write` on a temporary beside it, then renames it into place: a
+/// crash mid-write never leaves a broken file.
+pub(crate) fn write_atomically(
+    path: &Path,
+    write: impl FnOnce(&Path) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = std::path::PathBuf::from(tmp);
+    write(&tmp)?;
+    std::fs::rename(&tmp, path).map_err(|e| anyhow::anyhow!("replacing {}: {e}", path.display()))
+}

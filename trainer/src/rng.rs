@@ -45,6 +45,13 @@ impl SplitMix64 {
         (self.next_u64() % n as u64) as usize
     }
 
+    /// Fisher-Yates, in place.
+    pub fn shuffle<T>(&mut self, items: &mut [T]) {
+        for i in (1..items.len()).rev() {
+            items.swap(i, self.below(i + 1));
+        }
+    }
+
     pub fn fill_symmetric(&mut self, n: usize, bound: f32) -> Vec<f32> {
         (0..n).map(|_| self.symmetric(bound)).collect()
     }

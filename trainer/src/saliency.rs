@@ -63,7 +63,7 @@ pub fn write_saliency(config: &SaliencyConfig) -> Result<Vec<PathBuf>> {
         .with_context(|| format!("creating {}", config.out.display()))?;
     let card = crate::train::model_card(space.clone(), vec![config.map.clone()], 0, "", 0);
     let arena = deathmatch_arena(std::slice::from_ref(&config.map), config.bots, 10.0, None)?;
-    let mut env = vector_env(&card, &arena, 1, true, config.seed as u32)?;
+    let mut env = vector_env(&card, &arena, 1, true, true, config.seed as u32)?;
     let mut rng = SplitMix64::new(config.seed);
     let mut written = Vec::new();
     let mut step = 0usize;

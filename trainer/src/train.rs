@@ -10,6 +10,7 @@ use crate::metrics::Metrics;
 use crate::policy::{Policy, PolicyConfig};
 use crate::ppo;
 use crate::rng::SplitMix64;
+use crate::write_atomically;
 use anyhow::{bail, ensure, Context, Result};
 use candle_core::{DType, Device, Tensor};
 use d2ah_agent::actions::{masked_sample, ActionSpace};
@@ -100,6 +101,9 @@ impl TrainConfig {
         self.d2a || self.irs || self.rbam || self.hierarchical
     }
 }
+
+/// Adam's moments, beside the checkpoint in a run directory.
+const OPTIMIZER_FILE: &str = "optimizer.safetensors";
 
 /// What `state.json` keeps between runs of the same directory.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
@@ -363,7 +367,7 @@ pub fn train(
             ..AdamConfig::default()
         },
     )?;
-    let optimizer = run_dir.join("optimizer.safetensors");
+    let optimizer = run_dir.join(OPTIMIZER_FILE);
     if resume && optimizer.exists() {
         adam.load(&optimizer)
             .with_context(|| format!("--resume: loading {}", optimizer.display()))?;
@@ -381,7 +385,14 @@ pub fn train(
     let start_envs = |stage: usize, update: usize| -> Result<vizdoom::VecEnv<Extra>> {
         let arena = arena(config, run_dir, stage)?;
         let seed = config.seed as u32 + update as u32;
-        Ok(vector_env(&card, &arena, config.envs, privileged, seed)?)
+        Ok(vector_env(
+            &card,
+            &arena,
+            config.envs,
+            privileged,
+            false,
+            seed,
+        )?)
     };
     let mut env = start_envs(stage, state.update)?;
     let n = config.envs;
@@ -616,9 +627,9 @@ pub fn train(
         let c_mb = (controller_samples.len() / config.minibatches.max(1)).max(1);
         'epochs: for _ in 0..config.epochs {
             let mut order: Vec<usize> = (0..rows).collect();
-            shuffle(&mut rng, &mut order);
+            rng.shuffle(&mut order);
             let mut c_order: Vec<usize> = (0..controller_samples.len()).collect();
-            shuffle(&mut rng, &mut c_order);
+            rng.shuffle(&mut c_order);
             for (k, batch) in order.chunks(mb_size).enumerate() {
                 let c_batch = c_order.chunks(c_mb).nth(k).unwrap_or(&[]);
                 let loss = minibatch_loss(
@@ -751,13 +762,6 @@ pub fn train(
     curves.push("charts/SPS");
     crate::metrics::plot_curves(run_dir, &run_dir.join("curves.png"), &curves)?;
     Ok(model)
-}
-
-/// Fisher-Yates, seeded.
-fn shuffle(rng: &mut SplitMix64, items: &mut [usize]) {
-    for i in (1..items.len()).rev() {
-        items.swap(i, rng.below(i + 1));
-    }
 }
 
 /// The policy inputs of every env's observation: screens `[n, 3, 72, 128]` and HUDs.
@@ -955,18 +959,13 @@ fn save_checkpoint(
     state_path: &Path,
     state: &RunState,
 ) -> Result<()> {
-    // Write then rename: a crash mid-write never leaves a broken checkpoint. The state goes
-    // last, so it never names an update whose weights were not written.
-    let tmp = checkpoint.with_extension("safetensors.tmp");
-    policy.save(&tmp)?;
-    std::fs::rename(&tmp, checkpoint)?;
-    let optimizer = checkpoint.with_file_name("optimizer.safetensors");
-    let tmp = optimizer.with_extension("safetensors.tmp");
-    adam.save(&tmp)?;
-    std::fs::rename(&tmp, &optimizer)?;
-    let tmp_state = state_path.with_extension("json.tmp");
-    std::fs::write(&tmp_state, serde_json::to_string_pretty(state)?)?;
-    std::fs::rename(&tmp_state, state_path)?;
+    // Each file is replaced atomically; the state goes last, so it never names an update
+    // whose weights were not written.
+    write_atomically(checkpoint, |tmp| Ok(policy.save(tmp)?))?;
+    write_atomically(&checkpoint.with_file_name(OPTIMIZER_FILE), |tmp| {
+        Ok(adam.save(tmp)?)
+    })?;
+    d2ah_bot::write_json(state_path, state)?;
     Ok(())
 }
 
