@@ -157,6 +157,25 @@ fn cig_deathmatch_with_seven_bots_has_eight_players_and_frags() {
 }
 
 #[test]
+fn a_pinned_game_runs_its_engine_on_that_cpu_and_refuses_a_cpu_it_lacks() {
+    let cpu = *vizdoom::process::allowed_cpus().last().unwrap();
+    let mut game = basic(ScreenFormat::Gray8);
+    game.pin_to_cpu(cpu).unwrap();
+    game.init().unwrap();
+    game.new_episode().unwrap();
+    game.make_action(&[0.0, 0.0, 1.0], 4).unwrap();
+    let lists = d2ah_e2e::thread_cpu_lists(game.engine_pid().unwrap());
+    assert!(
+        lists.iter().all(|l| *l == cpu.to_string()),
+        "engine threads on {lists:?}, pinned to {cpu}"
+    );
+    match game.pin_to_cpu(4096) {
+        Err(Error::InvalidArgument(message)) => assert!(message.contains("CPU 4096"), "{message}"),
+        other => panic!("pinning to CPU 4096 gave {other:?}"),
+    }
+}
+
+#[test]
 fn missing_config_bad_button_and_missing_engine_are_clear_errors() {
     let mut game = Game::new().unwrap();
     let err = game.load_config("/nonexistent/none.cfg").unwrap_err();

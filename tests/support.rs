@@ -179,3 +179,19 @@ pub fn play_match(
     assert_eq!(code, Some(0), "{out} {err}");
     (read_json(report), out)
 }
+
+/// `Cpus_allowed_list` of every thread of process `pid`.
+pub fn thread_cpu_lists(pid: i32) -> Vec<String> {
+    std::fs::read_dir(format!("/proc/{pid}/task"))
+        .unwrap()
+        .map(|task| {
+            let status = std::fs::read_to_string(task.unwrap().path().join("status")).unwrap();
+            status
+                .lines()
+                .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+                .unwrap()
+                .trim()
+                .to_string()
+        })
+        .collect()
+}

@@ -277,6 +277,69 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
     assert!(read_json(&run.join("config.json"))["init_from"].is_string());
     assert!(run.join("model.onnx").exists());
 
+    // DAgger: the exported policy drives while the demonstrator labels; both pools train.
+    let dagger = dir.path().join("dagger");
+    let (code, out, err) = run_bin(
+        "d2ah-train",
+        &[
+            "--threads",
+            "1",
+            "demos",
+            "--maps",
+            &map,
+            "--bots",
+            "3",
+            "--timelimit",
+            "1",
+            "--envs",
+            "1",
+            "--samples",
+            "300",
+            "--student",
+            run.join("model.onnx").to_str().unwrap(),
+            "--student-share",
+            "1",
+            "--out",
+            dagger.to_str().unwrap(),
+        ],
+        Duration::from_secs(300),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    let summary = read_json(&dagger.join("demos.json"));
+    assert_eq!(summary["samples"], 300);
+    assert!(summary["config"]["student"].is_string());
+    assert!(
+        summary["student_steps"].as_u64().unwrap() >= 300,
+        "the student drove every step: {summary}"
+    );
+    let pooled = dir.path().join("pooled.safetensors");
+    let (code, out, err) = run_bin(
+        "d2ah-train",
+        &[
+            "--threads",
+            "1",
+            "pretrain",
+            "--demos",
+            demos.to_str().unwrap(),
+            "--demos",
+            dagger.to_str().unwrap(),
+            "--out",
+            pooled.to_str().unwrap(),
+            "--epochs",
+            "1",
+            "--batch",
+            "64",
+            "--holdout",
+            "0.2",
+        ],
+        Duration::from_secs(600),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    let report = read_json(&pooled.with_extension("json"));
+    let pooled_samples =
+        report["train_samples"].as_u64().unwrap() + report["heldout_samples"].as_u64().unwrap();
+    assert_eq!(pooled_samples, 1600, "both pools: {report}");
+
     // Saliency pictures: four panels of 256x144, a real screen in the first.
     let pictures = dir.path().join("saliency");
     let (code, out, err) = run_bin(

@@ -1,3 +1,4 @@
+use d2ah_e2e::thread_cpu_lists;
 use std::sync::Arc;
 use std::time::Duration;
 use vizdoom::{Game, ScreenFormat, ScreenResolution, VecEnv, VecEnvConfig};
@@ -33,8 +34,29 @@ fn two_basic_envs() -> VecEnv<u32> {
         frame_skip: 4,
         obs_len: 1,
         restart_attempts: 2,
+        pin_cpus: true,
     };
     VecEnv::new(config, basic_factory(), mean_pixel()).unwrap()
+}
+
+/// The CPU env `index` should share with its engine.
+fn cpu_of_env(index: usize) -> String {
+    let cpus = vizdoom::process::allowed_cpus();
+    cpus[index % cpus.len()].to_string()
+}
+
+#[test]
+fn each_engine_is_pinned_to_its_env_cpu() {
+    let mut env = two_basic_envs();
+    env.step(&[vec![0.0; 3], vec![0.0; 3]]).unwrap();
+    for (index, pid) in env.engine_pids().iter().copied().enumerate() {
+        let lists = thread_cpu_lists(pid.expect("engine running"));
+        assert!(
+            lists.iter().all(|l| *l == cpu_of_env(index)),
+            "env {index}: engine threads on {lists:?}, expected {}",
+            cpu_of_env(index)
+        );
+    }
 }
 
 #[test]
@@ -75,6 +97,9 @@ fn an_engine_killed_mid_run_is_restarted_and_reported() {
     assert_eq!(env.restarts(), 1);
     let replacement = env.engine_pids()[1].unwrap();
     assert_ne!(replacement, victim);
+    assert!(thread_cpu_lists(replacement)
+        .iter()
+        .all(|l| *l == cpu_of_env(1)));
     // The replacement plays on.
     for _ in 0..20 {
         env.step(&[vec![0.0; 3], vec![0.0; 3]]).unwrap();

@@ -8,7 +8,9 @@
     (OpenMP's spin-waiting collapses when other work holds the cores); the faster of the
     two is the baseline, so a loaded machine cannot flatter our side.
 (b) End-to-end training frames/s on ViZDoom basic, 160x120 RGB rendered and resized to
-    128x72, frame skip 4, 2 envs: `d2ah-train ppo` (its metrics.csv `charts/SPS`) against
+    128x72, frame skip 4, 2 envs: `d2ah-train ppo` (its metrics.csv `charts/SPS`) at Sample
+    Factory's sample reuse (one gradient pass per sample, one minibatch of its 1024-sample
+    batch) and, reported beside it, at our own defaults (4x that gradient work) against
     Sample Factory 2.1.1's ViZDoom example (APPO, its default convnet_simple encoder, CPU),
     from its logged FPS, alternating. Both count game tics (frame skip included).
 
@@ -188,12 +190,17 @@ def bench_step(args, raw):
 # --- (b) end-to-end frames/s -----------------------------------------------------------
 
 
-def run_ours_fps(args, raw, r, tmp):
-    run_dir = Path(tmp) / f"ours-{r}"
-    log = raw / f"ours-ppo-{r}.log"
+def matched_ppo_args(args):
+    """Our PPO at Sample Factory's sample reuse: one pass, one minibatch of SF's batch."""
+    return ["--epochs", 1, "--minibatches", 1, "--rollout", args.sf_batch // args.envs]
+
+
+def run_ours_fps(args, raw, r, tmp, variant, ppo_args, frames):
+    run_dir = Path(tmp) / f"ours-{variant}-{r}"
+    log = raw / f"ours-{variant}-ppo-{r}.log"
     t0 = time.monotonic()
     proc = start([args.bin, "--threads", args.threads, "ppo", "--scenario", "basic", "--envs",
-                  args.envs, "--frames", args.our_frames, "--seed", 1, "--run-dir", run_dir],
+                  args.envs, "--frames", frames, "--seed", 1, *ppo_args, "--run-dir", run_dir],
                  log)
     rc, left = finish(proc, args.fps_timeout)
     wall = time.monotonic() - t0
@@ -208,7 +215,7 @@ def run_ours_fps(args, raw, r, tmp):
                 sps.append((int(step), float(wall_time), float(value)))
     if not sps:
         raise RuntimeError(f"no charts/SPS rows in {run_dir}/metrics.csv")
-    shutil.copy(run_dir / "metrics.csv", raw / f"ours-metrics-{r}.csv")
+    shutil.copy(run_dir / "metrics.csv", raw / f"ours-{variant}-metrics-{r}.csv")
     frames, _, fps = sps[-1]
     # Rate between the first and the last update: leaves out the first update's warm-up.
     (f1, t1, _), (f2, t2, _) = sps[0], sps[-1]
@@ -283,10 +290,14 @@ def run_sf_fps(args, raw, r, tmp):
 
 
 def bench_fps(args, raw):
-    ours, sf = [], []
+    ours, ours_default, sf = [], [], []
     with tempfile.TemporaryDirectory(prefix="d2ah-bench-") as tmp:
         for r in range(args.fps_rounds):
-            jobs = [("ours", lambda: ours.append(run_ours_fps(args, raw, r, tmp))),
+            jobs = [("ours (SF's sample reuse)", lambda: ours.append(run_ours_fps(
+                        args, raw, r, tmp, "matched", matched_ppo_args(args),
+                        args.our_matched_frames))),
+                    ("ours (its own defaults)", lambda: ours_default.append(run_ours_fps(
+                        args, raw, r, tmp, "default", [], args.our_frames))),
                     ("sample-factory", lambda: sf.append(run_sf_fps(args, raw, r, tmp)))]
             if r % 2 == 1:
                 jobs.reverse()
@@ -297,12 +308,14 @@ def bench_fps(args, raw):
     return {
         "trainer_fps": med(ours, "fps"),
         "sample_factory_fps": med(sf, "fps"),
+        "trainer_fps_own_defaults": med(ours_default, "fps"),
         "trainer_rounds": ours,
+        "trainer_own_defaults_rounds": ours_default,
         "sample_factory_rounds": sf,
         "trainer_fps_after_first_update": med(ours, "fps_after_first_update"),
         "sample_factory_fps_trained_span": med(sf, "fps_trained_span"),
         "sample_factory_fps_collected_span": med(sf, "fps_collected_span"),
-        "leftovers": [n for x in ours + sf for n in x["leftovers"]],
+        "leftovers": [n for x in ours + ours_default + sf for n in x["leftovers"]],
     }
 
 
@@ -328,7 +341,13 @@ def main():
     p.add_argument("--step-rounds", type=int, default=3)
     p.add_argument("--envs", type=int, default=2)
     p.add_argument("--our-frames", type=int, default=24576,
-                   help="frames (tics) of our ppo run: 48 updates of 2 envs x 64 steps x 4")
+                   help="frames (tics) of our ppo run at its defaults: 48 updates of 2 envs x "
+                        "64 steps x 4")
+    p.add_argument("--our-matched-frames", type=int, default=49152,
+                   help="frames (tics) of our ppo run at SF's sample reuse: 12 updates of "
+                        "1024 steps x 4")
+    p.add_argument("--sf-batch", type=int, default=1024,
+                   help="Sample Factory's batch_size (its default), which the matched run uses")
     p.add_argument("--sf-workers", type=int, default=2)
     p.add_argument("--sf-envs-per-worker", type=int, default=1)
     p.add_argument("--sf-window", type=float, default=60.0,
@@ -359,6 +378,9 @@ def main():
         "trainer_fps": fps and fps["trainer_fps"],
         "sample_factory_fps": fps and fps["sample_factory_fps"],
         "ratio_fps_over_sf": fps and fps["trainer_fps"] / fps["sample_factory_fps"],
+        "trainer_fps_own_defaults": fps and fps["trainer_fps_own_defaults"],
+        "ratio_fps_own_defaults_over_sf":
+            fps and fps["trainer_fps_own_defaults"] / fps["sample_factory_fps"],
         "settings": {
             "threads": args.threads,
             "step": {
@@ -381,9 +403,14 @@ def main():
                 "envs": args.envs,
                 "rounds": args.fps_rounds,
                 "ours": f"d2ah-train --threads {args.threads} ppo --scenario basic --envs "
-                        f"{args.envs} --frames {args.our_frames} (rollout 64, 2 epochs x 2 "
-                        "minibatches, synchronous PPO, the d2ah policy above with A from the "
-                        "scenario's buttons)",
+                        f"{args.envs} --frames {args.our_matched_frames} "
+                        + " ".join(map(str, matched_ppo_args(args)))
+                        + " (synchronous PPO at Sample Factory's sample reuse: each sample "
+                        "in one gradient pass, one minibatch of SF's batch_size; the d2ah "
+                        "policy above with A from the scenario's buttons)",
+                "ours_own_defaults": f"the same with --frames {args.our_frames} and our "
+                                     "defaults (rollout 64, 2 epochs x 2 minibatches: 4x SF's "
+                                     "gradient work per frame): trainer_fps_own_defaults",
                 "sample_factory": f"sample-factory {sf_version()} sf_examples.vizdoom."
                                   f"train_vizdoom --env doom_basic --num_workers "
                                   f"{args.sf_workers} --num_envs_per_worker "
@@ -425,9 +452,12 @@ def main():
          f"{s['torch_train_step_ms']:.1f}", "PyTorch", f"{s['ratio_step_over_torch']:.2f}"),
     ]
     if fps:
-        rows.append(("frames/s, basic, 2 envs", f"{s['trainer_fps']:.0f}",
+        rows.append(("frames/s, basic, 2 envs, SF's reuse", f"{s['trainer_fps']:.0f}",
                      f"{s['sample_factory_fps']:.0f}", "Sample Factory",
                      f"{s['ratio_fps_over_sf']:.2f}"))
+        rows.append(("frames/s, ours at its defaults", f"{s['trainer_fps_own_defaults']:.0f}",
+                     f"{s['sample_factory_fps']:.0f}", "Sample Factory",
+                     f"{s['ratio_fps_own_defaults_over_sf']:.2f}"))
     header = ("", "ours", "peer", "peer is", "ours/peer")
     widths = [max(len(r[i]) for r in rows + [header]) for i in range(5)]
     line = lambda r: "  ".join(c.ljust(w) if i in (0, 3) else c.rjust(w)  # noqa: E731

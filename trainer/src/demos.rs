@@ -4,7 +4,10 @@
 //! perception; at every step the scripted labeller names the sub-task that fits the state
 //! (`label_option`) and the demonstrator acts as that worker would. Each step keeps the
 //! pixels and HUD the policy sees, the option label, the demonstrator's joint action with
-//! the masks in force, and the aux targets (enemy visible, obstacle ahead).
+//! the masks in force, and the aux targets (enemy visible, obstacle ahead). With a
+//! `student` model (DAgger) the student, playing as the bot plays (pixels, greedy), drives
+//! for a share of the steps while the labels stay the demonstrator's, so the data covers
+//! the states the student itself gets into.
 //!
 //! `pretrain`: fits the controller by negative log-likelihood of the labelled options,
 //! `L(theta) = -sum log pi_c(o | s)`, with the aux heads alongside; optionally the workers
@@ -24,6 +27,7 @@ use d2ah_agent::masks::{action_mask, MaskInfo, MASKED_LOGIT};
 use d2ah_agent::obs::SCREEN_LEN;
 use d2ah_agent::options::{label_option, Worker};
 use d2ah_agent::scripted::scripted_action;
+use d2ah_bot::brain::{Brain, Sampling};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
@@ -51,6 +55,11 @@ pub struct DemoConfig {
     /// demonstrator's, so the recorded states cover its mistakes too.
     pub explore: f32,
     pub bots_cfg: Option<PathBuf>,
+    /// An ONNX policy that executes its own choices on `student_share` of the steps.
+    #[serde(default)]
+    pub student: Option<PathBuf>,
+    #[serde(default)]
+    pub student_share: f32,
 }
 
 /// What `demos.json` says about a recording.
@@ -63,8 +72,11 @@ pub struct DemoSummary {
     pub option_counts: [usize; WORKER_COUNT],
     pub sub_spaces: Vec<String>,
     pub episodes: u64,
-    /// The demonstrator's frags in each finished episode.
+    /// The player's frags in each finished episode (demonstrator and student together).
     pub episode_frags: Vec<i32>,
+    /// Steps on which the student's choices were executed (DAgger).
+    #[serde(default)]
+    pub student_steps: u64,
 }
 
 /// Demonstrations in memory: screens quantised to bytes, one row per step.
@@ -86,6 +98,25 @@ impl Demos {
 
     pub fn is_empty(&self) -> bool {
         self.option.is_empty()
+    }
+
+    /// Appends `other`'s rows (aggregating DAgger rounds); both must share the action space.
+    pub fn extend(&mut self, other: Demos) -> Result<()> {
+        ensure!(
+            (self.sub_spaces, self.total) == (other.sub_spaces, other.total),
+            "demonstrations with different action spaces ({} sub-spaces / {} choices against {} / {})",
+            self.sub_spaces,
+            self.total,
+            other.sub_spaces,
+            other.total
+        );
+        self.screen.extend(other.screen);
+        self.hud.extend(other.hud);
+        self.option.extend(other.option);
+        self.joint.extend(other.joint);
+        self.allowed.extend(other.allowed);
+        self.aux.extend(other.aux);
+        Ok(())
     }
 
     fn save(&self, path: &Path) -> Result<()> {
@@ -224,6 +255,25 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         config.timelimit_minutes,
         config.bots_cfg.clone(),
     )?;
+    ensure!(
+        (0.0..=1.0).contains(&config.student_share),
+        "--student-share must lie in [0, 1], got {}",
+        config.student_share
+    );
+    let mut students = match &config.student {
+        Some(path) => (0..config.envs)
+            .map(|_| {
+                let policy = d2ah_bot::policy::Policy::load(path)?;
+                ensure!(
+                    policy.card().action_space == space,
+                    "student {}: its action space is not the deathmatch space",
+                    path.display()
+                );
+                Ok(Brain::new(policy, Sampling::Greedy, true))
+            })
+            .collect::<Result<Vec<_>>>()?,
+        None => Vec::new(),
+    };
     let mut env = vector_env(&card, &arena, config.envs, true, false, config.seed as u32)?;
     let layout = ObsLayout { privileged: true };
     let mut rng = SplitMix64::new(config.seed ^ 0xd3e0);
@@ -240,6 +290,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
     let mut counts = [0usize; WORKER_COUNT];
     let mut frames = 0u64;
     let mut episode_frags = Vec::new();
+    let mut student_steps = 0u64;
     let bar = ProgressBar::new(config.samples as u64);
     bar.set_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} demonstration steps  {msg}").unwrap(),
@@ -253,30 +304,42 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
             let worker = label_option(&frame, &extra.hud);
             let allowed = action_mask(&space, worker, &MaskInfo::privileged(&frame, extra.hud));
             let expert = scripted_action(&space, worker, &frame, &extra.hud, rng.unit());
-            let executed: Vec<usize> = expert
-                .iter()
-                .zip(&offsets)
-                .zip(&space.sub_spaces)
-                .map(|((&pick, &start), sub)| {
-                    if rng.unit() < config.explore {
-                        let end = start + sub.choices.len();
-                        let uniform = vec![0f32; sub.choices.len()];
-                        masked_sample(&uniform, &allowed[start..end], rng.unit())
-                    } else {
-                        pick
-                    }
-                })
-                .collect();
+            let base = i * layout.per_env();
+            let hud_features = &obs[base + ObsLayout::HUD..base + ObsLayout::HUD + HUD_DIM];
+            // The student decides every step, so its options run their course.
+            let student = match students.get_mut(i) {
+                Some(brain) => {
+                    let decision =
+                        brain.decide(&obs[base..base + SCREEN_LEN], hud_features, extra.hud)?;
+                    let drives = rng.unit() < config.student_share;
+                    student_steps += u64::from(drives);
+                    drives.then_some(decision.joint)
+                }
+                None => None,
+            };
+            let executed: Vec<usize> = student.unwrap_or_else(|| {
+                expert
+                    .iter()
+                    .zip(&offsets)
+                    .zip(&space.sub_spaces)
+                    .map(|((&pick, &start), sub)| {
+                        if rng.unit() < config.explore {
+                            let end = start + sub.choices.len();
+                            let uniform = vec![0f32; sub.choices.len()];
+                            masked_sample(&uniform, &allowed[start..end], rng.unit())
+                        } else {
+                            pick
+                        }
+                    })
+                    .collect()
+            });
             if demos.len() < config.samples {
-                let base = i * layout.per_env();
                 demos.screen.extend(
                     obs[base..base + SCREEN_LEN]
                         .iter()
                         .map(|&v| (v * 255.0).round().clamp(0.0, 255.0) as u8),
                 );
-                demos.hud.extend_from_slice(
-                    &obs[base + ObsLayout::HUD..base + ObsLayout::HUD + HUD_DIM],
-                );
+                demos.hud.extend_from_slice(hud_features);
                 demos.option.push(worker.index() as u32);
                 demos.joint.extend(expert.iter().map(|&c| c as u32));
                 demos.allowed.extend(allowed.iter().map(|&a| u8::from(a)));
@@ -287,9 +350,14 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
             actions.push(space.decode(&executed)?);
         }
         let steps = env.step(&actions)?;
-        for (step, extra) in steps.iter().zip(&extras) {
+        for (i, (step, extra)) in steps.iter().zip(&extras).enumerate() {
             if step.done && !step.restarted {
                 episode_frags.push(extra.hud.frags);
+            }
+            if step.done {
+                if let Some(brain) = students.get_mut(i) {
+                    brain.reset();
+                }
             }
         }
         let episodes = episode_frags.len();
@@ -308,6 +376,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         sub_spaces: space.sub_spaces.iter().map(|s| s.name.clone()).collect(),
         episodes: episode_frags.len() as u64,
         episode_frags,
+        student_steps,
     };
     d2ah_bot::write_json(&out_dir.join(SUMMARY_FILE), &summary)?;
     Ok(summary)

@@ -188,6 +188,7 @@ pub fn vector_env(
         frame_skip,
         obs_len: layout.per_env(),
         restart_attempts: 3,
+        pin_cpus: true,
     };
     VecEnv::new(config, factory, observer)
 }

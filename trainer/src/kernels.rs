@@ -536,6 +536,56 @@ fn linear_dims(x: &[usize], w: &[usize]) -> Result<(usize, usize, usize)> {
     }
 }
 
+/// Batches up to this many rows (acting: one row per env) run the dense product as dot
+/// products over W's rows: gemm first packs all of W (3840x512 floats for the screen
+/// layer), which costs more than the product itself at these sizes.
+const DOT_ROWS: usize = 8;
+/// Output units per rayon task in [`linear_by_dots`].
+const DOT_UNITS_PER_TASK: usize = 32;
+
+/// `x · y` with 16 independent partial sums, which the compiler keeps in vector registers.
+fn dot(x: &[f32], y: &[f32]) -> f32 {
+    let (xs, ys) = (x.chunks_exact(16), y.chunks_exact(16));
+    let tail: f32 = xs
+        .remainder()
+        .iter()
+        .zip(ys.remainder())
+        .map(|(a, b)| a * b)
+        .sum();
+    let mut acc = [0f32; 16];
+    for (a, b) in xs.zip(ys) {
+        for k in 0..16 {
+            acc[k] += a[k] * b[k];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// `x W^T + b` for `x` `[n, i]`, `W` `[o, i]`: each unit's weights are read once for all rows.
+fn linear_by_dots(x: &[f32], w: &[f32], b: &[f32], n: usize, i: usize, o: usize) -> Vec<f32> {
+    // Unit-major while computing (each task owns whole units), row-major at the end.
+    let mut by_unit = vec![0f32; o * n];
+    by_unit
+        .par_chunks_mut(DOT_UNITS_PER_TASK * n)
+        .enumerate()
+        .for_each(|(task, chunk)| {
+            for (k, unit) in chunk.chunks_mut(n).enumerate() {
+                let j = task * DOT_UNITS_PER_TASK + k;
+                let weights = &w[j * i..(j + 1) * i];
+                for (r, value) in unit.iter_mut().enumerate() {
+                    *value = b[j] + dot(&x[r * i..(r + 1) * i], weights);
+                }
+            }
+        });
+    let mut out = vec![0f32; n * o];
+    for (j, unit) in by_unit.chunks(n).enumerate() {
+        for (r, value) in unit.iter().enumerate() {
+            out[r * o + j] = *value;
+        }
+    }
+    out
+}
+
 impl CustomOp3 for Linear {
     fn name(&self) -> &'static str {
         "d2ah-linear"
@@ -555,15 +605,20 @@ impl CustomOp3 for Linear {
             bail!("linear: bias {:?} does not match {o} outputs", l3.dims())
         }
         let (x, w, b) = (cpu_f32(s1, l1)?, cpu_f32(s2, l2)?, cpu_f32(s3, l3)?);
-        let mut out = Vec::with_capacity(n * o);
-        (0..n).for_each(|_| out.extend_from_slice(b));
-        gemm_into(
-            &mut out,
-            true,
-            MatRef::new(x, n, i),
-            MatRef::new(w, o, i).t(),
-            true,
-        );
+        let mut out = if n <= DOT_ROWS {
+            linear_by_dots(x, w, b, n, i, o)
+        } else {
+            let mut out = Vec::with_capacity(n * o);
+            (0..n).for_each(|_| out.extend_from_slice(b));
+            gemm_into(
+                &mut out,
+                true,
+                MatRef::new(x, n, i),
+                MatRef::new(w, o, i).t(),
+                true,
+            );
+            out
+        };
         self.act.apply(&mut out);
         Ok((CpuStorage::F32(out), Shape::from((n, o))))
     }
@@ -1141,7 +1196,11 @@ mod tests {
 
     #[test]
     fn linear_matches_candle_and_finite_differences() {
-        for (k, &(n, i, o)) in [(5, 7, 3), (33, 70, 40), (1, 4, 9)].iter().enumerate() {
+        // Up to 8 rows run as dot products (2 x 70 x 40: several tasks, a 16-lane tail), more through gemm.
+        for (k, &(n, i, o)) in [(5, 7, 3), (33, 70, 40), (1, 4, 9), (2, 70, 40)]
+            .iter()
+            .enumerate()
+        {
             for act in ACTS {
                 let inputs = layer_inputs(k as u64, &[n, i], &[o, i], 0.3);
                 let ours = |t: &[Tensor]| linear(&t[0], &t[1], &t[2], act);

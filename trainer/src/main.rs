@@ -340,13 +340,20 @@ enum Command {
         /// Output folder (demos.safetensors, demos.json).
         #[arg(long)]
         out: PathBuf,
+        /// DAgger: an ONNX policy that plays (as the bot does: pixels, greedy) on
+        /// --student-share of the steps; the labels stay the demonstrator's.
+        #[arg(long)]
+        student: Option<PathBuf>,
+        /// Share of steps on which the student's choices are executed.
+        #[arg(long, default_value_t = 0.5, requires = "student")]
+        student_share: f32,
     },
     /// Pre-train the controller on demonstrations by negative log-likelihood (Eq 2),
     /// reporting held-out accuracy; the result is a checkpoint for `d2ah --init-from`.
     Pretrain {
-        /// A demos folder (or its demos.safetensors).
-        #[arg(long)]
-        demos: PathBuf,
+        /// A demos folder (or its demos.safetensors); repeat to pool several (DAgger rounds).
+        #[arg(long, required = true)]
+        demos: Vec<PathBuf>,
         /// Checkpoint to write (.safetensors; the report goes beside it as .json).
         #[arg(long)]
         out: PathBuf,
@@ -543,6 +550,8 @@ fn main() -> Result<()> {
             seed,
             explore,
             out,
+            student,
+            student_share,
         } => {
             let config = demos::DemoConfig {
                 maps: expand_maps(&maps)?,
@@ -553,6 +562,8 @@ fn main() -> Result<()> {
                 seed,
                 explore,
                 bots_cfg: None,
+                student,
+                student_share,
             };
             let summary = demos::record(&config, &out, stop_on_ctrl_c()?)?;
             let counts: Vec<String> = summary
@@ -562,20 +573,24 @@ fn main() -> Result<()> {
                 .map(|(w, c)| format!("{} {c}", demos::option_name(w)))
                 .collect();
             println!(
-                "recorded {} steps ({} frames) in {}: {}; demonstrator's frags per episode {:?}",
+                "recorded {} steps ({} frames, {} driven by the student) in {}: {}; frags per episode {:?}",
                 summary.samples,
                 summary.frames,
+                summary.student_steps,
                 out.display(),
                 counts.join(", "),
                 summary.episode_frags
             );
         }
         Command::Pretrain {
-            demos: path,
+            demos: paths,
             out,
             config,
         } => {
-            let data = demos::Demos::load(&path)?;
+            let mut data = demos::Demos::load(&paths[0])?;
+            for path in &paths[1..] {
+                data.extend(demos::Demos::load(path)?)?;
+            }
             let report = demos::pretrain(&data, &config, &out, stop_on_ctrl_c()?)?;
             if let Some(last) = report.epochs.last() {
                 println!(

@@ -12,7 +12,8 @@ pub mod matmul;
 mod raw_game;
 pub use allocator::keep_freed_memory;
 pub use raw_game::{
-    kill_process, process_alive, Label, RawBuffers, RawError, RawGame, RawServerState,
+    allowed_cpus, kill_process, pin_thread, process_alive, Label, RawBuffers, RawError, RawGame,
+    RawServerState,
 };
 
 use std::os::raw::{c_char, c_int};

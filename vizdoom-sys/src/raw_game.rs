@@ -355,7 +355,42 @@ pub fn process_alive(pid: i32) -> bool {
     kill_process(pid, 0)
 }
 
+/// A `cpu_set_t` of glibc's default size (1024 CPUs).
+type CpuMask = [u64; 16];
+const MASK_CPUS: usize = 1024;
+
+/// Restricts thread `tid` (0: the calling thread) to the one CPU `cpu`; threads and
+/// processes it starts afterwards inherit the mask. False when the kernel refused.
+pub fn pin_thread(tid: i32, cpu: usize) -> bool {
+    if cpu >= MASK_CPUS {
+        return false;
+    }
+    let mut mask: CpuMask = [0; 16];
+    mask[cpu / 64] |= 1 << (cpu % 64);
+    // SAFETY: `mask` is a valid cpu_set_t of the size passed and outlives the call.
+    unsafe { libc_sched_setaffinity(tid, std::mem::size_of::<CpuMask>(), mask.as_ptr()) == 0 }
+}
+
+/// The CPUs the calling thread may run on, ascending.
+pub fn allowed_cpus() -> Vec<usize> {
+    let mut mask: CpuMask = [0; 16];
+    // SAFETY: the kernel writes at most the size passed into `mask`.
+    let ok = unsafe {
+        libc_sched_getaffinity(0, std::mem::size_of::<CpuMask>(), mask.as_mut_ptr()) == 0
+    };
+    if !ok {
+        return Vec::new();
+    }
+    (0..MASK_CPUS)
+        .filter(|cpu| mask[cpu / 64] & (1 << (cpu % 64)) != 0)
+        .collect()
+}
+
 extern "C" {
     #[link_name = "kill"]
     fn libc_kill(pid: i32, signal: i32) -> c_int;
+    #[link_name = "sched_setaffinity"]
+    fn libc_sched_setaffinity(pid: i32, size: usize, mask: *const u64) -> c_int;
+    #[link_name = "sched_getaffinity"]
+    fn libc_sched_getaffinity(pid: i32, size: usize, mask: *mut u64) -> c_int;
 }

@@ -72,6 +72,7 @@ fn vector(envs: usize, steps: usize) -> Result<f64> {
         frame_skip: 4,
         obs_len: 1,
         restart_attempts: 1,
+        pin_cpus: true,
     };
     let mut env = VecEnv::new(config, factory, observer)?;
     let actions: Vec<Vec<f64>> = (0..envs).map(|i| vec![(i % 2) as f64, 0.0, 1.0]).collect();
@@ -82,15 +83,20 @@ fn vector(envs: usize, steps: usize) -> Result<f64> {
     Ok((steps * envs) as f64 / start.elapsed().as_secs_f64())
 }
 
-fn python_results(root: &Path) -> std::result::Result<serde_json::Value, String> {
+/// One pass of the Python workloads; `pinned` first pins the interpreter (and so the
+/// engine it starts) to one CPU, as our binding's `pin_to_cpu` does.
+fn python_results(root: &Path, pinned: bool) -> std::result::Result<serde_json::Value, String> {
     let python = root.join(".deps/venv-py/bin/python");
     if !python.exists() {
         return Err(format!("{} missing: run `make setup`", python.display()));
     }
     let script = root.join("vizdoom/benches/engine_py.py");
-    let out = std::process::Command::new(&python)
-        .arg(&script)
-        .arg(STEPS.to_string())
+    let mut command = std::process::Command::new(&python);
+    command.arg(&script).arg(STEPS.to_string());
+    if pinned {
+        command.arg("--pin");
+    }
+    let out = command
         .output()
         .map_err(|e| format!("running {}: {e}", script.display()))?;
     if !out.status.success() {
@@ -108,44 +114,79 @@ fn python_results(root: &Path) -> std::result::Result<serde_json::Value, String>
     serde_json::from_str(line).map_err(|e| e.to_string())
 }
 
+const WORKLOADS: [&str; 4] = ["basic_fs1", "basic_fs4", "cig_bots_fs1", "privileged_fs1"];
+/// Rust and Python passes alternate, so drift in the machine's speed hits both sides.
+const ROUNDS: usize = 3;
+
+fn rust_pass(cpu: usize) -> Result<Vec<f64>> {
+    let pinned = |mut game: Game| -> Result<Game> {
+        game.pin_to_cpu(cpu)?;
+        Ok(game)
+    };
+    Ok(vec![
+        run(pinned(basic(ScreenFormat::Gray8, false)?)?, 1, STEPS)?,
+        run(pinned(basic(ScreenFormat::Gray8, false)?)?, 4, STEPS)?,
+        run(pinned(cig_bots()?)?, 1, STEPS / 4)?,
+        run(pinned(basic(ScreenFormat::Gray8, true)?)?, 1, STEPS)?,
+    ])
+}
+
+fn median(mut values: Vec<f64>) -> f64 {
+    values.sort_by(f64::total_cmp);
+    values[values.len() / 2]
+}
+
 fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .parent()
         .unwrap()
         .to_path_buf();
-    let python = python_results(&root)?;
-    let rust = [
-        (
-            "basic_fs1",
-            run(basic(ScreenFormat::Gray8, false)?, 1, STEPS)?,
-        ),
-        (
-            "basic_fs4",
-            run(basic(ScreenFormat::Gray8, false)?, 4, STEPS)?,
-        ),
-        ("cig_bots_fs1", run(cig_bots()?, 1, STEPS / 4)?),
-        (
-            "privileged_fs1",
-            run(basic(ScreenFormat::Gray8, true)?, 1, STEPS)?,
-        ),
-    ];
+    // The vector env first, from a thread not yet pinned, as the trainer drives it.
     let vec1 = vector(1, STEPS / 2)?;
     let vec2 = vector(2, STEPS / 2)?;
+    let cpu = vizdoom::process::allowed_cpus()[0];
+    // [side][workload] -> one value per round; sides: rust, python, python pinned.
+    let mut passes = vec![vec![Vec::new(); WORKLOADS.len()]; 3];
+    for round in 0..ROUNDS {
+        let python = python_results(&root, false)?;
+        let python_pinned = python_results(&root, true)?;
+        let rust = rust_pass(cpu)?;
+        for (w, name) in WORKLOADS.iter().enumerate() {
+            let of = |v: &serde_json::Value| {
+                v[name]
+                    .as_f64()
+                    .ok_or(format!("python result {name} missing"))
+            };
+            passes[0][w].push(rust[w]);
+            passes[1][w].push(of(&python)?);
+            passes[2][w].push(of(&python_pinned)?);
+        }
+        eprintln!("round {} of {ROUNDS} done", round + 1);
+    }
 
     let mut json = serde_json::Map::new();
     println!(
-        "{:<16} {:>12} {:>12} {:>8}",
-        "workload", "rust step/s", "python", "ratio"
+        "{:<16} {:>12} {:>12} {:>8} {:>14} {:>8}",
+        "workload", "rust step/s", "python", "ratio", "python pinned", "ratio"
     );
-    for (name, rust_sps) in rust {
-        let py = python[name]
-            .as_f64()
-            .ok_or(format!("python result {name} missing"))?;
-        let ratio = rust_sps / py;
-        println!("{name:<16} {rust_sps:>12.0} {py:>12.0} {ratio:>8.2}");
-        json.insert(format!("rust_{name}_steps_per_s"), rust_sps.into());
+    for (w, name) in WORKLOADS.iter().enumerate() {
+        let [rust, py, py_pinned] = [0, 1, 2].map(|side| median(passes[side][w].clone()));
+        let ratio = rust / py;
+        let ratio_pinned = rust / py_pinned;
+        println!(
+            "{name:<16} {rust:>12.0} {py:>12.0} {ratio:>8.2} {py_pinned:>14.0} {ratio_pinned:>8.2}"
+        );
+        json.insert(format!("rust_{name}_steps_per_s"), rust.into());
         json.insert(format!("python_{name}_steps_per_s"), py.into());
+        json.insert(
+            format!("python_pinned_{name}_steps_per_s"),
+            py_pinned.into(),
+        );
         json.insert(format!("ratio_{name}"), ratio.into());
+        json.insert(
+            format!("ratio_{name}_over_pinned_python"),
+            ratio_pinned.into(),
+        );
     }
     println!("{:<16} {:>12.0}", "vec env x1", vec1);
     println!(
@@ -155,12 +196,13 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
         "",
         vec2 / vec1
     );
+    json.insert("rounds".into(), ROUNDS.into());
     json.insert("vec1_steps_per_s".into(), vec1.into());
     json.insert("vec2_steps_per_s".into(), vec2.into());
     json.insert("vec2_over_vec1".into(), (vec2 / vec1).into());
     json.insert(
         "workloads".into(),
-        "basic: 160x120 GRAY8; cig: map01, 7 bots, 320x240 RGB24; privileged: basic with depth+labels+automap; vec: basic GRAY8 frame skip 4".into(),
+        "medians over alternating rounds; rust: Game::pin_to_cpu (engine and stepping thread on one CPU), vec env pinned per env; python: the PyPI package as it comes, and pinned with os.sched_setaffinity; basic: 160x120 GRAY8; cig: map01, 7 bots, 320x240 RGB24; privileged: basic with depth+labels+automap; vec: basic GRAY8 frame skip 4".into(),
     );
     let out = root.join("target/bench");
     std::fs::create_dir_all(&out)?;

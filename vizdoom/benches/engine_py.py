@@ -1,7 +1,8 @@
 """The Rust engine benchmark's workloads through the PyPI `vizdoom` package.
 
 Prints one JSON object: workload name -> steps per second. Run by benches/engine.rs
-with the project's venv; the workloads mirror that file's exactly.
+with the project's venv; the workloads mirror that file's exactly. `--pin` runs the
+interpreter and its engines on one CPU, as the Rust side does.
 """
 import json
 import os
@@ -11,6 +12,9 @@ import time
 import vizdoom as vzd
 
 STEPS = int(sys.argv[1]) if len(sys.argv) > 1 else 4000
+if "--pin" in sys.argv:
+    # The engine process inherits the interpreter's mask.
+    os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
 
 
 def basic(fmt, frame_skip, privileged=False):

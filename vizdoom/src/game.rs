@@ -175,6 +175,7 @@ pub struct Game {
     engine_pid: Option<i32>,
     button_count: usize,
     labels_on: bool,
+    cpu: Option<usize>,
 }
 
 impl Game {
@@ -198,6 +199,7 @@ impl Game {
             engine_pid: None,
             button_count: 0,
             labels_on: false,
+            cpu: None,
         })
     }
 
@@ -543,6 +545,37 @@ impl Game {
         process::claim(pid);
         self.engine_pid = Some(pid);
         self.button_count = self.raw.available_buttons()?.len();
+        if let Some(cpu) = self.cpu {
+            self.pin_to_cpu(cpu)?;
+        }
+        Ok(())
+    }
+
+    /// Runs the engine and the calling thread (the one that steps it) on the one CPU
+    /// `cpu`, now if the engine is running, else from `init` on. In sync mode every tic is
+    /// a hand-over between the two; on one core that needs no cross-CPU wake-up, which
+    /// on virtual machines costs more than the tic itself (see `make bench-engine`).
+    /// The calling thread keeps the pin: call it from a thread that only steps games.
+    pub fn pin_to_cpu(&mut self, cpu: usize) -> Result<()> {
+        let allowed = process::allowed_cpus();
+        if !allowed.contains(&cpu) {
+            return Err(Error::InvalidArgument(format!(
+                "CPU {cpu} is not among this process's CPUs {allowed:?}"
+            )));
+        }
+        self.cpu = Some(cpu);
+        if !process::pin_current_thread(cpu) {
+            return Err(Error::InvalidArgument(format!(
+                "the kernel refused to pin this thread to CPU {cpu}"
+            )));
+        }
+        if let Some(pid) = self.engine_pid {
+            if !process::pin_process(pid, cpu) {
+                return Err(Error::InvalidArgument(format!(
+                    "the kernel refused to pin engine {pid} to CPU {cpu}"
+                )));
+            }
+        }
         Ok(())
     }
 

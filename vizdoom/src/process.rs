@@ -126,6 +126,32 @@ pub fn all_engines() -> Vec<i32> {
         .collect()
 }
 
+/// The CPUs this process may run on, ascending: the mask its threads had when first
+/// asked, before any pin of ours narrowed one of them.
+pub fn allowed_cpus() -> Vec<usize> {
+    static FIRST: std::sync::OnceLock<Vec<usize>> = std::sync::OnceLock::new();
+    FIRST.get_or_init(vizdoom_sys::allowed_cpus).clone()
+}
+
+/// Pins the calling thread to `cpu`; what it starts later inherits the mask.
+pub fn pin_current_thread(cpu: usize) -> bool {
+    vizdoom_sys::pin_thread(0, cpu)
+}
+
+/// Pins every thread of process `pid` to `cpu`; true when all of them took it.
+pub fn pin_process(pid: i32, cpu: usize) -> bool {
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return false;
+    };
+    let tids: Vec<i32> = tasks
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok())
+        .collect();
+    !tids.is_empty()
+        && tids
+            .into_iter()
+            .all(|tid| vizdoom_sys::pin_thread(tid, cpu))
+}
+
 const fn libc_sigkill() -> i32 {
     9
 }

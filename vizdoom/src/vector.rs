@@ -21,6 +21,8 @@ pub struct VecEnvConfig {
     pub obs_len: usize,
     /// Tries to bring up a replacement engine before giving up.
     pub restart_attempts: u32,
+    /// Env `i`'s thread and engine share CPU `i mod n` ([`Game::pin_to_cpu`]).
+    pub pin_cpus: bool,
 }
 
 /// What one env did in one step.
@@ -81,12 +83,21 @@ impl<T> EnvLoop<T> {
             match (self.factory)(self.index).and_then(|mut g| g.new_episode().map(|_| g)) {
                 Ok(game) => {
                     self.game = game;
+                    self.pin();
                     return Ok(());
                 }
                 Err(e) => last = Some(e),
             }
         }
         Err(last.expect("at least one attempt"))
+    }
+
+    /// Best effort: a pin the kernel refuses costs speed, not correctness.
+    fn pin(&mut self) {
+        let cpus = crate::process::allowed_cpus();
+        if self.config.pin_cpus && !cpus.is_empty() {
+            let _ = self.game.pin_to_cpu(cpus[self.index % cpus.len()]);
+        }
     }
 
     fn observe(&mut self, out: &mut [f32]) -> Result<T> {
@@ -147,6 +158,7 @@ impl<T> EnvLoop<T> {
     }
 
     fn run(mut self, commands: Receiver<Command>, replies: Sender<Reply<T>>) {
+        self.pin();
         while let Ok(Command::Step(action, mut obs)) = commands.recv() {
             let outcome = self.step(&action, &mut obs);
             let failed = outcome.is_err();
