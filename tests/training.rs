@@ -191,33 +191,57 @@ fn a_short_d2ah_run_on_a_training_map_lowers_the_mask_and_projection_losses() {
     assert_eq!(code, Some(0), "{out} {err}");
 }
 
+/// `d2ah-train demos` on `map` with 3 bots, 1 env and 1-minute episodes, plus `extra`.
+fn record_demos(map: &str, samples: &str, out: &Path, extra: &[&str]) {
+    let mut args = vec![
+        "--threads",
+        "1",
+        "demos",
+        "--maps",
+        map,
+        "--bots",
+        "3",
+        "--timelimit",
+        "1",
+        "--envs",
+        "1",
+        "--samples",
+        samples,
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let (code, stdout, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(300));
+    assert_eq!(code, Some(0), "{stdout} {stderr}");
+}
+
+/// `d2ah-train pretrain` on the pooled `demos`, batch 64, a fifth held out, plus `extra`;
+/// returns its stdout.
+fn pretrain(demos: &[&Path], out: &Path, extra: &[&str]) -> String {
+    let mut args = vec!["--threads", "1", "pretrain"];
+    for d in demos {
+        args.extend(["--demos", d.to_str().unwrap()]);
+    }
+    args.extend([
+        "--out",
+        out.to_str().unwrap(),
+        "--batch",
+        "64",
+        "--holdout",
+        "0.2",
+    ]);
+    args.extend_from_slice(extra);
+    let (code, stdout, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(600));
+    assert_eq!(code, Some(0), "{stdout} {stderr}");
+    stdout
+}
+
 #[test]
 fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_saliency() {
     let dir = tempfile::tempdir().unwrap();
     let demos = dir.path().join("demos");
     let map = train01();
-    let (code, out, err) = run_bin(
-        "d2ah-train",
-        &[
-            "--threads",
-            "1",
-            "demos",
-            "--maps",
-            &map,
-            "--bots",
-            "3",
-            "--timelimit",
-            "1",
-            "--envs",
-            "1",
-            "--samples",
-            "1300",
-            "--out",
-            demos.to_str().unwrap(),
-        ],
-        Duration::from_secs(300),
-    );
-    assert_eq!(code, Some(0), "{out} {err}");
+    record_demos(&map, "1300", &demos, &[]);
     let summary = read_json(&demos.join("demos.json"));
     assert_eq!(summary["samples"], 1300);
     let counts: Vec<u64> = summary["option_counts"]
@@ -233,27 +257,7 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
     );
 
     let checkpoint = dir.path().join("pre.safetensors");
-    let (code, out, err) = run_bin(
-        "d2ah-train",
-        &[
-            "--threads",
-            "1",
-            "pretrain",
-            "--demos",
-            demos.to_str().unwrap(),
-            "--out",
-            checkpoint.to_str().unwrap(),
-            "--epochs",
-            "3",
-            "--batch",
-            "64",
-            "--holdout",
-            "0.2",
-            "--workers",
-        ],
-        Duration::from_secs(600),
-    );
-    assert_eq!(code, Some(0), "{out} {err}");
+    let out = pretrain(&[&demos], &checkpoint, &["--epochs", "3", "--workers"]);
     assert!(out.contains("held-out accuracy"), "{out}");
     let report = read_json(&checkpoint.with_extension("json"));
     // Blocks 0 and 1 of 256 steps are held out.
@@ -279,32 +283,14 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
 
     // DAgger: the exported policy drives while the demonstrator labels; both pools train.
     let dagger = dir.path().join("dagger");
-    let (code, out, err) = run_bin(
-        "d2ah-train",
-        &[
-            "--threads",
-            "1",
-            "demos",
-            "--maps",
-            &map,
-            "--bots",
-            "3",
-            "--timelimit",
-            "1",
-            "--envs",
-            "1",
-            "--samples",
-            "300",
-            "--student",
-            run.join("model.onnx").to_str().unwrap(),
-            "--student-share",
-            "1",
-            "--out",
-            dagger.to_str().unwrap(),
-        ],
-        Duration::from_secs(300),
-    );
-    assert_eq!(code, Some(0), "{out} {err}");
+    let student = run.join("model.onnx");
+    let student = [
+        "--student",
+        student.to_str().unwrap(),
+        "--student-share",
+        "1",
+    ];
+    record_demos(&map, "300", &dagger, &student);
     let summary = read_json(&dagger.join("demos.json"));
     assert_eq!(summary["samples"], 300);
     assert!(summary["config"]["student"].is_string());
@@ -313,28 +299,7 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         "the student drove every step: {summary}"
     );
     let pooled = dir.path().join("pooled.safetensors");
-    let (code, out, err) = run_bin(
-        "d2ah-train",
-        &[
-            "--threads",
-            "1",
-            "pretrain",
-            "--demos",
-            demos.to_str().unwrap(),
-            "--demos",
-            dagger.to_str().unwrap(),
-            "--out",
-            pooled.to_str().unwrap(),
-            "--epochs",
-            "1",
-            "--batch",
-            "64",
-            "--holdout",
-            "0.2",
-        ],
-        Duration::from_secs(600),
-    );
-    assert_eq!(code, Some(0), "{out} {err}");
+    pretrain(&[&demos, &dagger], &pooled, &["--epochs", "1"]);
     let report = read_json(&pooled.with_extension("json"));
     let pooled_samples =
         report["train_samples"].as_u64().unwrap() + report["heldout_samples"].as_u64().unwrap();

@@ -62,7 +62,7 @@ fn run(mut game: Game, frame_skip: u32, steps: usize) -> Result<f64> {
 }
 
 /// Total env-steps per second of `envs` basic engines at frame skip 4.
-fn vector(envs: usize, steps: usize) -> Result<f64> {
+fn vector(envs: usize, steps: usize, pin_cpus: bool) -> Result<f64> {
     let factory: Arc<vizdoom::GameFactory> = Arc::new(|_| basic(ScreenFormat::Gray8, false));
     let observer: Arc<vizdoom::Observer<()>> = Arc::new(|state, out| {
         out[0] = state.screen[0] as f32;
@@ -72,7 +72,7 @@ fn vector(envs: usize, steps: usize) -> Result<f64> {
         frame_skip: 4,
         obs_len: 1,
         restart_attempts: 1,
-        pin_cpus: true,
+        pin_cpus,
     };
     let mut env = VecEnv::new(config, factory, observer)?;
     let actions: Vec<Vec<f64>> = (0..envs).map(|i| vec![(i % 2) as f64, 0.0, 1.0]).collect();
@@ -141,9 +141,18 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
         .parent()
         .unwrap()
         .to_path_buf();
-    // The vector env first, from a thread not yet pinned, as the trainer drives it.
-    let vec1 = vector(1, STEPS / 2)?;
-    let vec2 = vector(2, STEPS / 2)?;
+    // The vector env first, from a thread not yet pinned, as the trainer drives it; pinned
+    // (the trainer's setting) and not, in alternating rounds.
+    let mut vec_runs = vec![Vec::new(); 4];
+    for _ in 0..ROUNDS {
+        for (k, (envs, pin)) in [(1, true), (2, true), (1, false), (2, false)]
+            .into_iter()
+            .enumerate()
+        {
+            vec_runs[k].push(vector(envs, STEPS / 2, pin)?);
+        }
+    }
+    let [vec1, vec2, vec1_free, vec2_free] = [0, 1, 2, 3].map(|k| median(vec_runs[k].clone()));
     let cpu = vizdoom::process::allowed_cpus()[0];
     // [side][workload] -> one value per round; sides: rust, python, python pinned.
     let mut passes = vec![vec![Vec::new(); WORKLOADS.len()]; 3];
@@ -188,21 +197,43 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             ratio_pinned.into(),
         );
     }
-    println!("{:<16} {:>12.0}", "vec env x1", vec1);
     println!(
-        "{:<16} {:>12.0} {:>12} {:>8.2}",
-        "vec env x2",
-        vec2,
-        "",
-        vec2 / vec1
+        "{:<16} {:>12} {:>12} {:>8}",
+        "vector env", "pinned", "unpinned", "pinned/unpinned"
+    );
+    println!(
+        "{:<16} {vec1:>12.0} {vec1_free:>12.0} {:>8.2}",
+        "x1",
+        vec1 / vec1_free
+    );
+    println!(
+        "{:<16} {vec2:>12.0} {vec2_free:>12.0} {:>8.2}",
+        "x2",
+        vec2 / vec2_free
+    );
+    println!(
+        "{:<16} {:>12.2} {:>12.2}",
+        "x2 / x1",
+        vec2 / vec1,
+        vec2_free / vec1_free
     );
     json.insert("rounds".into(), ROUNDS.into());
     json.insert("vec1_steps_per_s".into(), vec1.into());
     json.insert("vec2_steps_per_s".into(), vec2.into());
     json.insert("vec2_over_vec1".into(), (vec2 / vec1).into());
+    json.insert("unpinned_vec1_steps_per_s".into(), vec1_free.into());
+    json.insert("unpinned_vec2_steps_per_s".into(), vec2_free.into());
+    json.insert(
+        "unpinned_vec2_over_vec1".into(),
+        (vec2_free / vec1_free).into(),
+    );
+    json.insert(
+        "vec2_pinned_over_unpinned".into(),
+        (vec2 / vec2_free).into(),
+    );
     json.insert(
         "workloads".into(),
-        "medians over alternating rounds; rust: Game::pin_to_cpu (engine and stepping thread on one CPU), vec env pinned per env; python: the PyPI package as it comes, and pinned with os.sched_setaffinity; basic: 160x120 GRAY8; cig: map01, 7 bots, 320x240 RGB24; privileged: basic with depth+labels+automap; vec: basic GRAY8 frame skip 4".into(),
+        "medians over alternating rounds; rust: Game::pin_to_cpu (engine and stepping thread on one CPU), vec env pinned per env (the trainer's setting) and, beside it, unpinned; python: the PyPI package as it comes, and pinned with os.sched_setaffinity; basic: 160x120 GRAY8; cig: map01, 7 bots, 320x240 RGB24; privileged: basic with depth+labels+automap; vec: basic GRAY8 frame skip 4".into(),
     );
     let out = root.join("target/bench");
     std::fs::create_dir_all(&out)?;
