@@ -60,7 +60,7 @@ bench-trainer: setup setup-bench
 
 # Per-decision latency of the bot's policy (batch 1, one thread): tract through the bot's own
 # loading path against onnxruntime on the same file, interleaved rounds; p50/p99 in
-# target/bench/bot.json. BENCH_BOT_ARGS passes flags, e.g. `--cpu 1 --rounds 80`.
+# target/bench/bot.json. BENCH_BOT_ARGS passes flags, e.g. `--cpu 0 --rounds 80` or `--no-pin`.
 BENCH_BOT_ARGS ?=
 bench-bot: setup
 	$(CARGO) bench -p d2ah-bot --bench inference -- $(BENCH_BOT_ARGS)

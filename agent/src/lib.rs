@@ -22,6 +22,8 @@ pub enum Error {
     UnsupportedFormat(String),
     #[error("screen size {width}x{height} is empty")]
     EmptyScreen { width: usize, height: usize },
+    #[error("screen width {width} is wider than the {max} pixels preprocessing takes")]
+    ScreenTooWide { width: usize, max: usize },
     #[error("the action space has no sub-spaces")]
     NoSubSpaces,
     #[error("sub-space `{0}` has no choices")]

@@ -62,10 +62,17 @@ fn spans<const N: usize>(source: usize) -> [Span; N] {
     out
 }
 
-/// Area-average resampling of an interleaved 8-bit image, separably: each source row is
-/// averaged horizontally into a 128-wide line on the stack, which is then added into the
-/// output rows whose footprints cover it. `STRIDE` bytes per pixel and the byte offsets of
-/// red, green and blue are constants so each format gets its own tight loop.
+/// Widest screen row [`screen_to_input`] takes, in bytes: ViZDoom's widest resolution
+/// (1920) times three channels.
+pub const MAX_ROW_BYTES: usize = 1920 * 3;
+
+/// Area-average resampling of an interleaved 8-bit image, separably and vertical pass
+/// first: the source rows under each output row's footprint are summed, weighted, into one
+/// row of floats (contiguous, so it vectorises), and that row is then averaged horizontally
+/// into the three output planes. Each source row is read once per output row it touches
+/// and the horizontal work runs on 72 rows instead of the source's 120. `STRIDE` bytes per
+/// pixel and the byte offsets of red, green and blue are constants so each format gets its
+/// own tight loop.
 fn resample<const STRIDE: usize, const R: usize, const G: usize, const B: usize>(
     pixels: &[u8],
     width: usize,
@@ -76,46 +83,36 @@ fn resample<const STRIDE: usize, const R: usize, const G: usize, const B: usize>
     let rows = spans::<SCREEN_HEIGHT>(height);
     // Weights are in source pixels: scale back to a mean, and bytes to [0, 1].
     let norm = (SCREEN_WIDTH * SCREEN_HEIGHT) as f32 / (width * height) as f32 / 255.0;
-    out.fill(0.0);
-    let mut line = [[0f32; SCREEN_WIDTH]; 3];
-    let mut first_row = 0;
-    for (sy, row) in pixels.chunks_exact(width * STRIDE).enumerate() {
+    let row_bytes = width * STRIDE;
+    let mut line = [0f32; MAX_ROW_BYTES];
+    let line = &mut line[..row_bytes];
+    for (oy, span) in rows.iter().enumerate() {
+        line.fill(0.0);
+        for sy in span.first..=span.last {
+            let weight = span.weight(sy) * norm;
+            let row = &pixels[sy * row_bytes..(sy + 1) * row_bytes];
+            for (acc, &byte) in line.iter_mut().zip(row) {
+                *acc += weight * f32::from(byte);
+            }
+        }
+        let at = oy * SCREEN_WIDTH;
         for (x, span) in cols.iter().enumerate() {
-            let rgb = |i: usize| {
-                let px = &row[i * STRIDE..(i + 1) * STRIDE];
-                [f32::from(px[R]), f32::from(px[G]), f32::from(px[B])]
-            };
-            let edge = rgb(span.first);
-            let mut sum = edge.map(|v| v * span.first_weight);
+            let px = |i: usize| &line[i * STRIDE..(i + 1) * STRIDE];
+            let (first, last) = (px(span.first), px(span.last));
+            let mut sum = [R, G, B].map(|c| first[c] * span.first_weight);
             if span.last > span.first {
                 for i in span.first + 1..span.last {
-                    let inner = rgb(i);
-                    for c in 0..3 {
-                        sum[c] += inner[c];
+                    let inner = px(i);
+                    for (s, c) in sum.iter_mut().zip([R, G, B]) {
+                        *s += inner[c];
                     }
                 }
-                let edge = rgb(span.last);
-                for c in 0..3 {
-                    sum[c] += edge[c] * span.last_weight;
+                for (s, c) in sum.iter_mut().zip([R, G, B]) {
+                    *s += last[c] * span.last_weight;
                 }
             }
-            for c in 0..3 {
-                line[c][x] = sum[c];
-            }
-        }
-        while rows[first_row].last < sy {
-            first_row += 1;
-        }
-        for (oy, span) in rows.iter().enumerate().skip(first_row) {
-            if span.first > sy {
-                break;
-            }
-            let weight = span.weight(sy) * norm;
-            for (c, plane) in line.iter().enumerate() {
-                let start = c * PLANE + oy * SCREEN_WIDTH;
-                for (o, &v) in out[start..start + SCREEN_WIDTH].iter_mut().zip(plane) {
-                    *o += weight * v;
-                }
+            for (plane, value) in sum.into_iter().enumerate() {
+                out[plane * PLANE + at + x] = value;
             }
         }
     }
@@ -126,8 +123,8 @@ fn resample<const STRIDE: usize, const R: usize, const G: usize, const B: usize>
 /// Resizing is an exact area average (box filter with fractional edge coverage): each output
 /// pixel is the mean of the source area it covers, so thin details (a far enemy) are blended in
 /// rather than skipped when shrinking the usual 160x120 to 128x72. The aspect ratio is not
-/// kept: the whole view is squeezed, the same way in training and play. About 50 us per
-/// 160x120 frame on one core.
+/// kept: the whole view is squeezed, the same way in training and play. About 30 us per
+/// 160x120 RGB24 frame on one core.
 /// Accepts interleaved RGB24 and BGR24, and GRAY8 (copied to all three channels).
 /// Allocates nothing: it runs once per environment step.
 pub fn screen_to_input(
@@ -145,6 +142,12 @@ pub fn screen_to_input(
         other => return Err(Error::UnsupportedFormat(other.name().to_string())),
     };
     check_len("screen buffer", width * height * channels, pixels.len())?;
+    if width * channels > MAX_ROW_BYTES {
+        return Err(Error::ScreenTooWide {
+            width,
+            max: MAX_ROW_BYTES / channels,
+        });
+    }
     check_len("screen input", SCREEN_LEN, out.len())?;
     match format {
         ScreenFormat::Rgb24 => resample::<3, 0, 1, 2>(pixels, width, height, out),
@@ -386,6 +389,44 @@ mod tests {
         assert!(close(at(&out, 2, 30, 64), 0.0));
     }
 
+    /// The area average written out per output pixel, the definition the fast path keeps.
+    fn reference(pixels: &[u8], w: usize, h: usize) -> Vec<f32> {
+        let (cols, rows) = (spans::<SCREEN_WIDTH>(w), spans::<SCREEN_HEIGHT>(h));
+        let norm = (SCREEN_WIDTH * SCREEN_HEIGHT) as f32 / (w * h) as f32 / 255.0;
+        let mut out = vec![0.0; SCREEN_LEN];
+        for c in 0..3 {
+            for (oy, ys) in rows.iter().enumerate() {
+                for (ox, xs) in cols.iter().enumerate() {
+                    let mut sum = 0.0;
+                    for sy in ys.first..=ys.last {
+                        for sx in xs.first..=xs.last {
+                            let v = f32::from(pixels[(sy * w + sx) * 3 + c]);
+                            sum += ys.weight(sy) * xs.weight(sx) * v;
+                        }
+                    }
+                    out[c * PLANE + oy * SCREEN_WIDTH + ox] = sum * norm;
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn engine_sized_rgb_matches_the_per_pixel_area_average() {
+        for (w, h) in [(160, 120), (320, 240), (200, 125)] {
+            let pixels: Vec<u8> = (0..w * h * 3).map(|i| ((i * 7919) % 251) as u8).collect();
+            let mut out = vec![0.0; SCREEN_LEN];
+            screen_to_input(&pixels, w, h, ScreenFormat::Rgb24, &mut out).unwrap();
+            let want = reference(&pixels, w, h);
+            let worst = out
+                .iter()
+                .zip(&want)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f32::max);
+            assert!(worst < 1e-5, "{w}x{h}: worst difference {worst}");
+        }
+    }
+
     #[test]
     fn wrong_sizes_and_formats_are_refused() {
         let mut out = vec![0.0; SCREEN_LEN];
@@ -405,6 +446,14 @@ mod tests {
         assert!(matches!(
             screen_to_input(&[], 0, 120, ScreenFormat::Rgb24, &mut out),
             Err(Error::EmptyScreen { .. })
+        ));
+        let wide = vec![0u8; 2000 * 2 * 3];
+        assert!(matches!(
+            screen_to_input(&wide, 2000, 2, ScreenFormat::Rgb24, &mut out),
+            Err(Error::ScreenTooWide {
+                width: 2000,
+                max: 1920
+            })
         ));
     }
 

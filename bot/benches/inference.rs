@@ -15,7 +15,9 @@
 //!   run the same way), which the `ort` times include.
 //!
 //! Flags: `--runs N` per round (100), `--rounds R` (40), `--warmup W` (300), `--model P`,
-//! `--cpu C` (pin every worker to core C with taskset), `--no-avx2`, `--out P`.
+//! `--cpu C` (pin every worker to core C with taskset; default: this process's last CPU, so
+//! the scheduler cannot move a worker between cores mid-round), `--no-pin` (let it),
+//! `--no-avx2`, `--out P`.
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
@@ -206,7 +208,7 @@ fn options(root: &Path) -> Result<Options, String> {
         rounds: 40,
         warmup: 300,
         model: root.join("models/d2ah_deathmatch.onnx"),
-        cpu: None,
+        cpu: vizdoom::process::allowed_cpus().last().copied(),
         avx2: true,
         out: root.join("target/bench/bot.json"),
     };
@@ -220,6 +222,7 @@ fn options(root: &Path) -> Result<Options, String> {
             "--warmup" => o.warmup = number(value("--warmup")?)?,
             "--model" => o.model = PathBuf::from(value("--model")?),
             "--cpu" => o.cpu = Some(number(value("--cpu")?)?),
+            "--no-pin" => o.cpu = None,
             "--out" => o.out = PathBuf::from(value("--out")?),
             "--no-avx2" => o.avx2 = false,
             // What `cargo bench` passes to every bench binary.
