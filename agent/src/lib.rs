@@ -7,6 +7,7 @@ pub mod obs;
 pub mod options;
 pub mod perception;
 pub mod rewards;
+pub mod rng;
 pub mod scripted;
 
 /// Everything that can go wrong in this crate: malformed buffers, action spaces or model cards.

@@ -9,6 +9,7 @@ use d2ah_agent::masks::{action_mask, MaskInfo};
 use d2ah_agent::obs::Hud;
 use d2ah_agent::options::{Situation, Termination, Worker};
 use d2ah_agent::perception::{FrameInfo, ObjectClass, Sighting};
+use d2ah_agent::rng::SplitMix64;
 
 /// How choices are drawn from the policy's distributions.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -26,21 +27,6 @@ pub struct Decision {
     pub joint: Vec<usize>,
     /// Engine button values for the action space's buttons.
     pub buttons: Vec<f64>,
-}
-
-/// SplitMix64: a few lines of seeded randomness, no dependency.
-#[derive(Debug, Clone)]
-struct Rng(u64);
-
-impl Rng {
-    fn uniform(&mut self) -> f32 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        (z >> 40) as f32 / (1u64 << 24) as f32
-    }
 }
 
 /// Stands in for privileged perception at play time: the aux heads tell whether an enemy
@@ -72,7 +58,7 @@ pub struct Brain {
     policy: Policy,
     termination: Termination,
     sampling: Sampling,
-    rng: Rng,
+    rng: SplitMix64,
     /// Whether the rule-based masks apply: asked for by the caller and by the model card.
     masks: bool,
     space: d2ah_agent::actions::ActionSpace,
@@ -92,7 +78,7 @@ impl Brain {
             policy,
             termination: Termination::default(),
             sampling,
-            rng: Rng(seed),
+            rng: SplitMix64::new(seed),
             masks,
             space,
             option: None,
@@ -108,7 +94,7 @@ impl Brain {
         match self.sampling {
             Sampling::Greedy => masked_argmax(logits, allowed),
             Sampling::Stochastic { .. } => {
-                let u = self.rng.uniform();
+                let u = self.rng.unit();
                 masked_sample(logits, allowed, u)
             }
         }

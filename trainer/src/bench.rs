@@ -11,7 +11,7 @@ use serde::Serialize;
 
 use crate::kernels::{Adam, AdamConfig};
 use crate::policy::{Backend, Policy, PolicyConfig, PolicyOutput};
-use crate::rng::SplitMix64;
+use d2ah_agent::rng::SplitMix64;
 
 /// A random screen batch in [0, 1) `[N, 3, 72, 128]` and HUD batch in [-1, 1) `[N, hud_dim]`.
 pub fn sample_inputs(n: usize, hud_dim: usize, seed: u64) -> Result<(Tensor, Tensor)> {

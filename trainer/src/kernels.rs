@@ -983,8 +983,8 @@ pub mod stock {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rng::SplitMix64;
     use candle_nn::Optimizer;
+    use d2ah_agent::rng::SplitMix64;
 
     type Op<'a> = &'a dyn Fn(&[Tensor]) -> Result<Tensor>;
 

@@ -9,7 +9,6 @@ pub mod metrics;
 pub mod onnx;
 pub mod policy;
 pub mod ppo;
-pub mod rng;
 pub mod saliency;
 pub mod train;
 

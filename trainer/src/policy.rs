@@ -19,7 +19,7 @@ use d2ah_agent::contract;
 use serde::{Deserialize, Serialize};
 
 use crate::kernels::{self, Activation, ConvParams};
-use crate::rng::SplitMix64;
+use d2ah_agent::rng::SplitMix64;
 
 /// Safetensors metadata key holding the [`PolicyConfig`] JSON of a checkpoint.
 pub const CONFIG_METADATA_KEY: &str = "d2ah.policy_config";

@@ -5,7 +5,6 @@
 //! enemies and items; the policy only looks.
 use crate::envs::{deathmatch_arena, vector_env};
 use crate::policy::Policy;
-use crate::rng::SplitMix64;
 use anyhow::{ensure, Context, Result};
 use candle_core::{Device, Tensor, Var};
 use d2ah_agent::actions::ActionSpace;
@@ -13,6 +12,7 @@ use d2ah_agent::contract::{MASK_HEIGHT, MASK_WIDTH, SCREEN_HEIGHT, SCREEN_WIDTH}
 use d2ah_agent::obs::SCREEN_LEN;
 use d2ah_agent::options::label_option;
 use d2ah_agent::perception::nearest_source;
+use d2ah_agent::rng::SplitMix64;
 use d2ah_agent::scripted::scripted_action;
 use image::{Rgb, RgbImage};
 use std::path::PathBuf;

@@ -1,5 +1,5 @@
-//! A tiny seeded generator (SplitMix64), so that initial weights and benchmark batches are
-//! the same on every machine and every version of the rand crates.
+//! A tiny seeded generator (SplitMix64), so that initial weights, benchmark batches and the
+//! bot's sampled choices are the same on every machine and every version of the rand crates.
 
 /// SplitMix64: good enough for weight init and test data, and trivially reproducible.
 #[derive(Debug, Clone)]
