@@ -34,12 +34,18 @@ fn read_stat(pid: i32) -> Option<ProcStat> {
     })
 }
 
-fn all_pids() -> Vec<i32> {
-    let Ok(dir) = std::fs::read_dir("/proc") else {
+/// The entries of `dir` named by a number (pids under /proc, tids under /proc/PID/task).
+fn numbered_entries(dir: &str) -> Vec<i32> {
+    let Ok(entries) = std::fs::read_dir(dir) else {
         return Vec::new();
     };
-    dir.filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok())
+    entries
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok())
         .collect()
+}
+
+fn all_pids() -> Vec<i32> {
+    numbered_entries("/proc")
 }
 
 /// Live engine processes whose parent is `parent`.
@@ -140,12 +146,7 @@ pub fn pin_current_thread(cpu: usize) -> bool {
 
 /// Pins every thread of process `pid` to `cpu`; true when all of them took it.
 pub fn pin_process(pid: i32, cpu: usize) -> bool {
-    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
-        return false;
-    };
-    let tids: Vec<i32> = tasks
-        .filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok())
-        .collect();
+    let tids = numbered_entries(&format!("/proc/{pid}/task"));
     !tids.is_empty()
         && tids
             .into_iter()

@@ -94,8 +94,11 @@ impl<T> EnvLoop<T> {
 
     /// Best effort: a pin the kernel refuses costs speed, not correctness.
     fn pin(&mut self) {
+        if !self.config.pin_cpus {
+            return;
+        }
         let cpus = crate::process::allowed_cpus();
-        if self.config.pin_cpus && !cpus.is_empty() {
+        if !cpus.is_empty() {
             let _ = self.game.pin_to_cpu(cpus[self.index % cpus.len()]);
         }
     }
