@@ -149,9 +149,9 @@ fn cig_deathmatch_with_seven_bots_has_eight_players_and_frags() {
     );
     let server = game.server_state().unwrap();
     assert_eq!(server.players.len(), 8);
-    let total: i32 = server.players.iter().map(|p| p.frags).sum();
+    // Any nonzero count: kills and suicides can cancel in a sum.
     assert!(
-        total != 0,
+        server.players.iter().any(|p| p.frags != 0),
         "seven bots frag someone in a minute: {server:?}"
     );
 }
