@@ -27,6 +27,19 @@ fn one_line_error(code: Option<i32>, stderr: &str, expect: &str) {
     assert!(line.contains(expect), "{line:?} should name {expect:?}");
 }
 
+/// `d2ah-bot play --model M --config basic` plus `extra`: one local basic episode.
+fn play_basic(model: &std::path::Path, extra: &[&str]) -> (Option<i32>, String, String) {
+    let mut args = vec![
+        "play",
+        "--model",
+        model.to_str().unwrap(),
+        "--config",
+        "basic",
+    ];
+    args.extend_from_slice(extra);
+    run_bin("d2ah-bot", &args, Duration::from_secs(120))
+}
+
 #[test]
 fn play_joins_a_host_on_loopback_and_finishes_a_one_minute_match() {
     let dir = tempfile::tempdir().unwrap();
@@ -153,17 +166,7 @@ fn a_model_asking_for_depth_is_refused() {
         Duration::from_secs(60),
     );
     assert_eq!(code, Some(0), "{out} {err}");
-    let (code, _, err) = run_bin(
-        "d2ah-bot",
-        &[
-            "play",
-            "--model",
-            model.to_str().unwrap(),
-            "--config",
-            "basic",
-        ],
-        Duration::from_secs(60),
-    );
+    let (code, _, err) = play_basic(&model, &[]);
     one_line_error(code, &err, "depth");
 }
 
@@ -198,13 +201,9 @@ fn bad_models_and_unreachable_hosts_are_one_line_errors() {
         (&not_onnx, "ONNX"),
         (&mismatched, "action"),
     ] {
-        let path = path.to_str().unwrap();
-        let (code, _, err) = run_bin(
-            "d2ah-bot",
-            &["play", "--model", path, "--config", "basic"],
-            Duration::from_secs(60),
-        );
+        let (code, _, err) = play_basic(path, &[]);
         one_line_error(code, &err, expect);
+        let path = path.to_str().unwrap();
         assert!(err.contains(path), "the error names the file: {err}");
     }
 
@@ -225,4 +224,88 @@ fn bad_models_and_unreachable_hosts_are_one_line_errors() {
     let (code, _, err) = bot.finish(Duration::from_secs(60));
     one_line_error(code, &err, &format!("127.0.0.1:{port}"));
     assert!(engines_of(pid).is_empty());
+}
+
+#[test]
+fn a_trace_has_one_row_per_decision_with_the_choices_taken() {
+    use d2ah_agent::contract::ModelCard;
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path(), 9);
+    let trace = dir.path().join("trace.csv");
+    let score = dir.path().join("score.json");
+    let (code, out, err) = play_basic(
+        &model,
+        &[
+            "--trace",
+            trace.to_str().unwrap(),
+            "--json",
+            score.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    let card: ModelCard = {
+        let policy = d2ah_bot::policy::Policy::load(&model).unwrap();
+        policy.card().clone()
+    };
+    let text = std::fs::read_to_string(&trace).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let subs: Vec<&str> = card
+        .action_space
+        .sub_spaces
+        .iter()
+        .map(|s| s.name.as_str())
+        .collect();
+    assert_eq!(
+        &header[..5],
+        [
+            "tic",
+            "health",
+            "worker",
+            "p_enemy_visible",
+            "p_obstacle_ahead"
+        ]
+    );
+    assert_eq!(&header[5..], subs.as_slice());
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let decisions = read_json(&score)["decisions"].as_u64().unwrap();
+    assert!(decisions > 0);
+    assert_eq!(rows.len() as u64, decisions, "one row per decision");
+    let mut last_tic = 0;
+    for row in &rows {
+        assert_eq!(row.len(), header.len(), "{row:?}");
+        let tic: u32 = row[0].parse().unwrap();
+        assert!(tic > last_tic, "tics increase: {row:?}");
+        last_tic = tic;
+        assert!(
+            d2ah_agent::options::Worker::ALL
+                .iter()
+                .any(|w| w.name() == row[2]),
+            "{row:?}"
+        );
+        for p in &row[3..5] {
+            let p: f32 = p.parse().unwrap();
+            assert!((0.0..=1.0).contains(&p), "{row:?}");
+        }
+        for (sub, choice) in card.action_space.sub_spaces.iter().zip(&row[5..]) {
+            assert!(
+                sub.choices.iter().any(|c| c.name == *choice),
+                "{choice} in {}",
+                sub.name
+            );
+        }
+    }
+}
+
+#[test]
+fn a_trace_that_cannot_be_written_is_a_one_line_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path(), 9);
+    let trace = dir.path().join("no-such-dir").join("trace.csv");
+    let (code, _, err) = play_basic(&model, &["--trace", trace.to_str().unwrap()]);
+    one_line_error(code, &err, "no-such-dir");
+    assert!(
+        err.contains(trace.to_str().unwrap()),
+        "the error names the file: {err}"
+    );
 }

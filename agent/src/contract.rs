@@ -58,6 +58,18 @@ pub enum AuxHead {
 }
 
 pub const AUX_COUNT: usize = 2;
+/// Every head, in output order.
+pub const AUX_HEADS: [AuxHead; AUX_COUNT] = [AuxHead::EnemyVisible, AuxHead::ObstacleAhead];
+
+impl AuxHead {
+    /// Its name in logs and traces.
+    pub fn name(self) -> &'static str {
+        match self {
+            AuxHead::EnemyVisible => "enemy_visible",
+            AuxHead::ObstacleAhead => "obstacle_ahead",
+        }
+    }
+}
 
 /// Every input name the bot accepts; a model asking for anything else (depth, labels,
 /// automap) is refused, since the bot plays from pixels and HUD variables only.

@@ -27,13 +27,15 @@ pub struct Decision {
     pub joint: Vec<usize>,
     /// Engine button values for the action space's buttons.
     pub buttons: Vec<f64>,
+    /// The aux heads' probabilities, in [`AuxHead`] order.
+    pub aux_probabilities: Vec<f32>,
 }
 
 /// Stands in for privileged perception at play time: the aux heads tell whether an enemy
 /// is in view; resources cannot be seen by any head, so one is assumed present and the
 /// Collector's option ends on a pickup or its time limit instead.
 pub fn pixel_frame(out: &PolicyOutput) -> FrameInfo {
-    let p = |head: AuxHead| 1.0 / (1.0 + (-out.aux_logits[head as usize]).exp());
+    let p = |head: AuxHead| sigmoid(out.aux_logits[head as usize]);
     let unseen = |class| Sighting {
         object_id: 0,
         class,
@@ -51,6 +53,10 @@ pub fn pixel_frame(out: &PolicyOutput) -> FrameInfo {
         resources: vec![unseen(ObjectClass::Ammo)],
         obstacle_ahead: p(AuxHead::ObstacleAhead) > 0.5,
     }
+}
+
+fn sigmoid(logit: f32) -> f32 {
+    1.0 / (1.0 + (-logit).exp())
 }
 
 /// Play-time controller + workers over a loaded policy.
@@ -163,6 +169,7 @@ impl Brain {
             worker,
             joint,
             buttons,
+            aux_probabilities: out.aux_logits.iter().map(|&l| sigmoid(l)).collect(),
         })
     }
 

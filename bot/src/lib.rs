@@ -31,6 +31,11 @@ pub enum BotError {
     Harness(String),
     #[error("replay: {0}")]
     Replay(String),
+    #[error("trace {path}: {source}")]
+    Trace {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error(transparent)]
     Engine(#[from] vizdoom::Error),
     #[error(transparent)]

@@ -109,6 +109,10 @@ struct PlayArgs {
     /// Also write the score as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Write one CSV row per decision here: tic, health, the worker, the aux heads'
+    /// probabilities and the choice taken in each sub-space.
+    #[arg(long)]
+    trace: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -257,6 +261,7 @@ fn run_play(args: PlayArgs) -> Result<()> {
         join_timeout_s: args.join_timeout,
         step_timeout_s: args.step_timeout,
         masks: !args.no_masks,
+        trace: args.trace,
     };
     let score = play(&config)?;
     match (score.mean_return(), score.std_return()) {

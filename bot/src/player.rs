@@ -1,10 +1,10 @@
 //! `d2ah-bot play`: one bot in one game, local or joined to a host, until the match or
 //! the episodes end.
-use crate::brain::{Brain, Sampling};
+use crate::brain::{Brain, Decision, Sampling};
 use crate::policy::Policy;
 use crate::setup::{pixel_game, use_map, MapRef, Timing};
 use crate::{BotError, Result};
-use d2ah_agent::contract::{SCREEN_CHANNELS, SCREEN_HEIGHT, SCREEN_WIDTH};
+use d2ah_agent::contract::{AUX_HEADS, SCREEN_CHANNELS, SCREEN_HEIGHT, SCREEN_WIDTH};
 use d2ah_agent::obs::{screen_to_input, Hud};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -43,6 +43,8 @@ pub struct PlayConfig {
     pub step_timeout_s: u64,
     /// The rule-based action masks at play time.
     pub masks: bool,
+    /// A CSV of every decision ([`Trace`]), for looking into how the bot plays.
+    pub trace: Option<PathBuf>,
 }
 
 /// The bot's score: frags = kills - suicides, as the competition counted.
@@ -159,6 +161,11 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
         .frame_skip
         .unwrap_or(brain.policy().card().inputs.frame_skip)
         .max(1);
+    // Before the engine starts, so an unwritable path fails at once.
+    let mut trace = match &config.trace {
+        Some(path) => Some(Trace::create(path, brain.policy().card())?),
+        None => None,
+    };
     let mut game = start(config, &brain)?;
     let multiplayer = !matches!(config.arena, Arena::Scenario { .. });
     let episodes = match config.arena {
@@ -196,6 +203,7 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
         let Some(state) = game.state()? else { continue };
         screen_to_input(state.screen, width, height, format, &mut screen)?;
         let hud = Hud::from_values(state.game_variables)?;
+        let tic = state.tic;
         let notes = state.notifications.into_owned();
         if multiplayer {
             // Names change as players join; read them only when there is news.
@@ -211,6 +219,9 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
         }
         let features = hud.features();
         let decision = brain.decide(&screen, &features, hud)?;
+        if let Some(trace) = &mut trace {
+            trace.write(tic, &hud, &decision)?;
+        }
         game.make_action(&decision.buttons, frame_skip)?;
         score.decisions += 1;
     }
@@ -223,5 +234,69 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
         score.engine_frags = game.game_variable(vizdoom::GameVariable::Fragcount)? as i64;
     }
     game.close()?;
+    if let Some(trace) = trace {
+        trace.finish()?;
+    }
     Ok(score)
+}
+
+/// Decisions as CSV rows: `tic,health,worker,p_<aux head>...,<sub-space>...` with the
+/// name of the choice taken in each sub-space.
+pub struct Trace {
+    path: PathBuf,
+    out: std::io::BufWriter<std::fs::File>,
+    space: d2ah_agent::actions::ActionSpace,
+}
+
+impl Trace {
+    pub fn create(path: &std::path::Path, card: &d2ah_agent::contract::ModelCard) -> Result<Trace> {
+        let file = std::fs::File::create(path).map_err(|source| BotError::Trace {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let mut trace = Trace {
+            path: path.to_path_buf(),
+            out: std::io::BufWriter::new(file),
+            space: card.action_space.clone(),
+        };
+        let mut header = vec!["tic".to_string(), "health".into(), "worker".into()];
+        header.extend(AUX_HEADS.iter().map(|head| format!("p_{}", head.name())));
+        header.extend(trace.space.sub_spaces.iter().map(|sub| sub.name.clone()));
+        trace.line(&header.join(","))?;
+        Ok(trace)
+    }
+
+    fn line(&mut self, text: &str) -> Result<()> {
+        use std::io::Write;
+        writeln!(self.out, "{text}").map_err(|source| self.failed(source))
+    }
+
+    pub fn write(&mut self, tic: u32, hud: &Hud, decision: &Decision) -> Result<()> {
+        let mut row = vec![
+            tic.to_string(),
+            hud.health.to_string(),
+            decision.worker.name().to_string(),
+        ];
+        row.extend(decision.aux_probabilities.iter().map(|p| format!("{p:.3}")));
+        row.extend(
+            self.space
+                .sub_spaces
+                .iter()
+                .zip(&decision.joint)
+                .map(|(sub, &i)| sub.choices[i].name.clone()),
+        );
+        self.line(&row.join(","))
+    }
+
+    pub fn finish(mut self) -> Result<()> {
+        use std::io::Write;
+        self.out.flush().map_err(|source| self.failed(source))
+    }
+
+    fn failed(&self, source: std::io::Error) -> BotError {
+        BotError::Trace {
+            path: self.path.clone(),
+            source,
+        }
+    }
 }

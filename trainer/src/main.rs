@@ -487,6 +487,7 @@ fn main() -> Result<()> {
                 join_timeout_s: 30,
                 step_timeout_s: 10,
                 masks: true,
+                trace: None,
             };
             let score = d2ah_bot::player::play(&play)?;
             let (mean, std) = (
