@@ -260,14 +260,14 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
     let out = pretrain(&[&demos], &checkpoint, &["--epochs", "3", "--workers"]);
     assert!(out.contains("held-out accuracy"), "{out}");
     let report = read_json(&checkpoint.with_extension("json"));
-    // Blocks 0 and 1 of 256 steps are held out.
-    assert_eq!(report["heldout_samples"], 512);
+    // Of the five whole blocks of 256 steps and the 20 left over, block 4 is held out.
+    assert_eq!(report["heldout_samples"], 256);
     let epochs = report["epochs"].as_array().unwrap();
     assert_eq!(epochs.len(), 3);
     let nll = |e: &serde_json::Value| e["heldout_nll"].as_f64().unwrap();
     let train = |e: &serde_json::Value| e["train_loss"].as_f64().unwrap();
-    // One short game is no i.i.d. sample (the held-out blocks are its first 512 steps), so
-    // the check is that fitting goes the right way, not a level.
+    // Two and a half short games are no i.i.d. sample, so the check is that fitting goes the
+    // right way, not a level.
     assert!(
         nll(&epochs[2]) < nll(&epochs[0]),
         "held-out NLL falls: {epochs:?}"

@@ -4,7 +4,7 @@
 
 use crate::actions::{
     choice_slot, ActionSpace, ACTIVATE_ITEM, ATTACK, DROP_ITEM, DROP_WEAPON, FIRE, FORWARD, MOVE,
-    TOOL, WEAPON,
+    TOOL, TURN, WEAPON,
 };
 use crate::obs::{Hud, FULL_HEALTH};
 use crate::options::Worker;
@@ -20,6 +20,28 @@ pub struct MaskInfo {
     /// Whether the selected inventory item can be activated; `None` when unknown (the game
     /// variables do not tell), which leaves it to the other rules.
     pub usable_item: Option<bool>,
+    /// The way this worker began turning off the obstacle it still faces, if it did.
+    pub turning_away: Option<Side>,
+}
+
+/// A turning direction, read from a turn choice's name (`left_fast`, `right_slow`...).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Side {
+    Left,
+    Right,
+}
+
+impl Side {
+    /// The side a choice of the turn sub-space turns to, if it turns.
+    pub fn of_turn(choice: &str) -> Option<Side> {
+        if choice.starts_with("left") {
+            Some(Side::Left)
+        } else if choice.starts_with("right") {
+            Some(Side::Right)
+        } else {
+            None
+        }
+    }
 }
 
 impl MaskInfo {
@@ -30,6 +52,7 @@ impl MaskInfo {
             obstacle_ahead: frame.obstacle_ahead,
             hud,
             usable_item: None,
+            turning_away: None,
         }
     }
 }
@@ -40,7 +63,10 @@ impl MaskInfo {
 pub const MASKED_LOGIT: f32 = -1e9;
 
 /// The allowed choices (`true`) over the whole space, in logit order, for `worker` now:
-/// 1. no walking forward into a wall or obstacle directly ahead;
+/// 1. no walking forward into a wall or obstacle directly ahead, and, for every worker but
+///    the Attacker (whose "obstacle" may be the enemy it is shooting), no standing there
+///    either: it must turn away, as the demonstrator does, and keep turning the way it
+///    began ([`MaskInfo::turning_away`]), or it rocks left and right facing the same wall;
 /// 2. no firing without a visible enemy;
 /// 3. no healing (activating the item) at full health, or when the item is known unusable;
 ///    and only the Tools User may activate items (USE, for doors and switches, stays open to
@@ -48,8 +74,9 @@ pub const MASKED_LOGIT: f32 = -1e9;
 /// 4. never drop a weapon or item, never select a weapon slot not owned, nor one out of ammo
 ///    (the fist/chainsaw slot needs none).
 ///
-/// The first choice of every sub-space (the no-op) is always allowed, so a sub-space can never
-/// be masked entirely.
+/// The first choice of every sub-space (the no-op) is allowed except where rule 1 makes a
+/// worker turn, and then only in a turn sub-space with a turn to take, so a sub-space can
+/// never be masked entirely.
 pub fn action_mask(space: &ActionSpace, worker: Worker, info: &MaskInfo) -> Vec<bool> {
     let mut mask = Vec::with_capacity(space.total());
     for sub in &space.sub_spaces {
@@ -57,7 +84,10 @@ pub fn action_mask(space: &ActionSpace, worker: Worker, info: &MaskInfo) -> Vec<
         for (i, choice) in sub.choices.iter().enumerate() {
             mask.push(i == 0 || allowed(&sub.name, &choice.name, worker, info));
         }
-        debug_assert!(mask[start], "the no-op of `{}` must stay allowed", sub.name);
+        let must_turn = sub.name == TURN && sub.choices.len() > 1;
+        if must_turn && info.obstacle_ahead && worker != Worker::Attacker {
+            mask[start] = false;
+        }
     }
     mask
 }
@@ -68,6 +98,12 @@ fn allowed(sub_space: &str, choice: &str, worker: Worker, info: &MaskInfo) -> bo
     }
     match sub_space {
         MOVE => choice != FORWARD || !info.obstacle_ahead,
+        TURN if info.obstacle_ahead && worker != Worker::Attacker => {
+            match (info.turning_away, Side::of_turn(choice)) {
+                (Some(began), Some(side)) => side == began,
+                _ => true,
+            }
+        }
         ATTACK => choice != FIRE || info.enemy_visible,
         TOOL => {
             choice != ACTIVATE_ITEM
@@ -124,6 +160,7 @@ mod tests {
                 frags: 0,
             },
             usable_item: None,
+            turning_away: None,
         }
     }
 
@@ -143,11 +180,30 @@ mod tests {
         let mut i = info();
         let open = action_mask(&space, Worker::EnemiesNavigator, &i);
         assert!(allowed_in(&space, &open, MOVE, FORWARD));
+        assert!(allowed_in(&space, &open, TURN, "none"));
         i.obstacle_ahead = true;
         let blocked = action_mask(&space, Worker::EnemiesNavigator, &i);
         assert!(!allowed_in(&space, &blocked, MOVE, FORWARD));
         assert!(allowed_in(&space, &blocked, MOVE, "backward"));
         assert!(allowed_in(&space, &blocked, "strafe", "left"));
+        // Facing the wall it must turn away; every turn stays open.
+        assert!(!allowed_in(&space, &blocked, TURN, "none"));
+        for turn in ["left_fast", "left_slow", "right_slow", "right_fast"] {
+            assert!(allowed_in(&space, &blocked, TURN, turn), "{turn}");
+        }
+        // Having begun to turn left, it goes on to the left.
+        i.turning_away = Some(Side::Left);
+        let held = action_mask(&space, Worker::EnemiesNavigator, &i);
+        assert!(allowed_in(&space, &held, TURN, "left_fast"));
+        assert!(allowed_in(&space, &held, TURN, "left_slow"));
+        assert!(!allowed_in(&space, &held, TURN, "right_slow"));
+        assert!(!allowed_in(&space, &held, TURN, "right_fast"));
+        assert_eq!(Side::of_turn("right_fast"), Some(Side::Right));
+        assert_eq!(Side::of_turn("none"), None);
+        // The Attacker may hold its aim at what is in front of it.
+        let aiming = action_mask(&space, Worker::Attacker, &i);
+        assert!(!allowed_in(&space, &aiming, MOVE, FORWARD));
+        assert!(allowed_in(&space, &aiming, TURN, "none"));
     }
 
     #[test]
@@ -234,16 +290,30 @@ mod tests {
         space.validate().unwrap();
         let mask = action_mask(&space, Worker::Attacker, &info());
         assert_eq!(mask, [true, true]);
-        // Every sub-space of the full space keeps its no-op under the harshest conditions.
+        // Under the harshest conditions every sub-space keeps a choice, and all but the
+        // turn that rule 1 forces keep their no-op.
         let mut harsh = info();
         harsh.obstacle_ahead = true;
         harsh.hud.weapons = [0; 7];
         let full = ActionSpace::deathmatch();
-        let mask = action_mask(&full, Worker::Attacker, &harsh);
-        assert_eq!(mask.len(), full.total());
-        for at in full.offsets() {
-            assert!(mask[at]);
+        for worker in Worker::ALL {
+            let mask = action_mask(&full, worker, &harsh);
+            assert_eq!(mask.len(), full.total());
+            for (sub, at) in full.sub_spaces.iter().zip(full.offsets()) {
+                let options = &mask[at..at + sub.choices.len()];
+                assert!(options.iter().any(|&ok| ok), "{worker:?} {}", sub.name);
+                let forced = sub.name == TURN && worker != Worker::Attacker;
+                assert_eq!(mask[at], !forced, "{worker:?} {}", sub.name);
+            }
         }
+        // A turn sub-space with nothing but its no-op keeps it.
+        let lone = ActionSpace {
+            sub_spaces: vec![SubSpace {
+                name: TURN.to_string(),
+                choices: vec![Choice::new("none", &[])],
+            }],
+        };
+        assert_eq!(action_mask(&lone, Worker::EnemiesNavigator, &harsh), [true]);
     }
 
     #[test]

@@ -63,20 +63,16 @@ pub fn scripted_action(
                 }
             } else {
                 wanted.push((MOVE, FORWARD.into()));
+                // Straight ahead but blocked: turn off, as the masks require.
+                if frame.obstacle_ahead && !wanted.iter().any(|(name, _)| *name == TURN) {
+                    wanted.push((TURN, fast_turn(roll).into()));
+                }
             }
         }
         None => {
             // Wander: forward, turning away from walls; USE opens the doors met on the way.
             if frame.obstacle_ahead {
-                wanted.push((
-                    TURN,
-                    if roll < 0.5 {
-                        "left_fast"
-                    } else {
-                        "right_fast"
-                    }
-                    .into(),
-                ));
+                wanted.push((TURN, fast_turn(roll).into()));
                 wanted.push((TOOL, USE.into()));
             } else {
                 wanted.push((MOVE, FORWARD.into()));
@@ -106,9 +102,18 @@ pub fn scripted_action(
                 .find(|(name, _)| *name == sub.name)
                 .and_then(|(_, choice)| sub.choices.iter().position(|c| &c.name == choice))
                 .filter(|&i| allowed[start + i])
+                .or_else(|| (0..sub.choices.len()).find(|&i| allowed[start + i]))
                 .unwrap_or(0)
         })
         .collect()
+}
+
+fn fast_turn(roll: f32) -> &'static str {
+    if roll < 0.5 {
+        "left_fast"
+    } else {
+        "right_fast"
+    }
 }
 
 fn turn_toward(degrees: f32) -> Option<&'static str> {

@@ -3,9 +3,10 @@
 //! the model's own pixel-derived heads and the HUD (no depth, no labels).
 use crate::policy::{Policy, PolicyOutput};
 use crate::Result;
+use d2ah_agent::actions::TURN;
 use d2ah_agent::actions::{masked_argmax, masked_sample};
 use d2ah_agent::contract::AuxHead;
-use d2ah_agent::masks::{action_mask, MaskInfo};
+use d2ah_agent::masks::{action_mask, MaskInfo, Side};
 use d2ah_agent::obs::Hud;
 use d2ah_agent::options::{Situation, Termination, Worker};
 use d2ah_agent::perception::{FrameInfo, ObjectClass, Sighting};
@@ -70,6 +71,8 @@ pub struct Brain {
     space: d2ah_agent::actions::ActionSpace,
     option: Option<(Worker, u32)>,
     last: Option<(FrameInfo, Hud)>,
+    /// The way the running worker began turning off the obstacle ahead (rule 1).
+    turning_away: Option<Side>,
 }
 
 impl Brain {
@@ -89,6 +92,7 @@ impl Brain {
             space,
             option: None,
             last: None,
+            turning_away: None,
         }
     }
 
@@ -146,6 +150,7 @@ impl Brain {
             obstacle_ahead: frame.obstacle_ahead,
             hud,
             usable_item: None,
+            turning_away: self.turning_away.filter(|_| frame.obstacle_ahead && !ends),
         };
         let allowed = if self.masks {
             action_mask(&self.space, worker, &info)
@@ -163,6 +168,7 @@ impl Brain {
             .iter()
             .map(|&(start, end)| self.pick(&logits[start..end], &allowed[start..end]))
             .collect();
+        self.turning_away = self.turn_side(&joint).filter(|_| frame.obstacle_ahead);
         let buttons = self.space.decode(&joint)?;
         self.last = Some((frame, hud));
         Ok(Decision {
@@ -173,9 +179,16 @@ impl Brain {
         })
     }
 
+    /// The side `joint` turns to, if it turns.
+    fn turn_side(&self, joint: &[usize]) -> Option<Side> {
+        let at = self.space.sub_spaces.iter().position(|s| s.name == TURN)?;
+        Side::of_turn(&self.space.sub_spaces[at].choices[joint[at]].name)
+    }
+
     /// Forgets the running option (after a death or a new episode).
     pub fn reset(&mut self) {
         self.option = None;
         self.last = None;
+        self.turning_away = None;
     }
 }

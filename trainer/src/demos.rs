@@ -428,11 +428,13 @@ pub struct PretrainReport {
     pub epochs: Vec<EpochReport>,
 }
 
-/// Which samples are held out: every block of [`HOLDOUT_BLOCK`] whose position falls in
-/// the first `holdout` share of each ten blocks.
+/// Which samples are held out: whole blocks of [`HOLDOUT_BLOCK`], spread evenly through the
+/// recording (with `holdout` 0.2, blocks 4, 9, 14...). Spread, not leading: a short
+/// recording's first blocks are the start of one game, which the rest may not resemble.
 pub fn holdout_split(n: usize, holdout: f32) -> (Vec<usize>, Vec<usize>) {
-    let per_ten = (holdout.clamp(0.0, 1.0) * 10.0).round() as usize;
-    (0..n).partition(|&i| (i / HOLDOUT_BLOCK) % 10 >= per_ten)
+    let share = f64::from(holdout.clamp(0.0, 1.0));
+    let held = |block: usize| ((block + 1) as f64 * share).floor() > (block as f64 * share).floor();
+    (0..n).partition(|&i| !held(i / HOLDOUT_BLOCK))
 }
 
 /// Fits a fresh policy to `demos`; saves the weights to `out` (a
@@ -681,12 +683,22 @@ mod tests {
     #[test]
     fn holdout_takes_whole_blocks() {
         let (train, held) = holdout_split(10 * HOLDOUT_BLOCK, 0.1);
-        assert_eq!(held, (0..HOLDOUT_BLOCK).collect::<Vec<_>>());
+        assert_eq!(
+            held,
+            (9 * HOLDOUT_BLOCK..10 * HOLDOUT_BLOCK).collect::<Vec<_>>()
+        );
         assert_eq!(train.len(), 9 * HOLDOUT_BLOCK);
         let (train, held) = holdout_split(25 * HOLDOUT_BLOCK, 0.2);
-        // Blocks 0, 1, 10, 11, 20, 21 are held out.
-        assert_eq!(held.len(), 6 * HOLDOUT_BLOCK);
-        assert!(held.contains(&(10 * HOLDOUT_BLOCK)) && !held.contains(&(12 * HOLDOUT_BLOCK)));
+        // Blocks 4, 9, 14, 19, 24 are held out.
+        assert_eq!(held.len(), 5 * HOLDOUT_BLOCK);
+        for block in [4, 9, 14, 19, 24] {
+            assert!(held.contains(&(block * HOLDOUT_BLOCK)), "{block}");
+            assert!(held.contains(&((block + 1) * HOLDOUT_BLOCK - 1)), "{block}");
+        }
+        assert!(!held.contains(&(5 * HOLDOUT_BLOCK)));
         assert_eq!(train.len() + held.len(), 25 * HOLDOUT_BLOCK);
+        // A share of 0 holds nothing out, 1 everything.
+        assert!(holdout_split(1000, 0.0).1.is_empty());
+        assert!(holdout_split(1000, 1.0).0.is_empty());
     }
 }
