@@ -117,6 +117,10 @@ fn python_results(root: &Path, pinned: bool) -> std::result::Result<serde_json::
 const WORKLOADS: [&str; 4] = ["basic_fs1", "basic_fs4", "cig_bots_fs1", "privileged_fs1"];
 /// Rust and Python passes alternate, so drift in the machine's speed hits both sides.
 const ROUNDS: usize = 3;
+/// The vector env's runs are short and its x1/x2 ratio swings with them (1.40 and 1.97 in
+/// two 2000-step runs in a row on a quiet machine), so it gets more rounds of more steps.
+const VECTOR_ROUNDS: usize = 5;
+const VECTOR_STEPS: usize = 2 * STEPS;
 
 fn rust_pass(cpu: usize) -> Result<Vec<f64>> {
     let pinned = |mut game: Game| -> Result<Game> {
@@ -144,12 +148,12 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
     // The vector env first, from a thread not yet pinned, as the trainer drives it; pinned
     // (the trainer's setting) and not, in alternating rounds.
     let mut vec_runs = vec![Vec::new(); 4];
-    for _ in 0..ROUNDS {
+    for _ in 0..VECTOR_ROUNDS {
         for (k, (envs, pin)) in [(1, true), (2, true), (1, false), (2, false)]
             .into_iter()
             .enumerate()
         {
-            vec_runs[k].push(vector(envs, STEPS / 2, pin)?);
+            vec_runs[k].push(vector(envs, VECTOR_STEPS, pin)?);
         }
     }
     let [vec1, vec2, vec1_free, vec2_free] = [0, 1, 2, 3].map(|k| median(vec_runs[k].clone()));
@@ -218,6 +222,8 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
         vec2_free / vec1_free
     );
     json.insert("rounds".into(), ROUNDS.into());
+    json.insert("vector_rounds".into(), VECTOR_ROUNDS.into());
+    json.insert("vector_steps".into(), VECTOR_STEPS.into());
     json.insert("vec1_steps_per_s".into(), vec1.into());
     json.insert("vec2_steps_per_s".into(), vec2.into());
     json.insert("vec2_over_vec1".into(), (vec2 / vec1).into());
