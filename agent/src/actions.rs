@@ -236,7 +236,7 @@ impl ActionSpace {
 
     /// Checks the space is usable: at least one sub-space, no empty sub-space, unique
     /// sub-space names and unique choice names within each, a first choice that presses
-    /// nothing (the no-op the masks always leave allowed), finite non-zero press values.
+    /// nothing (the no-op the masks fall back to), finite non-zero press values.
     ///
     /// Two sub-spaces may press the same button, even with opposite meaning (one forward, the
     /// other backward): [`ActionSpace::decode`] then combines them as documented there.

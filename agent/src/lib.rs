@@ -31,7 +31,7 @@ pub enum Error {
     EmptySubSpace(String),
     #[error("duplicate {what} name `{name}`")]
     DuplicateName { what: &'static str, name: String },
-    #[error("sub-space `{sub_space}`: its first choice `{choice}` must press nothing, so masks always leave a no-op")]
+    #[error("sub-space `{sub_space}`: its first choice `{choice}` must press nothing, so masks always have a no-op to leave")]
     FirstChoiceNotNoop { sub_space: String, choice: String },
     #[error("sub-space `{sub_space}`, choice `{choice}`: press value {value} of {button} must be finite and non-zero")]
     BadPress {

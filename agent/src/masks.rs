@@ -75,8 +75,8 @@ pub const MASKED_LOGIT: f32 = -1e9;
 ///    (the fist/chainsaw slot needs none).
 ///
 /// The first choice of every sub-space (the no-op) is allowed except where rule 1 makes a
-/// worker turn, and then only in a turn sub-space with a turn to take, so a sub-space can
-/// never be masked entirely.
+/// worker turn, and then only while a turn is left to take, so a sub-space can never be
+/// masked entirely.
 pub fn action_mask(space: &ActionSpace, worker: Worker, info: &MaskInfo) -> Vec<bool> {
     let mut mask = Vec::with_capacity(space.total());
     for sub in &space.sub_spaces {
@@ -84,9 +84,13 @@ pub fn action_mask(space: &ActionSpace, worker: Worker, info: &MaskInfo) -> Vec<
         for (i, choice) in sub.choices.iter().enumerate() {
             mask.push(i == 0 || allowed(&sub.name, &choice.name, worker, info));
         }
-        let must_turn = sub.name == TURN && sub.choices.len() > 1;
-        if must_turn && info.obstacle_ahead && worker != Worker::Attacker {
+        if sub.name == TURN && info.obstacle_ahead && worker != Worker::Attacker {
             mask[start] = false;
+        }
+        // A space with no turn left to take (say, only right turns after beginning to the
+        // left) keeps its no-op.
+        if !mask[start..].contains(&true) {
+            mask[start] = true;
         }
     }
     mask
@@ -314,6 +318,21 @@ mod tests {
             }],
         };
         assert_eq!(action_mask(&lone, Worker::EnemiesNavigator, &harsh), [true]);
+        // So does one whose only turn goes the other way from the one begun.
+        let right_only = ActionSpace {
+            sub_spaces: vec![SubSpace {
+                name: TURN.to_string(),
+                choices: vec![
+                    Choice::new("none", &[]),
+                    Choice::new("right_fast", &[(Button::TurnLeftRightDelta, 7.5)]),
+                ],
+            }],
+        };
+        harsh.turning_away = Some(Side::Left);
+        assert_eq!(
+            action_mask(&right_only, Worker::EnemiesNavigator, &harsh),
+            [true, false]
+        );
     }
 
     #[test]
