@@ -37,7 +37,7 @@ fn play_basic(model: &std::path::Path, extra: &[&str]) -> (Option<i32>, String, 
         "basic",
     ];
     args.extend_from_slice(extra);
-    run_bin("d2ah-bot", &args, Duration::from_secs(120))
+    run_bin("d2ah-bot", &args, Duration::from_secs(60))
 }
 
 #[test]

@@ -84,7 +84,7 @@ pub fn action_mask(space: &ActionSpace, worker: Worker, info: &MaskInfo) -> Vec<
         for (i, choice) in sub.choices.iter().enumerate() {
             mask.push(i == 0 || allowed(&sub.name, &choice.name, worker, info));
         }
-        if sub.name == TURN && info.obstacle_ahead && worker != Worker::Attacker {
+        if sub.name == TURN && must_turn_away(worker, info) {
             mask[start] = false;
         }
         // A space with no turn left to take (say, only right turns after beginning to the
@@ -96,18 +96,21 @@ pub fn action_mask(space: &ActionSpace, worker: Worker, info: &MaskInfo) -> Vec<
     mask
 }
 
+/// Rule 1's turn: blocked, every worker but the Attacker turns away.
+fn must_turn_away(worker: Worker, info: &MaskInfo) -> bool {
+    info.obstacle_ahead && worker != Worker::Attacker
+}
+
 fn allowed(sub_space: &str, choice: &str, worker: Worker, info: &MaskInfo) -> bool {
     if choice == DROP_WEAPON || choice == DROP_ITEM {
         return false;
     }
     match sub_space {
         MOVE => choice != FORWARD || !info.obstacle_ahead,
-        TURN if info.obstacle_ahead && worker != Worker::Attacker => {
-            match (info.turning_away, Side::of_turn(choice)) {
-                (Some(began), Some(side)) => side == began,
-                _ => true,
-            }
-        }
+        TURN if must_turn_away(worker, info) => match (info.turning_away, Side::of_turn(choice)) {
+            (Some(began), Some(side)) => side == began,
+            _ => true,
+        },
         ATTACK => choice != FIRE || info.enemy_visible,
         TOOL => {
             choice != ACTIVATE_ITEM

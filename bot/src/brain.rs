@@ -1,7 +1,7 @@
 //! The hierarchy at play time: the controller picks a worker when the running option
 //! ends, the worker acts in the factorized space under rule-based masks computed from
 //! the model's own pixel-derived heads and the HUD (no depth, no labels).
-use crate::policy::{Policy, PolicyOutput};
+use crate::policy::Policy;
 use crate::Result;
 use d2ah_agent::actions::TURN;
 use d2ah_agent::actions::{masked_argmax, masked_sample};
@@ -32,11 +32,11 @@ pub struct Decision {
     pub aux_probabilities: Vec<f32>,
 }
 
-/// Stands in for privileged perception at play time: the aux heads tell whether an enemy
-/// is in view; resources cannot be seen by any head, so one is assumed present and the
-/// Collector's option ends on a pickup or its time limit instead.
-pub fn pixel_frame(out: &PolicyOutput) -> FrameInfo {
-    let p = |head: AuxHead| sigmoid(out.aux_logits[head as usize]);
+/// Stands in for privileged perception at play time: the aux heads' probabilities tell
+/// whether an enemy is in view; resources cannot be seen by any head, so one is assumed
+/// present and the Collector's option ends on a pickup or its time limit instead.
+pub fn pixel_frame(aux_probabilities: &[f32]) -> FrameInfo {
+    let p = |head: AuxHead| aux_probabilities[head as usize];
     let unseen = |class| Sighting {
         object_id: 0,
         class,
@@ -114,7 +114,8 @@ impl Brain {
     /// parsed HUD.
     pub fn decide(&mut self, screen: &[f32], hud_features: &[f32], hud: Hud) -> Result<Decision> {
         let out = self.policy.run(screen, hud_features)?;
-        let frame = pixel_frame(&out);
+        let aux_probabilities: Vec<f32> = out.aux_logits.iter().map(|&l| sigmoid(l)).collect();
+        let frame = pixel_frame(&aux_probabilities);
         let ends = match (&self.option, &self.last) {
             (Some((worker, steps)), Some((last_frame, last_hud))) => self.termination.option_ends(
                 *worker,
@@ -175,7 +176,7 @@ impl Brain {
             worker,
             joint,
             buttons,
-            aux_probabilities: out.aux_logits.iter().map(|&l| sigmoid(l)).collect(),
+            aux_probabilities,
         })
     }
 
