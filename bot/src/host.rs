@@ -149,7 +149,9 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
             let Some(state) = game.state()? else { break };
             let tic = state.tic;
             let notes = state.notifications.into_owned();
-            if !notes.is_empty() {
+            // On news, and once a game second as well: a player who joins late, is in no
+            // obituary and leaves as the match ends would otherwise never be seen.
+            if !notes.is_empty() || tic % 35 == 0 {
                 refresh(&mut game, &mut names, &mut seen, &mut slots)?;
             }
             log.record(&notes, &names);
