@@ -4,7 +4,7 @@ CARGO ?= cargo
 export CARGO_TERM_COLOR ?= never
 
 .PHONY: setup setup-engine setup-python build run test lint fmt bench bench-engine \
-        bench-trainer setup-bench bench-bot maps eval ablation train-deathmatch no-engines-left clean-engines
+        bench-trainer setup-bench bench-bot maps eval ablation train-deathmatch train-deathmatch-ppo no-engines-left clean-engines
 
 setup: setup-engine setup-python
 
@@ -85,20 +85,35 @@ ablation: build
 	target/release/d2ah-train ablation-report --runs $(ABLATION_DIR) --metric charts/episodic_return \
 	  --png $(ABLATION_DIR)/fig3.png --json $(ABLATION_DIR)/summary.json
 
-# The shipped deathmatch agent's recipe: demonstrations by the scripted demonstrator, Eq 2
-# pre-training (controller, aux heads, workers by imitation), then D2AH-PPO on maps/train
-# against 7 built-in bots with a bot-skill curriculum. Each step is skipped when its output
-# exists; the run resumes when rerun. Export: DM_DIR/d2ah/model.onnx.
+# The shipped deathmatch agent's recipe: demonstrations by the scripted demonstrator on the
+# 7 maps of maps/train (the 2 envs take the maps in turn), Eq 2 pre-training (controller,
+# aux heads, workers by imitation, Attacker samples weighted up), one DAgger round (the
+# round-1 policy drives 70% of the steps, the demonstrator labels), pre-training again on
+# both pools. Each step is skipped when its output exists. Export: DM_DIR/d2ah_deathmatch.onnx.
 DM_DIR ?= runs/deathmatch
 DM_FRAMES ?= 600000
+DM_DEMOS = target/release/d2ah-train demos --maps maps/train --envs 2 --bots 7 --timelimit 3
+DM_PRETRAIN = target/release/d2ah-train pretrain --batch 128 --workers --seed 1
 train-deathmatch: build
-	test -f $(DM_DIR)/demos/demos.safetensors || target/release/d2ah-train demos --maps maps/train \
-	  --envs 2 --bots 7 --timelimit 3 --samples 30000 --seed 11 --out $(DM_DIR)/demos
-	test -f $(DM_DIR)/pretrained.safetensors || target/release/d2ah-train pretrain \
-	  --demos $(DM_DIR)/demos --out $(DM_DIR)/pretrained.safetensors --epochs 4 --batch 128 --workers --seed 1
+	test -f $(DM_DIR)/teacher/demos.safetensors || $(DM_DEMOS) --samples 140000 --seed 41 \
+	  --out $(DM_DIR)/teacher
+	test -f $(DM_DIR)/round1.safetensors || $(DM_PRETRAIN) --demos $(DM_DIR)/teacher \
+	  --epochs 4 --attacker-weight 3 --out $(DM_DIR)/round1.safetensors
+	test -f $(DM_DIR)/round1.onnx || target/release/d2ah-train export \
+	  --checkpoint $(DM_DIR)/round1.safetensors --out $(DM_DIR)/round1.onnx
+	test -f $(DM_DIR)/dagger1/demos.safetensors || $(DM_DEMOS) --samples 70000 --seed 42 \
+	  --student $(DM_DIR)/round1.onnx --student-share 0.7 --out $(DM_DIR)/dagger1
+	test -f $(DM_DIR)/round2.safetensors || $(DM_PRETRAIN) --demos $(DM_DIR)/teacher \
+	  --demos $(DM_DIR)/dagger1 --epochs 3 --attacker-weight 2 --out $(DM_DIR)/round2.safetensors
+	target/release/d2ah-train export --checkpoint $(DM_DIR)/round2.safetensors \
+	  --out $(DM_DIR)/d2ah_deathmatch.onnx
+
+# D2AH-PPO on maps/train against 7 built-in bots with a bot-skill curriculum, from the
+# pre-trained weights; resumes when rerun. Export: DM_DIR/d2ah/model.onnx.
+train-deathmatch-ppo: train-deathmatch
 	target/release/d2ah-train d2ah --maps maps/train --bots 7 --timelimit 3 --envs 2 --rollout 32 \
 	  --frames $(DM_FRAMES) --lr 1e-4 --ent-coef 0.003 --curriculum 0.5,0.75,1 --seed 1 \
-	  --init-from $(DM_DIR)/pretrained.safetensors --checkpoint-every 5 --run-dir $(DM_DIR)/d2ah \
+	  --init-from $(DM_DIR)/round2.safetensors --checkpoint-every 5 --run-dir $(DM_DIR)/d2ah \
 	  $$([ -f $(DM_DIR)/d2ah/config.json ] && echo --resume)
 
 # Regenerates maps/train, maps/test and maps/MANIFEST from fixed seeds (builds Oblige once).

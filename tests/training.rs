@@ -216,8 +216,8 @@ fn record_demos(map: &str, samples: &str, out: &Path, extra: &[&str]) {
 }
 
 /// `d2ah-train pretrain` on the pooled `demos`, batch 64, a fifth held out, plus `extra`;
-/// returns its stdout.
-fn pretrain(demos: &[&Path], out: &Path, extra: &[&str]) -> String {
+/// returns its stdout and stderr.
+fn pretrain(demos: &[&Path], out: &Path, extra: &[&str]) -> (String, String) {
     let mut args = vec!["--threads", "1", "pretrain"];
     for d in demos {
         args.extend(["--demos", d.to_str().unwrap()]);
@@ -233,7 +233,7 @@ fn pretrain(demos: &[&Path], out: &Path, extra: &[&str]) -> String {
     args.extend_from_slice(extra);
     let (code, stdout, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(600));
     assert_eq!(code, Some(0), "{stdout} {stderr}");
-    stdout
+    (stdout, stderr)
 }
 
 #[test]
@@ -257,9 +257,15 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
     );
 
     let checkpoint = dir.path().join("pre.safetensors");
-    let out = pretrain(&[&demos], &checkpoint, &["--epochs", "3", "--workers"]);
+    let extra = ["--epochs", "3", "--workers", "--attacker-weight", "3"];
+    let (out, err) = pretrain(&[&demos], &checkpoint, &extra);
     assert!(out.contains("held-out accuracy"), "{out}");
+    // Piped, the progress bar is hidden; the epochs are still reported.
+    for epoch in 1..=3 {
+        assert!(err.contains(&format!("epoch {epoch}: train loss")), "{err}");
+    }
     let report = read_json(&checkpoint.with_extension("json"));
+    assert_eq!(report["config"]["attacker_weight"], 3.0);
     // Of the five whole blocks of 256 steps and the 20 left over, block 4 is held out.
     assert_eq!(report["heldout_samples"], 256);
     let epochs = report["epochs"].as_array().unwrap();

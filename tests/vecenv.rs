@@ -3,20 +3,22 @@ use std::sync::Arc;
 use std::time::Duration;
 use vizdoom::{Game, ScreenFormat, ScreenResolution, VecEnv, VecEnvConfig};
 
+fn basic_game(index: usize) -> vizdoom::Result<Game> {
+    let mut game = Game::new()?;
+    game.load_scenario("basic")?;
+    game.set_screen_resolution(ScreenResolution::Res160x120)?;
+    game.set_screen_format(ScreenFormat::Gray8)?;
+    game.set_seed(1000 + index as u32)?;
+    game.set_timeouts(vizdoom::Timeouts {
+        init: Duration::from_secs(30),
+        step: Duration::from_secs(5),
+    });
+    game.init()?;
+    Ok(game)
+}
+
 fn basic_factory() -> Arc<vizdoom::GameFactory> {
-    Arc::new(|index| {
-        let mut game = Game::new()?;
-        game.load_scenario("basic")?;
-        game.set_screen_resolution(ScreenResolution::Res160x120)?;
-        game.set_screen_format(ScreenFormat::Gray8)?;
-        game.set_seed(1000 + index as u32)?;
-        game.set_timeouts(vizdoom::Timeouts {
-            init: Duration::from_secs(30),
-            step: Duration::from_secs(5),
-        });
-        game.init()?;
-        Ok(game)
-    })
+    Arc::new(|index, _| basic_game(index))
 }
 
 /// Mean pixel value into out[0], the tic as the extra.
@@ -35,6 +37,7 @@ fn two_basic_envs() -> VecEnv<u32> {
         obs_len: 1,
         restart_attempts: 2,
         pin_cpus: true,
+        engine_per_episode: false,
     };
     VecEnv::new(config, basic_factory(), mean_pixel()).unwrap()
 }
@@ -105,4 +108,43 @@ fn an_engine_killed_mid_run_is_restarted_and_reported() {
         env.step(&[vec![0.0; 3], vec![0.0; 3]]).unwrap();
     }
     assert_eq!(env.restarts(), 1);
+}
+
+#[test]
+fn an_engine_per_episode_asks_the_factory_for_each_next_episode() {
+    let asked = Arc::new(std::sync::Mutex::new(Vec::new()));
+    let log = Arc::clone(&asked);
+    let factory: Arc<vizdoom::GameFactory> = Arc::new(move |index, episode| {
+        log.lock().unwrap().push((index, episode));
+        basic_game(index)
+    });
+    let config = VecEnvConfig {
+        envs: 2,
+        frame_skip: 4,
+        obs_len: 1,
+        restart_attempts: 1,
+        pin_cpus: true,
+        engine_per_episode: true,
+    };
+    let mut env = VecEnv::new(config, factory, mean_pixel()).unwrap();
+    let first = env.engine_pids().to_vec();
+    let mut ended = [0u64; 2];
+    // Basic episodes last at most 75 steps: 160 steps end at least two in each env.
+    for _ in 0..160 {
+        let steps = env.step(&[vec![0.0; 3], vec![0.0; 3]]).unwrap();
+        for (i, step) in steps.iter().enumerate() {
+            assert!(!step.restarted, "a planned new engine is not a crash");
+            ended[i] += u64::from(step.done);
+        }
+    }
+    assert!(ended.iter().all(|&n| n >= 2), "{ended:?}");
+    assert_eq!(env.restarts(), 0);
+    for (i, pid) in env.engine_pids().iter().enumerate() {
+        assert_ne!(*pid, first[i], "env {i} runs a new engine");
+    }
+    let asked = asked.lock().unwrap().clone();
+    for (i, &n) in ended.iter().enumerate() {
+        let episodes: Vec<u64> = asked.iter().filter(|a| a.0 == i).map(|a| a.1).collect();
+        assert_eq!(episodes, (0..=n).collect::<Vec<u64>>(), "env {i}");
+    }
 }

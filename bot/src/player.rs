@@ -244,7 +244,7 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
 /// name of the choice taken in each sub-space.
 pub struct Trace {
     path: PathBuf,
-    out: std::io::BufWriter<std::fs::File>,
+    out: std::io::LineWriter<std::fs::File>,
     space: d2ah_agent::actions::ActionSpace,
 }
 
@@ -256,7 +256,7 @@ impl Trace {
         })?;
         let mut trace = Trace {
             path: path.to_path_buf(),
-            out: std::io::BufWriter::new(file),
+            out: std::io::LineWriter::new(file),
             space: card.action_space.clone(),
         };
         let mut header = vec!["tic".to_string(), "health".into(), "worker".into()];

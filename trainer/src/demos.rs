@@ -402,6 +402,20 @@ pub struct PretrainConfig {
     /// Weight of the enemy-visible / obstacle-ahead heads' loss.
     #[arg(long, default_value_t = 0.5)]
     pub aux_coef: f64,
+    /// Weight, in every loss, of the samples labelled Attacker (an enemy in view) against
+    /// 1 for the rest: they are a fifth of the states and the ones that decide the frags.
+    #[serde(default = "unit_weight")]
+    #[arg(long, default_value_t = 1.0)]
+    pub attacker_weight: f32,
+}
+
+fn unit_weight() -> f32 {
+    1.0
+}
+
+/// `sum(w * x) / sum(w)` over a batch of per-sample values `[B]` and weights `[B]`.
+fn weighted_mean(per_sample: &Tensor, weights: &Tensor) -> candle_core::Result<Tensor> {
+    (per_sample * weights)?.sum_all()? / f64::from(weights.sum_all()?.to_scalar::<f32>()?)
 }
 
 /// Held-out numbers after one epoch.
@@ -521,19 +535,22 @@ pub fn pretrain(
             "epoch {epoch}: held-out accuracy {:.3} (majority {:.3})",
             epoch_report.heldout_accuracy, majority_baseline_accuracy
         ));
-        bar.println(format!(
-            "epoch {epoch}: train loss {:.4}, held-out NLL {:.4}, option accuracy {:.3} \
+        crate::announce(
+            &bar,
+            format!(
+                "epoch {epoch}: train loss {:.4}, held-out NLL {:.4}, option accuracy {:.3} \
              (majority baseline {:.3}), aux accuracy {:.3}{}",
-            epoch_report.train_loss,
-            epoch_report.heldout_nll,
-            epoch_report.heldout_accuracy,
-            majority_baseline_accuracy,
-            epoch_report.heldout_aux_accuracy,
-            epoch_report
-                .heldout_action_accuracy
-                .map(|a| format!(", action accuracy {a:.3}"))
-                .unwrap_or_default()
-        ));
+                epoch_report.train_loss,
+                epoch_report.heldout_nll,
+                epoch_report.heldout_accuracy,
+                majority_baseline_accuracy,
+                epoch_report.heldout_aux_accuracy,
+                epoch_report
+                    .heldout_action_accuracy
+                    .map(|a| format!(", action accuracy {a:.3}"))
+                    .unwrap_or_default()
+            ),
+        );
         report.epochs.push(epoch_report);
         if stop.load(Ordering::SeqCst) {
             break;
@@ -586,8 +603,23 @@ fn batch_losses(
         &[0],
         WORKER_COUNT,
     )?;
-    let controller = lp.mean_all()?.neg()?;
-    let aux = ppo::bce_with_logits(&out.aux_logits, &batch.aux)?;
+    let weights: Vec<f32> = batch
+        .option
+        .flatten_all()?
+        .to_vec1::<u32>()?
+        .into_iter()
+        .map(|o| {
+            if o == Worker::Attacker.index() as u32 {
+                config.attacker_weight
+            } else {
+                1.0
+            }
+        })
+        .collect();
+    let weights = Tensor::from_vec(weights, b, &Device::Cpu)?;
+    let controller = weighted_mean(&lp.flatten_all()?, &weights)?.neg()?;
+    let aux_each = ppo::bce_with_logits_each(&out.aux_logits, &batch.aux)?;
+    let aux = weighted_mean(&aux_each.mean(1)?, &weights)?;
     let pick = batch
         .option
         .unsqueeze(2)?
@@ -597,7 +629,7 @@ fn batch_losses(
     let workers = if config.workers {
         let (lp, _) =
             ppo::factorized_log_prob(&worker_logits, &batch.bias, &batch.joint, offsets, total)?;
-        Some(lp.mean_all()?.neg()?)
+        Some(weighted_mean(&lp.flatten_all()?, &weights)?.neg()?)
     } else {
         None
     };
@@ -679,6 +711,18 @@ pub fn option_name(index: usize) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn weighted_mean_weighs_each_sample() {
+        let dev = &Device::Cpu;
+        let values = Tensor::new(&[1f32, 3.0], dev).unwrap();
+        let weights = Tensor::new(&[1f32, 3.0], dev).unwrap();
+        let mean = weighted_mean(&values, &weights).unwrap();
+        assert!((mean.to_scalar::<f32>().unwrap() - 2.5).abs() < 1e-6);
+        let even = Tensor::new(&[1f32, 1.0], dev).unwrap();
+        let plain = weighted_mean(&values, &even).unwrap();
+        assert!((plain.to_scalar::<f32>().unwrap() - 2.0).abs() < 1e-6);
+    }
 
     #[test]
     fn holdout_takes_whole_blocks() {

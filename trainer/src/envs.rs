@@ -19,7 +19,7 @@ use vizdoom::{Game, GameVariable, Timeouts, VecEnv, VecEnvConfig};
 pub enum Arena {
     /// A single-player scenario `.cfg`; its own reward is the extrinsic reward.
     Scenario(PathBuf),
-    /// Deathmatch against built-in bots, env i on map `i % maps.len()`.
+    /// Deathmatch against built-in bots; the envs take the maps in turn ([`map_for`]).
     Deathmatch {
         maps: Vec<MapRef>,
         bots: usize,
@@ -109,9 +109,19 @@ pub fn vector_env(
     seed: u32,
 ) -> vizdoom::Result<VecEnv<Extra>> {
     let factory_card = card.clone();
+    let arena_maps = match arena {
+        Arena::Deathmatch { maps, .. } => maps.len(),
+        Arena::Scenario(_) => 1,
+    };
     let arena = arena.clone();
-    let factory: Arc<vizdoom::GameFactory> =
-        Arc::new(move |index| make_game(&factory_card, &arena, index, privileged, seed));
+    let factory: Arc<vizdoom::GameFactory> = Arc::new(move |index, episode| {
+        let game = GameSlot {
+            index,
+            episode,
+            envs,
+        };
+        make_game(&factory_card, &arena, game, privileged, seed)
+    });
     let layout = ObsLayout { privileged };
     let hud_at = positions(&HUD_VARIABLES);
     let extrinsic_at = positions(&EXTRINSIC_VARIABLES);
@@ -189,6 +199,7 @@ pub fn vector_env(
         obs_len: layout.per_env(),
         restart_attempts: 3,
         pin_cpus: true,
+        engine_per_episode: rotates_maps(arena_maps, envs),
     };
     VecEnv::new(config, factory, observer)
 }
@@ -228,13 +239,38 @@ pub fn deathmatch_arena(
     })
 }
 
+/// Which game of which env a factory call is for.
+#[derive(Debug, Clone, Copy)]
+struct GameSlot {
+    index: usize,
+    episode: u64,
+    envs: usize,
+}
+
+/// The map of env `index`'s `episode`-th game: the envs take the maps in turn, so that
+/// together they play every map even when there are more maps than envs.
+pub fn map_for(index: usize, episode: u64, envs: usize, maps: usize) -> usize {
+    ((index as u64 + episode * envs as u64) % maps.max(1) as u64) as usize
+}
+
+/// With more maps than envs a fixed map per env would leave maps unplayed: each episode
+/// then gets a fresh engine on the next map of the env's turn.
+fn rotates_maps(maps: usize, envs: usize) -> bool {
+    maps > envs
+}
+
 fn make_game(
     card: &ModelCard,
     arena: &Arena,
-    index: usize,
+    slot: GameSlot,
     privileged: bool,
     seed: u32,
 ) -> vizdoom::Result<Game> {
+    let GameSlot {
+        index,
+        episode,
+        envs,
+    } = slot;
     let to_engine = |e: d2ah_bot::BotError| match e {
         d2ah_bot::BotError::Engine(e) => e,
         other => vizdoom::Error::InvalidArgument(other.to_string()),
@@ -245,7 +281,10 @@ fn make_game(
     };
     let mut game = pixel_game(card, config, Timing::Sync).map_err(to_engine)?;
     game.set_available_game_variables(&variables())?;
-    game.set_seed(seed.wrapping_add(index as u32 * 7919))?;
+    game.set_seed(
+        seed.wrapping_add(index as u32 * 7919)
+            .wrapping_add((episode as u32).wrapping_mul(104_729)),
+    )?;
     if privileged {
         game.set_depth_buffer_enabled(true)?;
         game.set_labels_buffer_enabled(true)?;
@@ -261,7 +300,7 @@ fn make_game(
         bots_cfg,
     } = arena
     {
-        let map = &maps[index % maps.len()];
+        let map = &maps[map_for(index, episode, envs, maps.len())];
         use_map(&mut game, map).map_err(to_engine)?;
         let host = HostSettings {
             players: 1,
@@ -283,4 +322,26 @@ fn make_game(
         game.init()?;
     }
     Ok(game)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn two_envs_play_all_seven_maps_in_turn() {
+        let turn = |index| -> Vec<usize> { (0..7).map(|e| map_for(index, e, 2, 7)).collect() };
+        assert_eq!(turn(0), vec![0, 2, 4, 6, 1, 3, 5]);
+        assert_eq!(turn(1), vec![1, 3, 5, 0, 2, 4, 6]);
+        assert!(rotates_maps(7, 2));
+    }
+
+    #[test]
+    fn as_many_envs_as_maps_keep_one_map_each() {
+        for index in 0..3 {
+            assert!((0..5).all(|e| map_for(index, e, 3, 3) == index));
+        }
+        assert!(!rotates_maps(3, 3));
+        assert!(!rotates_maps(1, 2));
+    }
 }

@@ -14,6 +14,16 @@ pub mod train;
 
 use std::path::Path;
 
+/// A line for the person watching: above the progress bar on a terminal, and on stderr
+/// when the bar is hidden (output to a log file), where `ProgressBar::println` drops it.
+pub(crate) fn announce(bar: &indicatif::ProgressBar, line: String) {
+    if bar.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        bar.println(line);
+    }
+}
+
 /// Writes `path` through `write` on a temporary beside it, then renames it into place: a
 /// crash mid-write never leaves a broken file.
 pub(crate) fn write_atomically(

@@ -134,10 +134,15 @@ fn l2_per_sample(a: &Tensor, b: &Tensor) -> Result<Tensor> {
 /// Binary cross-entropy with logits, averaged: trains the pixel-derived heads from the
 /// labels and depth the trainer sees.
 pub fn bce_with_logits(logits: &Tensor, targets: &Tensor) -> Result<Tensor> {
+    bce_with_logits_each(logits, targets)?.mean_all()
+}
+
+/// Binary cross-entropy of each logit against its target, in the logits' shape.
+pub fn bce_with_logits_each(logits: &Tensor, targets: &Tensor) -> Result<Tensor> {
     // max(x, 0) - x*y + log(1 + exp(-|x|)), the stable form.
     let relu = logits.relu()?;
     let soft = (logits.abs()?.neg()?.exp()? + 1.0)?.log()?;
-    ((relu - (logits * targets)?)? + soft)?.mean_all()
+    (relu - (logits * targets)?)? + soft
 }
 
 /// Fraction of the returns' variance the values explain (1 is perfect, <= 0 useless).

@@ -719,11 +719,14 @@ pub fn train(
         let next = curriculum_stage(stages, state.frames, config.frames);
         if next != stage && state.update < updates {
             stage = next;
-            bar.println(format!(
-                "curriculum stage {}: bot skill x{}",
-                stage + 1,
-                config.curriculum[stage]
-            ));
+            crate::announce(
+                &bar,
+                format!(
+                    "curriculum stage {}: bot skill x{}",
+                    stage + 1,
+                    config.curriculum[stage]
+                ),
+            );
             drop(env);
             env = start_envs(stage, state.update)?;
             previous = env.extras().to_vec();

@@ -63,7 +63,7 @@ fn run(mut game: Game, frame_skip: u32, steps: usize) -> Result<f64> {
 
 /// Total env-steps per second of `envs` basic engines at frame skip 4.
 fn vector(envs: usize, steps: usize, pin_cpus: bool) -> Result<f64> {
-    let factory: Arc<vizdoom::GameFactory> = Arc::new(|_| basic(ScreenFormat::Gray8, false));
+    let factory: Arc<vizdoom::GameFactory> = Arc::new(|_, _| basic(ScreenFormat::Gray8, false));
     let observer: Arc<vizdoom::Observer<()>> = Arc::new(|state, out| {
         out[0] = state.screen[0] as f32;
     });
@@ -73,6 +73,7 @@ fn vector(envs: usize, steps: usize, pin_cpus: bool) -> Result<f64> {
         obs_len: 1,
         restart_attempts: 1,
         pin_cpus,
+        engine_per_episode: false,
     };
     let mut env = VecEnv::new(config, factory, observer)?;
     let actions: Vec<Vec<f64>> = (0..envs).map(|i| vec![(i % 2) as f64, 0.0, 1.0]).collect();

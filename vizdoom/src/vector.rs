@@ -6,8 +6,10 @@ use std::sync::mpsc::{channel, Receiver, Sender};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
-/// Builds (and starts) the engine for env `index`; called again after a crash.
-pub type GameFactory = dyn Fn(usize) -> Result<Game> + Send + Sync;
+/// Builds (and starts) the engine for env `index`'s `episode`-th game (counting from 0);
+/// called again with the same numbers after a crash, and with the next episode when
+/// [`VecEnvConfig::engine_per_episode`] is set.
+pub type GameFactory = dyn Fn(usize, u64) -> Result<Game> + Send + Sync;
 /// Writes env observation features into `out` and returns whatever else the caller
 /// wants from the state (game variables, privileged perception...).
 pub type Observer<T> = dyn Fn(&State<'_>, &mut [f32]) -> T + Send + Sync;
@@ -23,6 +25,9 @@ pub struct VecEnvConfig {
     pub restart_attempts: u32,
     /// Env `i`'s thread and engine share CPU `i mod n` ([`Game::pin_to_cpu`]).
     pub pin_cpus: bool,
+    /// Start every episode in a fresh engine from the factory instead of restarting the
+    /// same game: the way to move an env on to another map (a WAD is fixed at `init`).
+    pub engine_per_episode: bool,
 }
 
 /// What one env did in one step.
@@ -72,6 +77,8 @@ struct EnvLoop<T> {
     factory: Arc<GameFactory>,
     observer: Arc<Observer<T>>,
     game: Game,
+    /// The factory's episode number of the running game.
+    episode: u64,
     episode_return: f64,
     episode_length: u32,
 }
@@ -80,7 +87,9 @@ impl<T> EnvLoop<T> {
     fn fresh_game(&mut self) -> Result<()> {
         let mut last = None;
         for _ in 0..self.config.restart_attempts.max(1) {
-            match (self.factory)(self.index).and_then(|mut g| g.new_episode().map(|_| g)) {
+            match (self.factory)(self.index, self.episode)
+                .and_then(|mut g| g.new_episode().map(|_| g))
+            {
                 Ok(game) => {
                     self.game = game;
                     self.pin();
@@ -128,7 +137,12 @@ impl<T> EnvLoop<T> {
             step.episode = Some((self.episode_return, self.episode_length));
             self.episode_return = 0.0;
             self.episode_length = 0;
-            self.game.new_episode()?;
+            if self.config.engine_per_episode {
+                self.episode += 1;
+                self.fresh_game()?;
+            } else {
+                self.game.new_episode()?;
+            }
         } else if self.game.is_player_dead()? {
             self.game.respawn_player()?;
         }
@@ -197,7 +211,7 @@ impl<T: Send + 'static> VecEnv<T> {
             .enumerate()
             .take(config.envs)
         {
-            let mut game = factory(index)?;
+            let mut game = factory(index, 0)?;
             game.new_episode()?;
             let mut env = EnvLoop {
                 index,
@@ -205,6 +219,7 @@ impl<T: Send + 'static> VecEnv<T> {
                 factory: Arc::clone(&factory),
                 observer: Arc::clone(&observer),
                 game,
+                episode: 0,
                 episode_return: 0.0,
                 episode_length: 0,
             };
