@@ -67,7 +67,8 @@ pub const MASKED_LOGIT: f32 = -1e9;
 ///    the Attacker (whose "obstacle" may be the enemy it is shooting), no standing there
 ///    either: it must turn away, as the demonstrator does, and keep turning the way it
 ///    began ([`MaskInfo::turning_away`]), or it rocks left and right facing the same wall;
-/// 2. no firing without a visible enemy;
+/// 2. no firing without a visible enemy, nor with a splash weapon (rocket launcher, BFG)
+///    at something directly ahead: the blast would hit the shooter;
 /// 3. no healing (activating the item) at full health, or when the item is known unusable;
 ///    and only the Tools User may activate items (USE, for doors and switches, stays open to
 ///    all, or navigation would stall at every door);
@@ -111,7 +112,10 @@ fn allowed(sub_space: &str, choice: &str, worker: Worker, info: &MaskInfo) -> bo
             (Some(began), Some(side)) => side == began,
             _ => true,
         },
-        ATTACK => choice != FIRE || info.enemy_visible,
+        ATTACK => {
+            choice != FIRE
+                || (info.enemy_visible && !(info.obstacle_ahead && splash_in_hand(&info.hud)))
+        }
         TOOL => {
             choice != ACTIVATE_ITEM
                 || (worker == Worker::ToolsUser
@@ -125,6 +129,13 @@ fn allowed(sub_space: &str, choice: &str, worker: Worker, info: &MaskInfo) -> bo
         },
         _ => true,
     }
+}
+
+/// Slots whose weapons explode where they hit: the rocket launcher and the BFG.
+pub const SPLASH_SLOTS: [usize; 2] = [5, 7];
+
+fn splash_in_hand(hud: &Hud) -> bool {
+    usize::try_from(hud.selected_weapon).is_ok_and(|slot| SPLASH_SLOTS.contains(&slot))
 }
 
 /// A slot can be selected when a weapon is owned there with ammo left, or needing none.
@@ -230,6 +241,21 @@ mod tests {
             ATTACK,
             FIRE
         ));
+        // Up close, the pistol fires and the rocket launcher does not.
+        i.obstacle_ahead = true;
+        let fires = |i: &MaskInfo| {
+            allowed_in(
+                &space,
+                &action_mask(&space, Worker::Attacker, i),
+                ATTACK,
+                FIRE,
+            )
+        };
+        assert!(fires(&i));
+        i.hud.selected_weapon = 5;
+        assert!(!fires(&i));
+        i.obstacle_ahead = false;
+        assert!(fires(&i), "a rocket at a distant enemy is fine");
     }
 
     #[test]
