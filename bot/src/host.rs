@@ -149,14 +149,15 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
             let Some(state) = game.state()? else { break };
             let tic = state.tic;
             let notes = state.notifications.into_owned();
+            let new_second = tic % 35 == 0;
             // On news, and once a game second as well: a player who joins late, is in no
             // obituary and leaves as the match ends would otherwise never be seen.
-            if !notes.is_empty() || tic % 35 == 0 {
+            if !notes.is_empty() || new_second {
                 refresh(&mut game, &mut names, &mut seen, &mut slots)?;
             }
             log.record(&notes, &names);
             result.tics = tic;
-            if tic % 35 == 0 {
+            if new_second {
                 progress(tic, timelimit_tics);
             }
         }

@@ -195,7 +195,8 @@ impl Demos {
     }
 
     /// The policy inputs and targets of `rows`.
-    fn batch(&self, rows: &[usize]) -> Result<DemoBatch> {
+    /// The samples at `rows`, the Attacker's weighing `attacker_weight` in the losses.
+    fn batch(&self, rows: &[usize], attacker_weight: f32) -> Result<DemoBatch> {
         let b = rows.len();
         let dev = &Device::Cpu;
         let mut screen = Vec::with_capacity(b * SCREEN_LEN);
@@ -221,7 +222,18 @@ impl Demos {
             .flat_map(|&r| self.joint[r * self.sub_spaces..(r + 1) * self.sub_spaces].to_vec())
             .collect();
         let option: Vec<u32> = rows.iter().map(|&r| self.option[r]).collect();
+        let weight: Vec<f32> = option
+            .iter()
+            .map(|&o| {
+                if o == Worker::Attacker.index() as u32 {
+                    attacker_weight
+                } else {
+                    1.0
+                }
+            })
+            .collect();
         Ok(DemoBatch {
+            weight: Tensor::from_vec(weight, b, dev)?,
             screen: Tensor::from_vec(screen, (b, 3, 72, 128), dev)?,
             hud: Tensor::from_vec(pick(&self.hud, HUD_DIM), (b, HUD_DIM), dev)?,
             option: Tensor::from_vec(option, (b, 1), dev)?,
@@ -233,6 +245,8 @@ impl Demos {
 }
 
 struct DemoBatch {
+    /// Each sample's weight in the losses, `[B]`.
+    weight: Tensor,
     screen: Tensor,
     hud: Tensor,
     option: Tensor,
@@ -520,7 +534,7 @@ pub fn pretrain(
             if stop.load(Ordering::SeqCst) {
                 break;
             }
-            let batch = demos.batch(rows)?;
+            let batch = demos.batch(rows, config.attacker_weight)?;
             let losses = batch_losses(&policy, &batch, &offsets, space.total(), config)?;
             let loss = losses.total()?;
             loss_sum += loss.to_scalar::<f32>()?;
@@ -603,23 +617,9 @@ fn batch_losses(
         &[0],
         WORKER_COUNT,
     )?;
-    let weights: Vec<f32> = batch
-        .option
-        .flatten_all()?
-        .to_vec1::<u32>()?
-        .into_iter()
-        .map(|o| {
-            if o == Worker::Attacker.index() as u32 {
-                config.attacker_weight
-            } else {
-                1.0
-            }
-        })
-        .collect();
-    let weights = Tensor::from_vec(weights, b, &Device::Cpu)?;
-    let controller = weighted_mean(&lp.flatten_all()?, &weights)?.neg()?;
+    let controller = weighted_mean(&lp.flatten_all()?, &batch.weight)?.neg()?;
     let aux_each = ppo::bce_with_logits_each(&out.aux_logits, &batch.aux)?;
-    let aux = weighted_mean(&aux_each.mean(1)?, &weights)?;
+    let aux = weighted_mean(&aux_each.mean(1)?, &batch.weight)?;
     let pick = batch
         .option
         .unsqueeze(2)?
@@ -629,7 +629,7 @@ fn batch_losses(
     let workers = if config.workers {
         let (lp, _) =
             ppo::factorized_log_prob(&worker_logits, &batch.bias, &batch.joint, offsets, total)?;
-        Some(weighted_mean(&lp.flatten_all()?, &weights)?.neg()?)
+        Some(weighted_mean(&lp.flatten_all()?, &batch.weight)?.neg()?)
     } else {
         None
     };
@@ -657,7 +657,8 @@ fn evaluate(
     let (mut nll, mut right, mut aux_right, mut action_right, mut action_count) =
         (0f64, 0usize, 0usize, 0usize, 0usize);
     for rows in heldout.chunks(config.batch) {
-        let batch = demos.batch(rows)?;
+        // Unweighted: the held-out NLL stays the plain mean, comparable across runs.
+        let batch = demos.batch(rows, 1.0)?;
         let losses = batch_losses(policy, &batch, offsets, total, config)?;
         nll += f64::from(losses.controller.to_scalar::<f32>()?) * rows.len() as f64;
         let predicted = losses.option_logits.argmax(D::Minus1)?.to_vec1::<u32>()?;
