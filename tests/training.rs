@@ -279,6 +279,9 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         "held-out NLL falls: {epochs:?}"
     );
     assert!(train(&epochs[2]) < train(&epochs[0]), "{epochs:?}");
+    // Enemies were in view in the held-out block, so the enemy columns' aim is scored.
+    let aim = epochs[2]["heldout_aim_accuracy"].as_f64();
+    assert!(aim.is_some_and(|a| (0.0..=1.0).contains(&a)), "{epochs:?}");
 
     // The pre-trained weights start a D2AH run.
     let run = dir.path().join("run");

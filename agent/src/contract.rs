@@ -29,8 +29,9 @@ pub const OUTPUT_ACTION_LOGITS: &str = "action_logits";
 pub const OUTPUT_VALUES: &str = "values";
 /// Output: the learned depth-detection mask m(s) in [0, 1], `[N, MASK_HEIGHT, MASK_WIDTH]`.
 pub const OUTPUT_MASK: &str = "mask";
-/// Output: pixel-derived auxiliary logits, `[N, AUX_COUNT]`, in [`AuxHead`] order; the bot
-/// computes its action masks from these at play time.
+/// Output: pixel-derived auxiliary logits, `[N, aux_width(..)]`: the [`AuxHead`] flags in
+/// order, then (in models that have them) the [`ENEMY_COLUMNS`] heads; the bot computes its
+/// action masks from these at play time.
 pub const OUTPUT_AUX_LOGITS: &str = "aux_logits";
 
 /// Key of the JSON model card in the ONNX `metadata_props`.
@@ -60,6 +61,17 @@ pub enum AuxHead {
 pub const AUX_COUNT: usize = 2;
 /// Every head, in output order.
 pub const AUX_HEADS: [AuxHead; AUX_COUNT] = [AuxHead::EnemyVisible, AuxHead::ObstacleAhead];
+
+/// Enemy-column heads: head `c` says an enemy's centre is in the `c`-th twelfth of the
+/// screen from the left (7.5 degrees of the 90 degree view), one per feature-map column.
+/// They tell the bot where to aim.
+pub const ENEMY_COLUMNS: usize = MASK_WIDTH;
+
+/// Width of `aux_logits`: the [`AUX_COUNT`] flags, then the enemy columns if the model has
+/// them. Models from before the columns have the flags alone, and still play.
+pub fn aux_width(enemy_columns: bool) -> usize {
+    AUX_COUNT + if enemy_columns { ENEMY_COLUMNS } else { 0 }
+}
 
 impl AuxHead {
     /// Its name in logs and traces.

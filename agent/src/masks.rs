@@ -10,9 +10,18 @@ use crate::obs::{Hud, FULL_HEALTH};
 use crate::options::Worker;
 use crate::perception::FrameInfo;
 
+/// Degrees of the horizontal field of view a bearing is measured in (ViZDoom's default 90).
+pub const FIELD_OF_VIEW_DEGREES: f32 = 90.0;
+/// Off by more than this, turn fast (30 degrees a step at frame skip 4).
+pub const FAST_TURN_ABOVE_DEGREES: f32 = 18.0;
+/// Off by more than this, turn slowly (6 degrees a step).
+pub const SLOW_TURN_ABOVE_DEGREES: f32 = 3.0;
+/// Fire when the target is this close to the crosshair.
+pub const FIRE_WITHIN_DEGREES: f32 = 5.0;
+
 /// What the rules look at. In training it comes from privileged perception; at play time
 /// from the model's auxiliary heads and the HUD.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MaskInfo {
     pub enemy_visible: bool,
     pub obstacle_ahead: bool,
@@ -22,6 +31,9 @@ pub struct MaskInfo {
     pub usable_item: Option<bool>,
     /// The way this worker began turning off the obstacle it still faces, if it did.
     pub turning_away: Option<Side>,
+    /// Bearing of the enemy nearest the crosshair ([`crate::perception::Sighting::bearing`]),
+    /// when the source tells where it is; `None` leaves aiming to the policy.
+    pub enemy_bearing: Option<f32>,
 }
 
 /// A turning direction, read from a turn choice's name (`left_fast`, `right_slow`...).
@@ -53,8 +65,28 @@ impl MaskInfo {
             hud,
             usable_item: None,
             turning_away: None,
+            enemy_bearing: frame.target_enemy().map(|s| s.bearing),
         }
     }
+}
+
+/// The turn that brings a target `degrees` off the crosshair (negative: to the left) closer:
+/// fast when far off, slow when near, none once within [`SLOW_TURN_ABOVE_DEGREES`].
+pub fn turn_toward(degrees: f32) -> Option<&'static str> {
+    let left = degrees < 0.0;
+    let size = degrees.abs();
+    if size > FAST_TURN_ABOVE_DEGREES {
+        Some(if left { "left_fast" } else { "right_fast" })
+    } else if size > SLOW_TURN_ABOVE_DEGREES {
+        Some(if left { "left_slow" } else { "right_slow" })
+    } else {
+        None
+    }
+}
+
+/// Whether a target at `bearing` is close enough to the crosshair to shoot at.
+pub fn on_target(bearing: f32) -> bool {
+    (bearing * FIELD_OF_VIEW_DEGREES).abs() <= FIRE_WITHIN_DEGREES
 }
 
 /// Logit given to ruled-out choices: `exp` of it underflows to exactly 0, yet unlike `-inf`
@@ -73,7 +105,10 @@ pub const MASKED_LOGIT: f32 = -1e9;
 ///    and only the Tools User may activate items (USE, for doors and switches, stays open to
 ///    all, or navigation would stall at every door);
 /// 4. never drop a weapon or item, never select a weapon slot not owned, nor one out of ammo
-///    (the fist/chainsaw slot needs none).
+///    (the fist/chainsaw slot needs none);
+/// 5. when it is known where the enemy is ([`MaskInfo::enemy_bearing`]), the Attacker does
+///    not turn away from it nor past it (only the turn of [`turn_toward`] stays open), and
+///    fires only with it on the crosshair ([`on_target`]): rule 2's discretion, aimed.
 ///
 /// The first choice of every sub-space (the no-op) is allowed except where rule 1 makes a
 /// worker turn, and then only while a turn is left to take, so a sub-space can never be
@@ -85,7 +120,7 @@ pub fn action_mask(space: &ActionSpace, worker: Worker, info: &MaskInfo) -> Vec<
         for (i, choice) in sub.choices.iter().enumerate() {
             mask.push(i == 0 || allowed(&sub.name, &choice.name, worker, info));
         }
-        if sub.name == TURN && must_turn_away(worker, info) {
+        if sub.name == TURN && (must_turn_away(worker, info) || aim_turn(worker, info).is_some()) {
             mask[start] = false;
         }
         // A space with no turn left to take (say, only right turns after beginning to the
@@ -102,19 +137,32 @@ fn must_turn_away(worker: Worker, info: &MaskInfo) -> bool {
     info.obstacle_ahead && worker != Worker::Attacker
 }
 
+/// Rule 5's bearing: the Attacker's, when known.
+fn aim(worker: Worker, info: &MaskInfo) -> Option<f32> {
+    info.enemy_bearing.filter(|_| worker == Worker::Attacker)
+}
+
+/// Rule 5's turn, when the enemy is off the crosshair.
+fn aim_turn(worker: Worker, info: &MaskInfo) -> Option<&'static str> {
+    aim(worker, info).and_then(|bearing| turn_toward(bearing * FIELD_OF_VIEW_DEGREES))
+}
+
 fn allowed(sub_space: &str, choice: &str, worker: Worker, info: &MaskInfo) -> bool {
     if choice == DROP_WEAPON || choice == DROP_ITEM {
         return false;
     }
     match sub_space {
         MOVE => choice != FORWARD || !info.obstacle_ahead,
+        TURN if aim(worker, info).is_some() => aim_turn(worker, info) == Some(choice),
         TURN if must_turn_away(worker, info) => match (info.turning_away, Side::of_turn(choice)) {
             (Some(began), Some(side)) => side == began,
             _ => true,
         },
         ATTACK => {
             choice != FIRE
-                || (info.enemy_visible && !(info.obstacle_ahead && splash_in_hand(&info.hud)))
+                || (info.enemy_visible
+                    && aim(worker, info).is_none_or(on_target)
+                    && !(info.obstacle_ahead && splash_in_hand(&info.hud)))
         }
         TOOL => {
             choice != ACTIVATE_ITEM
@@ -179,6 +227,7 @@ mod tests {
             },
             usable_item: None,
             turning_away: None,
+            enemy_bearing: None,
         }
     }
 
@@ -307,6 +356,48 @@ mod tests {
         .unwrap();
         let mask = action_mask(&droppy, Worker::ToolsUser, &info());
         assert_eq!(mask, [true, false, false, true, true]);
+    }
+
+    #[test]
+    fn rule_5_the_attacker_turns_toward_the_enemy_and_fires_on_target() {
+        let space = ActionSpace::deathmatch();
+        let mut i = info();
+        i.enemy_visible = true;
+        let turns = |i: &MaskInfo, worker| -> Vec<&str> {
+            let mask = action_mask(&space, worker, i);
+            ["none", "left_fast", "left_slow", "right_slow", "right_fast"]
+                .into_iter()
+                .filter(|&t| allowed_in(&space, &mask, TURN, t))
+                .collect()
+        };
+        let fires = |i: &MaskInfo| {
+            allowed_in(
+                &space,
+                &action_mask(&space, Worker::Attacker, i),
+                ATTACK,
+                FIRE,
+            )
+        };
+        // Without a bearing the policy aims.
+        assert_eq!(turns(&i, Worker::Attacker).len(), 5);
+        assert!(fires(&i));
+        // 30 degrees to the left: turn fast that way, hold fire.
+        i.enemy_bearing = Some(-30.0 / FIELD_OF_VIEW_DEGREES);
+        assert_eq!(turns(&i, Worker::Attacker), ["left_fast"]);
+        assert!(!fires(&i));
+        // 10 degrees to the right: slowly.
+        i.enemy_bearing = Some(10.0 / FIELD_OF_VIEW_DEGREES);
+        assert_eq!(turns(&i, Worker::Attacker), ["right_slow"]);
+        // 2 degrees off: on target, hold the aim and fire.
+        i.enemy_bearing = Some(-2.0 / FIELD_OF_VIEW_DEGREES);
+        assert_eq!(turns(&i, Worker::Attacker), ["none"]);
+        assert!(fires(&i));
+        // The rule is the Attacker's: the Navigator turns as it likes.
+        i.enemy_bearing = Some(-30.0 / FIELD_OF_VIEW_DEGREES);
+        assert_eq!(turns(&i, Worker::EnemiesNavigator).len(), 5);
+        assert_eq!(turn_toward(-20.0), Some("left_fast"));
+        assert_eq!(turn_toward(2.9), None);
+        assert!(on_target(0.05) && !on_target(0.06));
     }
 
     #[test]

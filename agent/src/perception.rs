@@ -4,7 +4,7 @@
 //! The bot never sees these buffers; at play time it relies on the model's learned mask and
 //! auxiliary heads instead.
 
-use crate::contract::{SCREEN_HEIGHT, SCREEN_WIDTH};
+use crate::contract::{aux_width, AuxHead, AUX_COUNT, ENEMY_COLUMNS, SCREEN_HEIGHT, SCREEN_WIDTH};
 use crate::{Error, Result};
 
 /// One entry of the engine's labels list, in plain terms.
@@ -181,10 +181,60 @@ impl FrameInfo {
         !self.enemies.is_empty()
     }
 
+    /// The enemy nearest the crosshair: the one to aim at.
+    pub fn target_enemy(&self) -> Option<&Sighting> {
+        nearest_to_crosshair(self.enemies.iter())
+    }
+
     /// Whether a resource of `class` is in view.
     pub fn sees(&self, class: ObjectClass) -> bool {
         self.resources.iter().any(|s| s.class == class)
     }
+}
+
+/// The enemy column ([`ENEMY_COLUMNS`]) that a bearing falls in.
+pub fn enemy_column(bearing: f32) -> usize {
+    let column = ((bearing + 0.5) * ENEMY_COLUMNS as f32).floor();
+    (column.max(0.0) as usize).min(ENEMY_COLUMNS - 1)
+}
+
+/// The bearing of an enemy column's centre.
+pub fn column_bearing(column: usize) -> f32 {
+    (column as f32 + 0.5) / ENEMY_COLUMNS as f32 - 0.5
+}
+
+/// The column to aim at from enemy-column scores (logits, or targets less one half): of the
+/// columns scoring above 0, the one nearest the crosshair (the surer on a tie).
+pub fn aim_column(column_scores: &[f32]) -> Option<usize> {
+    column_scores
+        .iter()
+        .enumerate()
+        .filter(|(_, &score)| score > 0.0)
+        .min_by(|(a, sa), (b, sb)| {
+            // In half-columns from the centre: exact, where bearings would round.
+            let off = |c: usize| (2 * c + 1).abs_diff(ENEMY_COLUMNS);
+            off(*a).cmp(&off(*b)).then(sb.total_cmp(sa))
+        })
+        .map(|(column, _)| column)
+}
+
+/// The aux heads' 0/1 targets for `frame`, in `aux_logits` order: enemy visible, obstacle
+/// ahead, then with `enemy_columns` whether each column holds an enemy's centre.
+pub fn aux_targets(frame: &FrameInfo, enemy_columns: bool) -> Vec<f32> {
+    let mut targets = vec![0.0; aux_width(enemy_columns)];
+    targets[AuxHead::EnemyVisible as usize] = f32::from(u8::from(frame.enemy_visible()));
+    targets[AuxHead::ObstacleAhead as usize] = f32::from(u8::from(frame.obstacle_ahead));
+    if enemy_columns {
+        for enemy in &frame.enemies {
+            targets[AUX_COUNT + enemy_column(enemy.bearing)] = 1.0;
+        }
+    }
+    targets
+}
+
+/// The sighting with the smallest crosshair distance.
+pub fn nearest_to_crosshair<'a>(seen: impl Iterator<Item = &'a Sighting>) -> Option<&'a Sighting> {
+    seen.min_by(|a, b| a.crosshair_distance.total_cmp(&b.crosshair_distance))
 }
 
 /// Depth (of 255) under which the strip ahead counts as a wall. Measured by walking into the
@@ -551,5 +601,62 @@ mod tests {
         assert!(matches!(perceive(&f), Err(Error::BufferSize { .. })));
         let mut small = vec![0.0; 10];
         assert!(depth_detection_map(&frame(&s), &mut small).is_err());
+    }
+
+    fn enemy_at(bearing: f32, crosshair_distance: f32) -> Sighting {
+        Sighting {
+            object_id: 1,
+            class: ObjectClass::Enemy,
+            crosshair_distance,
+            bearing,
+            depth: 20,
+            pixels: 40,
+        }
+    }
+
+    #[test]
+    fn enemy_columns_split_the_screen_in_twelfths() {
+        assert_eq!(enemy_column(-0.5), 0);
+        assert_eq!(enemy_column(-0.7), 0, "clamped on the left");
+        assert_eq!(enemy_column(-0.01), 5);
+        assert_eq!(enemy_column(0.0), 6);
+        assert_eq!(enemy_column(0.49), 11);
+        assert_eq!(enemy_column(0.6), 11, "clamped on the right");
+        for column in 0..ENEMY_COLUMNS {
+            assert_eq!(enemy_column(column_bearing(column)), column);
+        }
+        assert!((column_bearing(6) - 1.0 / 24.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn aux_targets_mark_flags_then_each_enemy_column() {
+        let frame = FrameInfo {
+            enemies: vec![enemy_at(-0.3, 0.3), enemy_at(0.02, 0.02)],
+            resources: vec![],
+            obstacle_ahead: true,
+        };
+        assert_eq!(aux_targets(&frame, false), [1.0, 1.0]);
+        let with = aux_targets(&frame, true);
+        assert_eq!(with.len(), AUX_COUNT + ENEMY_COLUMNS);
+        let lit: Vec<usize> = (0..ENEMY_COLUMNS)
+            .filter(|&c| with[AUX_COUNT + c] == 1.0)
+            .collect();
+        assert_eq!(lit, [2, 6]);
+        assert_eq!(frame.target_enemy().unwrap().bearing, 0.02);
+        let scores: Vec<f32> = with[AUX_COUNT..].iter().map(|t| t - 0.5).collect();
+        assert_eq!(aim_column(&scores), Some(6));
+        let mut logits = vec![-3.0; ENEMY_COLUMNS];
+        assert_eq!(aim_column(&logits), None);
+        logits[0] = 4.0;
+        assert_eq!(aim_column(&logits), Some(0));
+        logits[5] = 0.5;
+        logits[6] = 1.5;
+        assert_eq!(
+            aim_column(&logits),
+            Some(6),
+            "the surer of two at the centre"
+        );
+        let empty = aux_targets(&FrameInfo::default(), true);
+        assert!(empty.iter().all(|&t| t == 0.0));
     }
 }

@@ -7,19 +7,11 @@
 use crate::actions::{
     slot_choice, ActionSpace, ATTACK, FIRE, FORWARD, MOVE, STRAFE, TOOL, TURN, USE, WEAPON,
 };
-use crate::masks::{action_mask, MaskInfo};
+use crate::masks::{action_mask, on_target, turn_toward, MaskInfo, FIELD_OF_VIEW_DEGREES};
 use crate::obs::Hud;
 use crate::options::{resource_needed, Worker};
 use crate::perception::{FrameInfo, ObjectClass, Sighting};
 
-/// Degrees of the horizontal field of view the bearing is measured in (ViZDoom's default 90).
-pub const FIELD_OF_VIEW_DEGREES: f32 = 90.0;
-/// Off by more than this, turn fast (30 degrees a step at frame skip 4).
-pub const FAST_TURN_ABOVE_DEGREES: f32 = 18.0;
-/// Off by more than this, turn slowly (6 degrees a step).
-pub const SLOW_TURN_ABOVE_DEGREES: f32 = 3.0;
-/// Fire when the target is this close to the crosshair.
-pub const FIRE_WITHIN_DEGREES: f32 = 5.0;
 /// An enemy nearer than this (depth of 255) is close enough: stop walking at it.
 pub const CLOSE_ENEMY_DEPTH: u8 = 12;
 
@@ -38,7 +30,7 @@ pub fn scripted_action(
 ) -> Vec<usize> {
     let mut wanted: Vec<(&str, String)> = Vec::new();
     let target = match worker {
-        Worker::Attacker => nearest(&frame.enemies),
+        Worker::Attacker => frame.target_enemy().copied(),
         Worker::ResourcesCollector => {
             nearest_where(&frame.resources, |s| resource_needed(s.class, hud))
         }
@@ -51,9 +43,8 @@ pub fn scripted_action(
             if let Some(turn) = turn_toward(degrees) {
                 wanted.push((TURN, turn.into()));
             }
-            let on_target = degrees.abs() <= FIRE_WITHIN_DEGREES;
             if worker == Worker::Attacker {
-                if on_target {
+                if on_target(t.bearing) {
                     wanted.push((ATTACK, FIRE.into()));
                 }
                 // Keep moving sideways under fire; close in on far enemies.
@@ -116,28 +107,9 @@ fn fast_turn(roll: f32) -> &'static str {
     }
 }
 
-fn turn_toward(degrees: f32) -> Option<&'static str> {
-    let left = degrees < 0.0;
-    let size = degrees.abs();
-    if size > FAST_TURN_ABOVE_DEGREES {
-        Some(if left { "left_fast" } else { "right_fast" })
-    } else if size > SLOW_TURN_ABOVE_DEGREES {
-        Some(if left { "left_slow" } else { "right_slow" })
-    } else {
-        None
-    }
-}
-
-fn nearest(seen: &[Sighting]) -> Option<Sighting> {
-    nearest_where(seen, |_| true)
-}
-
 /// The sighting closest to the crosshair among those `keep` accepts.
 fn nearest_where(seen: &[Sighting], keep: impl Fn(&Sighting) -> bool) -> Option<Sighting> {
-    seen.iter()
-        .filter(|s| keep(s))
-        .min_by(|a, b| a.crosshair_distance.total_cmp(&b.crosshair_distance))
-        .copied()
+    crate::perception::nearest_to_crosshair(seen.iter().filter(|s| keep(s))).copied()
 }
 
 /// The most preferred weapon owned with ammo left (the fist needs none).

@@ -5,11 +5,11 @@ use crate::policy::Policy;
 use crate::Result;
 use d2ah_agent::actions::TURN;
 use d2ah_agent::actions::{masked_argmax, masked_sample};
-use d2ah_agent::contract::AuxHead;
+use d2ah_agent::contract::{AuxHead, AUX_COUNT};
 use d2ah_agent::masks::{action_mask, MaskInfo, Side};
 use d2ah_agent::obs::Hud;
 use d2ah_agent::options::{Situation, Termination, Worker};
-use d2ah_agent::perception::{FrameInfo, ObjectClass, Sighting};
+use d2ah_agent::perception::{aim_column, column_bearing, FrameInfo, ObjectClass, Sighting};
 use d2ah_agent::rng::SplitMix64;
 
 /// How choices are drawn from the policy's distributions.
@@ -32,27 +32,42 @@ pub struct Decision {
     pub aux_probabilities: Vec<f32>,
 }
 
-/// Stands in for privileged perception at play time: the aux heads' probabilities tell
-/// whether an enemy is in view; resources cannot be seen by any head, so one is assumed
-/// present and the Collector's option ends on a pickup or its time limit instead.
-pub fn pixel_frame(aux_probabilities: &[f32]) -> FrameInfo {
-    let p = |head: AuxHead| aux_probabilities[head as usize];
-    let unseen = |class| Sighting {
+/// What the pixel-derived heads see in one frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PixelView {
+    /// Stands in for privileged perception: resources cannot be seen by any head, so one is
+    /// assumed present and the Collector's option ends on a pickup or its time limit instead.
+    pub frame: FrameInfo,
+    /// Where the enemy to aim at is ([`aim_column`]'s centre), from a model with enemy
+    /// columns; `None` from one without, or with no column lit.
+    pub enemy_bearing: Option<f32>,
+}
+
+/// Reads the aux heads' logits (flags, then enemy columns if the model has them): an enemy
+/// is in view when the enemy-visible flag or an enemy column says so.
+pub fn pixel_view(aux_logits: &[f32]) -> PixelView {
+    let said = |head: AuxHead| aux_logits[head as usize] > 0.0;
+    let enemy_bearing = aim_column(&aux_logits[AUX_COUNT..]).map(column_bearing);
+    let sighting = |class, bearing: f32| Sighting {
         object_id: 0,
         class,
-        crosshair_distance: 0.0,
-        bearing: 0.0,
+        crosshair_distance: bearing.abs(),
+        bearing,
         depth: 0,
         pixels: 0,
     };
-    FrameInfo {
-        enemies: if p(AuxHead::EnemyVisible) > 0.5 {
-            vec![unseen(ObjectClass::Enemy)]
-        } else {
-            vec![]
+    let enemies = match enemy_bearing {
+        Some(bearing) => vec![sighting(ObjectClass::Enemy, bearing)],
+        None if said(AuxHead::EnemyVisible) => vec![sighting(ObjectClass::Enemy, 0.0)],
+        None => vec![],
+    };
+    PixelView {
+        frame: FrameInfo {
+            enemies,
+            resources: vec![sighting(ObjectClass::Ammo, 0.0)],
+            obstacle_ahead: said(AuxHead::ObstacleAhead),
         },
-        resources: vec![unseen(ObjectClass::Ammo)],
-        obstacle_ahead: p(AuxHead::ObstacleAhead) > 0.5,
+        enemy_bearing,
     }
 }
 
@@ -115,7 +130,10 @@ impl Brain {
     pub fn decide(&mut self, screen: &[f32], hud_features: &[f32], hud: Hud) -> Result<Decision> {
         let out = self.policy.run(screen, hud_features)?;
         let aux_probabilities: Vec<f32> = out.aux_logits.iter().map(|&l| sigmoid(l)).collect();
-        let frame = pixel_frame(&aux_probabilities);
+        let PixelView {
+            frame,
+            enemy_bearing,
+        } = pixel_view(&out.aux_logits);
         let ends = match (&self.option, &self.last) {
             (Some((worker, steps)), Some((last_frame, last_hud))) => self.termination.option_ends(
                 *worker,
@@ -152,6 +170,7 @@ impl Brain {
             hud,
             usable_item: None,
             turning_away: self.turning_away.filter(|_| frame.obstacle_ahead && !ends),
+            enemy_bearing,
         };
         let allowed = if self.masks {
             action_mask(&self.space, worker, &info)
@@ -191,5 +210,38 @@ impl Brain {
         self.option = None;
         self.last = None;
         self.turning_away = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use d2ah_agent::contract::ENEMY_COLUMNS;
+
+    #[test]
+    fn pixel_view_reads_flags_and_aims_at_the_lit_column_nearest_the_crosshair() {
+        // Flags alone (a model from before the enemy columns): no bearing to aim by.
+        let old = pixel_view(&[2.0, -1.0]);
+        assert!(old.frame.enemy_visible());
+        assert!(!old.frame.obstacle_ahead);
+        assert_eq!(old.enemy_bearing, None);
+
+        let mut logits = vec![-4.0; AUX_COUNT + ENEMY_COLUMNS];
+        logits[AuxHead::ObstacleAhead as usize] = 1.0;
+        let none = pixel_view(&logits);
+        assert!(!none.frame.enemy_visible() && none.frame.obstacle_ahead);
+        assert_eq!(none.enemy_bearing, None);
+
+        // Columns 1 and 8 lit: 8 is nearer the centre (between columns 5 and 6). A lit column
+        // counts as an enemy in view even when the flag says no.
+        logits[AUX_COUNT + 1] = 3.0;
+        logits[AUX_COUNT + 8] = 0.2;
+        let view = pixel_view(&logits);
+        assert_eq!(view.enemy_bearing, Some(column_bearing(8)));
+        assert!(view.frame.enemy_visible());
+        assert_eq!(
+            view.frame.target_enemy().unwrap().bearing,
+            column_bearing(8)
+        );
     }
 }

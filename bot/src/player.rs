@@ -4,7 +4,9 @@ use crate::brain::{Brain, Decision, Sampling};
 use crate::policy::Policy;
 use crate::setup::{pixel_game, use_map, MapRef, Timing};
 use crate::{BotError, Result};
-use d2ah_agent::contract::{AUX_HEADS, SCREEN_CHANNELS, SCREEN_HEIGHT, SCREEN_WIDTH};
+use d2ah_agent::contract::{
+    AUX_HEADS, ENEMY_COLUMNS, SCREEN_CHANNELS, SCREEN_HEIGHT, SCREEN_WIDTH,
+};
 use d2ah_agent::obs::{screen_to_input, Hud};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -163,7 +165,7 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
         .max(1);
     // Before the engine starts, so an unwritable path fails at once.
     let mut trace = match &config.trace {
-        Some(path) => Some(Trace::create(path, brain.policy().card())?),
+        Some(path) => Some(Trace::create(path, brain.policy())?),
         None => None,
     };
     let mut game = start(config, &brain)?;
@@ -249,7 +251,10 @@ pub struct Trace {
 }
 
 impl Trace {
-    pub fn create(path: &std::path::Path, card: &d2ah_agent::contract::ModelCard) -> Result<Trace> {
+    /// A trace of a model's decisions, with a column per aux head (the enemy columns too,
+    /// when it has them).
+    pub fn create(path: &std::path::Path, policy: &crate::policy::Policy) -> Result<Trace> {
+        let card = policy.card();
         let file = std::fs::File::create(path).map_err(|source| BotError::Trace {
             path: path.to_path_buf(),
             source,
@@ -261,6 +266,9 @@ impl Trace {
         };
         let mut header = vec!["tic".to_string(), "health".into(), "worker".into()];
         header.extend(AUX_HEADS.iter().map(|head| format!("p_{}", head.name())));
+        if policy.enemy_columns() {
+            header.extend((0..ENEMY_COLUMNS).map(|c| format!("p_enemy_column{c}")));
+        }
         header.extend(trace.space.sub_spaces.iter().map(|sub| sub.name.clone()));
         trace.line(&header.join(","))?;
         Ok(trace)

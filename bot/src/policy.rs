@@ -1,7 +1,7 @@
 //! The exported policy, loaded with tract and checked against the model contract.
 use crate::{BotError, Result};
 use d2ah_agent::contract::{
-    ModelCard, AUX_COUNT, HUD_DIM, INPUT_HUD, INPUT_SCREEN, MODEL_CARD_KEY, OUTPUTS, SCREEN_SHAPE,
+    aux_width, ModelCard, HUD_DIM, INPUT_HUD, INPUT_SCREEN, MODEL_CARD_KEY, OUTPUTS, SCREEN_SHAPE,
     WORKER_COUNT,
 };
 use std::path::Path;
@@ -23,6 +23,7 @@ pub struct Policy {
     plan: std::sync::Arc<TypedRunnableModel>,
     card: ModelCard,
     action_total: usize,
+    enemy_columns: bool,
 }
 
 impl Policy {
@@ -85,21 +86,29 @@ impl Policy {
                 ))
             })?;
         let action_total = card.action_space.total();
-        let policy = Policy {
+        let mut policy = Policy {
             plan,
             card,
             action_total,
+            enemy_columns: false,
         };
-        // One dry run proves every output has its contract shape.
+        // One dry run proves every output has its contract shape; the aux width tells
+        // whether the model has enemy columns.
         let probe = policy
             .run(&vec![0.0; c * h * w], &[0.0; HUD_DIM])
             .map_err(|e| bad(format!("dry run failed: {e}")))?;
+        policy.enemy_columns = probe.aux_logits.len() == aux_width(true);
         policy.check_shapes(&probe).map_err(bad)?;
         Ok(policy)
     }
 
     pub fn card(&self) -> &ModelCard {
         &self.card
+    }
+
+    /// Whether `aux_logits` carries the enemy-column heads after the flags.
+    pub fn enemy_columns(&self) -> bool {
+        self.enemy_columns
     }
 
     fn check_shapes(&self, out: &PolicyOutput) -> std::result::Result<(), String> {
@@ -111,7 +120,6 @@ impl Policy {
                 WORKER_COUNT * self.action_total,
             ),
             ("values", out.values.len(), 1 + WORKER_COUNT),
-            ("aux_logits", out.aux_logits.len(), AUX_COUNT),
         ];
         for (name, got, want) in expect {
             if got != want {
@@ -119,6 +127,15 @@ impl Policy {
                     "output {name} has {got} values, the model card's action space implies {want}"
                 ));
             }
+        }
+        if out.aux_logits.len() != aux_width(self.enemy_columns) {
+            return Err(format!(
+                "output aux_logits has {} values, the contract allows {} (flags) or {} (flags \
+                 and enemy columns)",
+                out.aux_logits.len(),
+                aux_width(false),
+                aux_width(true)
+            ));
         }
         Ok(())
     }

@@ -31,7 +31,7 @@ import torch.nn.functional as F
 SCREEN = (3, 72, 128)
 HUD_DIM = 16
 WORKERS = 4
-AUX = 2
+AUX = 2 + 12  # the flags, then the enemy columns
 FEATURES = 64
 MASK_HW = (5, 12)
 

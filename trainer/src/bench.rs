@@ -43,7 +43,7 @@ pub struct Batch {
     pub old_logp: Tensor,
     pub advantages: Tensor,
     pub returns: Tensor,
-    /// 0/1 labels `[N, AUX_COUNT]`.
+    /// 0/1 labels `[N, contract::aux_width(config.enemy_columns)]`.
     pub aux_labels: Tensor,
 }
 
@@ -67,11 +67,12 @@ impl Batch {
         let old_logp = Tensor::from_vec(floats(n, -4.0, -1.0), n, dev)?;
         let advantages = Tensor::from_vec(floats(n, -1.0, 1.0), n, dev)?;
         let returns = Tensor::from_vec(floats(n, -1.0, 1.0), n, dev)?;
-        let aux: Vec<f32> = floats(n * contract::AUX_COUNT, 0.0, 1.0)
+        let aux_width = contract::aux_width(config.enemy_columns);
+        let aux: Vec<f32> = floats(n * aux_width, 0.0, 1.0)
             .iter()
             .map(|x| x.round())
             .collect();
-        let aux_labels = Tensor::from_vec(aux, (n, contract::AUX_COUNT), dev)?;
+        let aux_labels = Tensor::from_vec(aux, (n, aux_width), dev)?;
         Ok(Self {
             screen,
             hud,

@@ -21,10 +21,11 @@ use crate::write_atomically;
 use anyhow::{ensure, Context, Result};
 use candle_core::{DType, Device, Tensor, D};
 use d2ah_agent::actions::{masked_sample, ActionSpace};
-use d2ah_agent::contract::{AUX_COUNT, HUD_DIM, WORKER_COUNT};
+use d2ah_agent::contract::{aux_width, AUX_COUNT, HUD_DIM, WORKER_COUNT};
 use d2ah_agent::masks::{action_mask, MaskInfo, MASKED_LOGIT};
 use d2ah_agent::obs::SCREEN_LEN;
 use d2ah_agent::options::{label_option, Worker};
+use d2ah_agent::perception::{aim_column, aux_targets};
 use d2ah_agent::rng::SplitMix64;
 use d2ah_agent::scripted::scripted_action;
 use d2ah_bot::brain::{Brain, Sampling};
@@ -86,7 +87,10 @@ pub struct Demos {
     pub option: Vec<u32>,
     pub joint: Vec<u32>,
     pub allowed: Vec<u8>,
+    /// Aux targets, `aux_width` per row (`contract::aux_width`: recordings from before the
+    /// enemy columns have the flags alone).
     pub aux: Vec<f32>,
+    pub aux_width: usize,
     pub sub_spaces: usize,
     pub total: usize,
 }
@@ -109,6 +113,13 @@ impl Demos {
             self.total,
             other.sub_spaces,
             other.total
+        );
+        ensure!(
+            self.aux_width == other.aux_width,
+            "demonstrations with different aux targets ({} against {} per step): recordings \
+             from before the enemy columns cannot be pooled with newer ones",
+            self.aux_width,
+            other.aux_width
         );
         self.screen.extend(other.screen);
         self.hud.extend(other.hud);
@@ -142,7 +153,7 @@ impl Demos {
             ),
             (
                 "aux".into(),
-                Tensor::from_slice(&self.aux, (n, AUX_COUNT), dev)?,
+                Tensor::from_slice(&self.aux, (n, self.aux_width), dev)?,
             ),
         ]);
         write_atomically(path, |tmp| {
@@ -176,7 +187,8 @@ impl Demos {
         ensure!(
             screen.dims() == [n, SCREEN_LEN]
                 && hud.dims() == [n, HUD_DIM]
-                && aux.dims() == [n, AUX_COUNT]
+                && aux.dim(0)? == n
+                && [aux_width(false), aux_width(true)].contains(&aux.dim(1)?)
                 && joint.dim(0)? == n
                 && allowed.dim(0)? == n,
             "{}: tensors disagree on the sample count or the policy's input sizes",
@@ -190,6 +202,7 @@ impl Demos {
             option: option.to_vec1()?,
             joint: joint.flatten_all()?.to_vec1()?,
             allowed: allowed.flatten_all()?.to_vec1()?,
+            aux_width: aux.dim(1)?,
             aux: aux.flatten_all()?.to_vec1()?,
         })
     }
@@ -239,7 +252,7 @@ impl Demos {
             option: Tensor::from_vec(option, (b, 1), dev)?,
             joint: Tensor::from_vec(joint, (b, self.sub_spaces), dev)?,
             bias: Tensor::from_vec(bias, (b, self.total), dev)?,
-            aux: Tensor::from_vec(pick(&self.aux, AUX_COUNT), (b, AUX_COUNT), dev)?,
+            aux: Tensor::from_vec(pick(&self.aux, self.aux_width), (b, self.aux_width), dev)?,
         })
     }
 }
@@ -298,6 +311,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         joint: Vec::new(),
         allowed: Vec::new(),
         aux: Vec::new(),
+        aux_width: aux_width(true),
         sub_spaces: space.sub_spaces.len(),
         total,
     };
@@ -357,8 +371,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                 demos.option.push(worker.index() as u32);
                 demos.joint.extend(expert.iter().map(|&c| c as u32));
                 demos.allowed.extend(allowed.iter().map(|&a| u8::from(a)));
-                demos.aux.push(f32::from(u8::from(frame.enemy_visible())));
-                demos.aux.push(f32::from(u8::from(frame.obstacle_ahead)));
+                demos.aux.extend(aux_targets(&frame, true));
                 counts[worker.index()] += 1;
             }
             actions.push(space.decode(&executed)?);
@@ -440,7 +453,12 @@ pub struct EpochReport {
     /// Mean -log pi_c(o|s) on the held-out samples (Eq 2's loss per sample).
     pub heldout_nll: f32,
     pub heldout_accuracy: f32,
+    /// Over the enemy-visible and obstacle-ahead flags.
     pub heldout_aux_accuracy: f32,
+    /// Share of the held-out samples with an enemy in view where the enemy columns point at
+    /// the labelled target's column ([`aim_column`]); absent without enemy columns or enemies.
+    #[serde(default)]
+    pub heldout_aim_accuracy: Option<f32>,
     /// Share of sub-space choices where the labelled worker's most likely allowed choice is
     /// the demonstrator's (only with `workers`).
     pub heldout_action_accuracy: Option<f32>,
@@ -505,7 +523,11 @@ pub fn pretrain(
         .count() as f32
         / heldout.len() as f32;
 
-    let policy = Policy::new(PolicyConfig::new(space.total(), config.seed))?;
+    // Recordings from before the enemy columns train a policy without them.
+    let policy = Policy::new(PolicyConfig {
+        enemy_columns: demos.aux_width == aux_width(true),
+        ..PolicyConfig::new(space.total(), config.seed)
+    })?;
     let mut adam = Adam::new(
         policy.vars(),
         AdamConfig {
@@ -553,12 +575,16 @@ pub fn pretrain(
             &bar,
             format!(
                 "epoch {epoch}: train loss {:.4}, held-out NLL {:.4}, option accuracy {:.3} \
-             (majority baseline {:.3}), aux accuracy {:.3}{}",
+             (majority baseline {:.3}), aux accuracy {:.3}{}{}",
                 epoch_report.train_loss,
                 epoch_report.heldout_nll,
                 epoch_report.heldout_accuracy,
                 majority_baseline_accuracy,
                 epoch_report.heldout_aux_accuracy,
+                epoch_report
+                    .heldout_aim_accuracy
+                    .map(|a| format!(", aim accuracy {a:.3}"))
+                    .unwrap_or_default(),
                 epoch_report
                     .heldout_action_accuracy
                     .map(|a| format!(", action accuracy {a:.3}"))
@@ -656,6 +682,7 @@ fn evaluate(
     let total = demos.total;
     let (mut nll, mut right, mut aux_right, mut action_right, mut action_count) =
         (0f64, 0usize, 0usize, 0usize, 0usize);
+    let (mut aim_right, mut aim_count) = (0usize, 0usize);
     for rows in heldout.chunks(config.batch) {
         // Unweighted: the held-out NLL stays the plain mean, comparable across runs.
         let batch = demos.batch(rows, 1.0)?;
@@ -670,11 +697,16 @@ fn evaluate(
         let aux = losses.aux_logits.to_vec2::<f32>()?;
         let targets = batch.aux.to_vec2::<f32>()?;
         for (a, t) in aux.iter().zip(&targets) {
-            aux_right += a
+            aux_right += a[..AUX_COUNT]
                 .iter()
-                .zip(t)
+                .zip(&t[..AUX_COUNT])
                 .filter(|(logit, target)| (**logit > 0.0) == (**target > 0.5))
                 .count();
+            let wanted: Vec<f32> = t[AUX_COUNT..].iter().map(|t| t - 0.5).collect();
+            if let Some(column) = aim_column(&wanted) {
+                aim_count += 1;
+                aim_right += usize::from(aim_column(&a[AUX_COUNT..]) == Some(column));
+            }
         }
         if config.workers {
             let logits = (losses.worker_logits + &batch.bias)?.to_vec2::<f32>()?;
@@ -698,6 +730,7 @@ fn evaluate(
         heldout_nll: (nll / f64::from(n)) as f32,
         heldout_accuracy: right as f32 / n,
         heldout_aux_accuracy: aux_right as f32 / (n * AUX_COUNT as f32),
+        heldout_aim_accuracy: (aim_count > 0).then(|| aim_right as f32 / aim_count as f32),
         heldout_action_accuracy: config
             .workers
             .then(|| action_right as f32 / action_count.max(1) as f32),

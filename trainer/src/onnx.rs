@@ -137,7 +137,10 @@ pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, Expo
             contract::OUTPUT_MASK,
             vec![contract::MASK_HEIGHT, contract::MASK_WIDTH],
         ),
-        (contract::OUTPUT_AUX_LOGITS, vec![contract::AUX_COUNT]),
+        (
+            contract::OUTPUT_AUX_LOGITS,
+            vec![contract::aux_width(cfg.enemy_columns)],
+        ),
     ];
     debug_assert!(output_dims.iter().map(|o| o.0).eq(contract::OUTPUTS));
     let graph = GraphProto {

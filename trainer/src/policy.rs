@@ -40,6 +40,10 @@ pub struct PolicyConfig {
     pub trunk_hidden: usize,
     /// Channels of the mask net's hidden conv.
     pub mask_hidden: usize,
+    /// Whether the aux head has the enemy-column heads after its flags
+    /// (`contract::ENEMY_COLUMNS`); checkpoints from before them have not.
+    #[serde(default)]
+    pub enemy_columns: bool,
 }
 
 impl PolicyConfig {
@@ -53,6 +57,7 @@ impl PolicyConfig {
             hud_hidden: 64,
             trunk_hidden: 512,
             mask_hidden: 32,
+            enemy_columns: true,
         }
     }
 }
@@ -118,7 +123,7 @@ pub struct PolicyOutput {
     pub values: Tensor,
     /// m(s), `[N, MASK_HEIGHT, MASK_WIDTH]` in [0, 1] (`unsqueeze(1)` to gate features).
     pub mask: Tensor,
-    /// `[N, AUX_COUNT]`
+    /// `[N, contract::aux_width(enemy_columns)]`
     pub aux_logits: Tensor,
     /// f(s), `[N, FEATURE_CHANNELS, MASK_HEIGHT, MASK_WIDTH]`, before the mask.
     pub features: Tensor,
@@ -336,7 +341,8 @@ impl Policy {
             0.01,
         )?;
         let value_head = Dense::new(&hvb.pp("value"), (t, 1 + workers), id, 1.0)?;
-        let aux_head = Dense::new(&hvb.pp("aux"), (t, contract::AUX_COUNT), id, 1.0)?;
+        let aux_width = contract::aux_width(config.enemy_columns);
+        let aux_head = Dense::new(&hvb.pp("aux"), (t, aux_width), id, 1.0)?;
         let pvb = vb.pp("projection");
         let projection = [
             Conv::new(&pvb.pp("conv1"), (c, c, 3), 1, 1, relu)?,
@@ -569,7 +575,8 @@ mod tests {
         assert_eq!(out.action_logits.dims(), [3, contract::WORKER_COUNT, 24]);
         assert_eq!(out.values.dims(), [3, 1 + contract::WORKER_COUNT]);
         assert_eq!(out.mask.dims(), [3, h, w]);
-        assert_eq!(out.aux_logits.dims(), [3, contract::AUX_COUNT]);
+        let aux = contract::AUX_COUNT + contract::ENEMY_COLUMNS;
+        assert_eq!(out.aux_logits.dims(), [3, aux]);
         assert_eq!(out.features.dims(), [3, FEATURE_CHANNELS, h, w]);
         assert_eq!(
             policy.project(&out.features).unwrap().dims(),

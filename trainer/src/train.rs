@@ -13,12 +13,11 @@ use crate::write_atomically;
 use anyhow::{bail, ensure, Context, Result};
 use candle_core::{DType, Device, Tensor};
 use d2ah_agent::actions::{masked_sample, ActionSpace};
-use d2ah_agent::contract::{
-    ModelCard, ScreenSource, TrainingRun, AUX_COUNT, HUD_DIM, WORKER_COUNT,
-};
+use d2ah_agent::contract::{ModelCard, ScreenSource, TrainingRun, HUD_DIM, WORKER_COUNT};
 use d2ah_agent::masks::{action_mask, MaskInfo, MASKED_LOGIT};
 use d2ah_agent::obs::SCREEN_LEN;
 use d2ah_agent::options::{Situation, Termination, Worker};
+use d2ah_agent::perception::aux_targets;
 use d2ah_agent::rewards::{extrinsic, intrinsic_reward, ExtrinsicRewards, ToolUse};
 use d2ah_agent::rng::SplitMix64;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -151,11 +150,20 @@ struct Storage {
     values: Vec<f32>,
     rewards: Vec<f32>,
     dones: Vec<bool>,
+    /// Aux targets, `aux_width` per row.
     aux: Vec<f32>,
+    aux_width: usize,
 }
 
 impl Storage {
-    fn new(rows: usize, sub_spaces: usize, total: usize, privileged: bool) -> Storage {
+    fn new(
+        rows: usize,
+        sub_spaces: usize,
+        total: usize,
+        privileged: bool,
+        enemy_columns: bool,
+    ) -> Storage {
+        let aux_width = d2ah_agent::contract::aux_width(enemy_columns);
         Storage {
             screen: vec![0.0; rows * SCREEN_LEN],
             hud: vec![0.0; rows * HUD_DIM],
@@ -171,7 +179,8 @@ impl Storage {
             values: vec![0.0; rows * (1 + WORKER_COUNT)],
             rewards: vec![0.0; rows],
             dones: vec![false; rows],
-            aux: vec![0.0; rows * AUX_COUNT],
+            aux: vec![0.0; rows * aux_width],
+            aux_width,
         }
     }
 }
@@ -398,7 +407,13 @@ pub fn train(
     let n = config.envs;
     let t_max = config.rollout;
     let rows = n * t_max;
-    let mut store = Storage::new(rows, sub_spaces, total, privileged);
+    let mut store = Storage::new(
+        rows,
+        sub_spaces,
+        total,
+        privileged,
+        policy.config().enemy_columns,
+    );
     let mut rng = SplitMix64::new(config.seed ^ (state.update as u64).wrapping_mul(0x9E37));
     let termination = Termination {
         max_steps: config.option_max_steps,
@@ -445,8 +460,9 @@ pub fn train(
                 }
                 store.values[row * 5..row * 5 + 5].copy_from_slice(&values[i]);
                 let frame = extras[i].frame.clone().unwrap_or_default();
-                store.aux[row * 2] = f32::from(u8::from(frame.enemy_visible()));
-                store.aux[row * 2 + 1] = f32::from(u8::from(frame.obstacle_ahead));
+                let w = store.aux_width;
+                store.aux[row * w..(row + 1) * w]
+                    .copy_from_slice(&aux_targets(&frame, policy.config().enemy_columns));
 
                 // The controller picks a worker when the running option ends.
                 let worker = if config.hierarchical {
@@ -890,7 +906,8 @@ fn minibatch_loss(
     stats.clipfrac = clipfrac;
 
     if config.privileged() {
-        let targets = tensor(gather(&store.aux, AUX_COUNT, batch), &[b, AUX_COUNT])?;
+        let w = store.aux_width;
+        let targets = tensor(gather(&store.aux, w, batch), &[b, w])?;
         let aux = ppo::bce_with_logits(&out.aux_logits, &targets)?;
         stats.aux_loss = aux.to_scalar()?;
         loss = (loss + (aux * config.aux_coef)?)?;
