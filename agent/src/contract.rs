@@ -62,9 +62,10 @@ pub const AUX_COUNT: usize = 2;
 /// Every head, in output order.
 pub const AUX_HEADS: [AuxHead; AUX_COUNT] = [AuxHead::EnemyVisible, AuxHead::ObstacleAhead];
 
-/// Enemy-column heads: head `c` says an enemy's centre is in the `c`-th twelfth of the
-/// screen from the left (7.5 degrees of the 90 degree view), one per feature-map column.
-/// They tell the bot where to aim.
+/// Enemy-column logits: column `c` is the `c`-th twelfth of the screen from the left (7.5
+/// degrees of the 90 degree view), one per feature-map column. With a fixed logit 0 for
+/// "no enemy" they form one softmax: which column holds the centre of the enemy to aim at
+/// (the one nearest the crosshair), if any. They tell the bot where to aim.
 pub const ENEMY_COLUMNS: usize = MASK_WIDTH;
 
 /// Width of `aux_logits`: the [`AUX_COUNT`] flags, then the enemy columns if the model has

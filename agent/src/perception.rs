@@ -203,19 +203,25 @@ pub fn column_bearing(column: usize) -> f32 {
     (column as f32 + 0.5) / ENEMY_COLUMNS as f32 - 0.5
 }
 
-/// The column to aim at from enemy-column scores (logits, or targets less one half): of the
-/// columns scoring above 0, the one nearest the crosshair (the surer on a tie).
+/// The column to aim at from enemy-column scores (logits, or 0/1 targets less one half):
+/// the highest-scoring column, if its score is above 0 (above the fixed "none" logit of
+/// `aux_logits`' column softmax); of equal scores, the one nearest the crosshair.
 pub fn aim_column(column_scores: &[f32]) -> Option<usize> {
+    // In half-columns from the centre: exact, where bearings would round.
+    let off = |c: usize| (2 * c + 1).abs_diff(ENEMY_COLUMNS);
     column_scores
         .iter()
         .enumerate()
         .filter(|(_, &score)| score > 0.0)
-        .min_by(|(a, sa), (b, sb)| {
-            // In half-columns from the centre: exact, where bearings would round.
-            let off = |c: usize| (2 * c + 1).abs_diff(ENEMY_COLUMNS);
-            off(*a).cmp(&off(*b)).then(sb.total_cmp(sa))
-        })
+        .max_by(|(a, sa), (b, sb)| sa.total_cmp(sb).then(off(*b).cmp(&off(*a))))
         .map(|(column, _)| column)
+}
+
+/// The class `aux_logits`' column softmax is trained to: 0 for no enemy in view, `1 + c`
+/// for the [`aim_column`] `c` of 0/1 column targets.
+pub fn aim_class(column_targets: &[f32]) -> u32 {
+    let scores: Vec<f32> = column_targets.iter().map(|t| t - 0.5).collect();
+    aim_column(&scores).map_or(0, |c| 1 + c as u32)
 }
 
 /// The aux heads' 0/1 targets for `frame`, in `aux_logits` order: enemy visible, obstacle
@@ -647,15 +653,18 @@ mod tests {
         assert_eq!(aim_column(&scores), Some(6));
         let mut logits = vec![-3.0; ENEMY_COLUMNS];
         assert_eq!(aim_column(&logits), None);
-        logits[0] = 4.0;
+        logits[0] = 0.5;
         assert_eq!(aim_column(&logits), Some(0));
-        logits[5] = 0.5;
-        logits[6] = 1.5;
+        logits[9] = 1.5;
+        assert_eq!(aim_column(&logits), Some(9), "the surest");
+        logits[4] = 1.5;
         assert_eq!(
             aim_column(&logits),
-            Some(6),
-            "the surer of two at the centre"
+            Some(4),
+            "of two as sure, the nearer the centre"
         );
+        assert_eq!(aim_class(&with[AUX_COUNT..]), 7);
+        assert_eq!(aim_class(&[0.0; ENEMY_COLUMNS]), 0);
         let empty = aux_targets(&FrameInfo::default(), true);
         assert!(empty.iter().all(|&t| t == 0.0));
     }

@@ -44,7 +44,7 @@ pub struct PixelView {
 }
 
 /// Reads the aux heads' logits (flags, then enemy columns if the model has them): an enemy
-/// is in view when the enemy-visible flag or an enemy column says so.
+/// is in view when the enemy-visible flag or an enemy column (likelier than none) says so.
 pub fn pixel_view(aux_logits: &[f32]) -> PixelView {
     let said = |head: AuxHead| aux_logits[head as usize] > 0.0;
     let enemy_bearing = aim_column(&aux_logits[AUX_COUNT..]).map(column_bearing);
@@ -232,16 +232,16 @@ mod tests {
         assert!(!none.frame.enemy_visible() && none.frame.obstacle_ahead);
         assert_eq!(none.enemy_bearing, None);
 
-        // Columns 1 and 8 lit: 8 is nearer the centre (between columns 5 and 6). A lit column
-        // counts as an enemy in view even when the flag says no.
+        // Columns 1 and 8 above "none": the likelier, 1, is aimed at. A lit column counts as
+        // an enemy in view even when the flag says no.
         logits[AUX_COUNT + 1] = 3.0;
         logits[AUX_COUNT + 8] = 0.2;
         let view = pixel_view(&logits);
-        assert_eq!(view.enemy_bearing, Some(column_bearing(8)));
+        assert_eq!(view.enemy_bearing, Some(column_bearing(1)));
         assert!(view.frame.enemy_visible());
         assert_eq!(
             view.frame.target_enemy().unwrap().bearing,
-            column_bearing(8)
+            column_bearing(1)
         );
     }
 }

@@ -25,7 +25,7 @@ use d2ah_agent::contract::{aux_width, AUX_COUNT, HUD_DIM, WORKER_COUNT};
 use d2ah_agent::masks::{action_mask, MaskInfo, MASKED_LOGIT};
 use d2ah_agent::obs::SCREEN_LEN;
 use d2ah_agent::options::{label_option, Worker};
-use d2ah_agent::perception::{aim_column, aux_targets};
+use d2ah_agent::perception::{aim_class, aim_column, aux_targets};
 use d2ah_agent::rng::SplitMix64;
 use d2ah_agent::scripted::scripted_action;
 use d2ah_bot::brain::{Brain, Sampling};
@@ -253,7 +253,25 @@ impl Demos {
             joint: Tensor::from_vec(joint, (b, self.sub_spaces), dev)?,
             bias: Tensor::from_vec(bias, (b, self.total), dev)?,
             aux: Tensor::from_vec(pick(&self.aux, self.aux_width), (b, self.aux_width), dev)?,
+            aim: self.aim_classes(rows)?,
         })
+    }
+
+    /// The aim class of each of `rows` (`[B, 1]`), for recordings with enemy columns.
+    fn aim_classes(&self, rows: &[usize]) -> Result<Option<Tensor>> {
+        if self.aux_width != aux_width(true) {
+            return Ok(None);
+        }
+        let w = self.aux_width;
+        let classes: Vec<u32> = rows
+            .iter()
+            .map(|&r| aim_class(&self.aux[r * w + AUX_COUNT..(r + 1) * w]))
+            .collect();
+        Ok(Some(Tensor::from_vec(
+            classes,
+            (rows.len(), 1),
+            &Device::Cpu,
+        )?))
     }
 }
 
@@ -266,6 +284,8 @@ struct DemoBatch {
     joint: Tensor,
     bias: Tensor,
     aux: Tensor,
+    /// [`aim_class`]es `[B, 1]`, with enemy columns.
+    aim: Option<Tensor>,
 }
 
 /// Records demonstrations into `out_dir` (`demos.safetensors`, `demos.json`).
@@ -644,8 +664,8 @@ fn batch_losses(
         WORKER_COUNT,
     )?;
     let controller = weighted_mean(&lp.flatten_all()?, &batch.weight)?.neg()?;
-    let aux_each = ppo::bce_with_logits_each(&out.aux_logits, &batch.aux)?;
-    let aux = weighted_mean(&aux_each.mean(1)?, &batch.weight)?;
+    let aux_each = ppo::aux_loss_each(&out.aux_logits, &batch.aux, batch.aim.as_ref())?;
+    let aux = weighted_mean(&aux_each, &batch.weight)?;
     let pick = batch
         .option
         .unsqueeze(2)?

@@ -1,6 +1,7 @@
 //! The PPO pieces as plain functions: GAE (per step and over semi-MDP options), the
 //! factorized log-probabilities under rule-based masks, and the losses (Eq 1, 3, 4-7).
 use candle_core::{DType, Result, Tensor, D};
+use d2ah_agent::contract::AUX_COUNT;
 
 /// Generalized advantage estimation over one env's rollout.
 ///
@@ -145,6 +146,26 @@ pub fn bce_with_logits_each(logits: &Tensor, targets: &Tensor) -> Result<Tensor>
     (relu - (logits * targets)?)? + soft
 }
 
+/// Per-sample loss of the aux heads `[B]`: binary cross-entropy averaged over the
+/// `AUX_COUNT` flags (against `targets`' first columns), plus, for a model with enemy
+/// columns, the cross-entropy of the column to aim at, a class of `aim` (u32 `[B, 1]`:
+/// 0 for none, `1 + c` for column `c`) under a softmax over the column logits and a fixed
+/// logit 0 for "none". A column whose logit is above 0 is thus more likely than none.
+pub fn aux_loss_each(logits: &Tensor, targets: &Tensor, aim: Option<&Tensor>) -> Result<Tensor> {
+    let flags = AUX_COUNT;
+    let flag_loss =
+        bce_with_logits_each(&logits.narrow(1, 0, flags)?, &targets.narrow(1, 0, flags)?)?
+            .mean(1)?;
+    let Some(aim) = aim else {
+        return Ok(flag_loss);
+    };
+    let (b, width) = logits.dims2()?;
+    let none = Tensor::zeros((b, 1), logits.dtype(), logits.device())?;
+    let classes = Tensor::cat(&[&none, &logits.narrow(1, flags, width - flags)?], 1)?;
+    let log_p = candle_nn::ops::log_softmax(&classes, D::Minus1)?;
+    flag_loss - log_p.gather(aim, 1)?.squeeze(1)?
+}
+
 /// Fraction of the returns' variance the values explain (1 is perfect, <= 0 useless).
 pub fn explained_variance(values: &[f32], returns: &[f32]) -> f32 {
     let n = returns.len().max(1) as f32;
@@ -267,6 +288,19 @@ mod tests {
             explained_variance(&[1.0, 2.0, 3.0], &[1.0, 2.0, 3.0]),
             1.0
         ));
+        // Aux: flags at logit 0 cost ln 2 each; columns [ln 2, 0] beside "none" at 0 give
+        // the first column 2/4 and none 1/4.
+        let ln2 = 2f32.ln();
+        let logits = Tensor::new(&[[0.0f32, 0.0, ln2, 0.0], [0.0, 0.0, ln2, 0.0]], &dev)?;
+        let targets = Tensor::new(&[[1.0f32, 0.0, 1.0, 0.0], [0.0, 1.0, 0.0, 0.0]], &dev)?;
+        let aim = Tensor::new(&[[1u32], [0]], &dev)?;
+        let each = aux_loss_each(&logits, &targets, Some(&aim))?.to_vec1::<f32>()?;
+        assert!(
+            close(each[0], 2.0 * ln2) && close(each[1], 3.0 * ln2),
+            "{each:?}"
+        );
+        let flags = aux_loss_each(&logits, &targets, None)?.to_vec1::<f32>()?;
+        assert!(flags.iter().all(|&l| close(l, ln2)), "{flags:?}");
         let mut x = [1.0, 2.0, 3.0];
         normalize(&mut x);
         assert!(close(x[0] + x[2], 0.0) && x[1].abs() < 1e-6);

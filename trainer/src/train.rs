@@ -13,11 +13,13 @@ use crate::write_atomically;
 use anyhow::{bail, ensure, Context, Result};
 use candle_core::{DType, Device, Tensor};
 use d2ah_agent::actions::{masked_sample, ActionSpace};
-use d2ah_agent::contract::{ModelCard, ScreenSource, TrainingRun, HUD_DIM, WORKER_COUNT};
+use d2ah_agent::contract::{
+    ModelCard, ScreenSource, TrainingRun, AUX_COUNT, HUD_DIM, WORKER_COUNT,
+};
 use d2ah_agent::masks::{action_mask, MaskInfo, MASKED_LOGIT};
 use d2ah_agent::obs::SCREEN_LEN;
 use d2ah_agent::options::{Situation, Termination, Worker};
-use d2ah_agent::perception::aux_targets;
+use d2ah_agent::perception::{aim_class, aux_targets};
 use d2ah_agent::rewards::{extrinsic, intrinsic_reward, ExtrinsicRewards, ToolUse};
 use d2ah_agent::rng::SplitMix64;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -908,7 +910,20 @@ fn minibatch_loss(
     if config.privileged() {
         let w = store.aux_width;
         let targets = tensor(gather(&store.aux, w, batch), &[b, w])?;
-        let aux = ppo::bce_with_logits(&out.aux_logits, &targets)?;
+        let aim = if policy.config().enemy_columns {
+            let classes: Vec<u32> = batch
+                .iter()
+                .map(|&r| aim_class(&store.aux[r * w + AUX_COUNT..(r + 1) * w]))
+                .collect();
+            Some(Tensor::from_vec(
+                classes,
+                (b, 1),
+                &candle_core::Device::Cpu,
+            )?)
+        } else {
+            None
+        };
+        let aux = ppo::aux_loss_each(&out.aux_logits, &targets, aim.as_ref())?.mean_all()?;
         stats.aux_loss = aux.to_scalar()?;
         loss = (loss + (aux * config.aux_coef)?)?;
     }
