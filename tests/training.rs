@@ -283,6 +283,44 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
     let aim = epochs[2]["heldout_aim_accuracy"].as_f64();
     assert!(aim.is_some_and(|a| (0.0..=1.0).contains(&a)), "{epochs:?}");
 
+    // A second round goes on from the first round's weights: its first epoch fits far
+    // better than the first round's did from fresh ones.
+    let again = dir.path().join("again.safetensors");
+    let init = [
+        "--epochs",
+        "1",
+        "--workers",
+        "--init-from",
+        checkpoint.to_str().unwrap(),
+    ];
+    pretrain(&[&demos], &again, &init);
+    let continued = read_json(&again.with_extension("json"));
+    assert!(continued["config"]["init_from"].is_string());
+    let first = &continued["epochs"][0];
+    assert!(
+        train(first) < train(&epochs[0]),
+        "{first} against {epochs:?}"
+    );
+    let missing = dir.path().join("no-such.safetensors");
+    let (code, _, stderr) = run_bin(
+        "d2ah-train",
+        &[
+            "pretrain",
+            "--demos",
+            demos.to_str().unwrap(),
+            "--out",
+            again.to_str().unwrap(),
+            "--init-from",
+            missing.to_str().unwrap(),
+        ],
+        Duration::from_secs(120),
+    );
+    assert_ne!(code, Some(0));
+    assert!(
+        stderr.contains("--init-from") && stderr.contains("no-such"),
+        "{stderr}"
+    );
+
     // The pre-trained weights start a D2AH run.
     let run = dir.path().join("run");
     let init = ["--init-from", checkpoint.to_str().unwrap()];

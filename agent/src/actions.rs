@@ -297,6 +297,17 @@ impl ActionSpace {
         out
     }
 
+    /// Degrees turned per tic (positive: to the right) by `buttons`, a [`ActionSpace::decode`]
+    /// output: the value of the delta turn button, 0 without one.
+    pub fn turn_degrees(&self, buttons: &[f64]) -> f64 {
+        self.buttons()
+            .iter()
+            .zip(buttons)
+            .filter(|(b, _)| **b == Button::TurnLeftRightDelta)
+            .map(|(_, v)| v)
+            .sum()
+    }
+
     /// `A`: the number of logits one worker outputs.
     pub fn total(&self) -> usize {
         self.sub_spaces.iter().map(|s| s.choices.len()).sum()
@@ -596,6 +607,7 @@ mod tests {
         expected[5] = 1.0; // ATTACK
         expected[10] = 1.0; // SELECT_WEAPON3
         assert_eq!(action, expected);
+        assert_eq!(space.turn_degrees(&action), -TURN_SLOW_DEGREES);
         assert_eq!(space.decode(&[0; 6]).unwrap(), vec![0.0; 15]);
         assert!(matches!(
             space.decode(&[0; 5]),

@@ -359,9 +359,21 @@ fn lower_median(histogram: &[usize; 256]) -> Option<u8> {
     None
 }
 
+/// An enemy must cover 1/this of the screen to count as in view: 20 pixels at 160x120,
+/// about 750 map units away for a whole player. Farther ones are a few pixels of the
+/// policy's 128x72 input, which the aux heads cannot tell from the walls (they had learnt
+/// to see enemies on green walls), and out of the pistol's reach anyway.
+pub const MIN_ENEMY_SCREEN_FRACTION: usize = 960;
+
+/// The pixels an enemy must cover on a `width` x `height` screen (at least 1).
+pub fn min_enemy_pixels(width: usize, height: usize) -> usize {
+    (width * height).div_ceil(MIN_ENEMY_SCREEN_FRACTION).max(1)
+}
+
 /// Reads one frame: enemies and resources in view (labels list order) and whether a wall is
 /// directly ahead (strip depth under [`OBSTACLE_DEPTH`]). Objects with no visible pixel in
-/// the labels buffer are not in view and are left out.
+/// the labels buffer are not in view and are left out, and so are enemies smaller than
+/// [`min_enemy_pixels`].
 pub fn perceive(frame: &Frame) -> Result<FrameInfo> {
     frame.check()?;
     let centre = (frame.width as f32 / 2.0, frame.height as f32 / 2.0);
@@ -378,6 +390,9 @@ pub fn perceive(frame: &Frame) -> Result<FrameInfo> {
         let Some((pixels, depth)) = frame.depth_of(object) else {
             continue;
         };
+        if class == ObjectClass::Enemy && pixels < min_enemy_pixels(frame.width, frame.height) {
+            continue;
+        }
         let bx = object.x as f32 + object.width as f32 / 2.0;
         let by = object.y as f32 + object.height as f32 / 2.0;
         let sighting = Sighting {
@@ -607,6 +622,40 @@ mod tests {
         assert!(matches!(perceive(&f), Err(Error::BufferSize { .. })));
         let mut small = vec![0.0; 10];
         assert!(depth_detection_map(&frame(&s), &mut small).is_err());
+    }
+
+    #[test]
+    fn enemies_too_small_to_make_out_are_not_in_view() {
+        let (w, h) = (160, 120);
+        assert_eq!(min_enemy_pixels(w, h), 20);
+        assert_eq!(min_enemy_pixels(8, 6), 1);
+        // A 4x4 enemy (16 pixels) and a 5x4 one (20), both players, on a 160x120 screen.
+        let mut labels = vec![0u8; w * h];
+        for (value, x0) in [(1u8, 10usize), (2, 100)] {
+            let wide = if value == 1 { 4 } else { 5 };
+            for y in 50..54 {
+                for x in x0..x0 + wide {
+                    labels[y * w + x] = value;
+                }
+            }
+        }
+        let depth = vec![30u8; w * h];
+        let objects = [
+            object(1, "DoomPlayer", 1, [10, 50, 4, 4]),
+            object(2, "DoomPlayer", 2, [100, 50, 5, 4]),
+        ];
+        let info = perceive(&Frame {
+            width: w,
+            height: h,
+            depth: &depth,
+            labels: &labels,
+            objects: &objects,
+            player_id: Some(9),
+            own_position: None,
+        })
+        .unwrap();
+        let seen: Vec<u32> = info.enemies.iter().map(|e| e.object_id).collect();
+        assert_eq!(seen, [2]);
     }
 
     fn enemy_at(bearing: f32, crosshair_distance: f32) -> Sighting {

@@ -6,7 +6,7 @@ use crate::Result;
 use d2ah_agent::actions::TURN;
 use d2ah_agent::actions::{masked_argmax, masked_sample};
 use d2ah_agent::contract::{AuxHead, AUX_COUNT};
-use d2ah_agent::masks::{action_mask, MaskInfo, Side};
+use d2ah_agent::masks::{action_mask, MaskInfo, Side, FIELD_OF_VIEW_DEGREES};
 use d2ah_agent::obs::Hud;
 use d2ah_agent::options::{Situation, Termination, Worker};
 use d2ah_agent::perception::{aim_column, column_bearing, FrameInfo, ObjectClass, Sighting};
@@ -48,17 +48,14 @@ pub struct PixelView {
 pub fn pixel_view(aux_logits: &[f32]) -> PixelView {
     let said = |head: AuxHead| aux_logits[head as usize] > 0.0;
     let enemy_bearing = aim_column(&aux_logits[AUX_COUNT..]).map(column_bearing);
-    let sighting = |class, bearing: f32| Sighting {
-        object_id: 0,
-        class,
-        crosshair_distance: bearing.abs(),
-        bearing,
-        depth: 0,
-        pixels: 0,
-    };
+    let sighting = |class, bearing| unseen_sighting(class, bearing);
+    let columns = aux_logits.len() > AUX_COUNT;
+    let flag_too = std::env::var("D2AH_PROBE_FLAG").is_ok(); // PROBE: temporary
     let enemies = match enemy_bearing {
         Some(bearing) => vec![sighting(ObjectClass::Enemy, bearing)],
-        None if said(AuxHead::EnemyVisible) => vec![sighting(ObjectClass::Enemy, 0.0)],
+        None if (!columns || flag_too) && said(AuxHead::EnemyVisible) => {
+            vec![sighting(ObjectClass::Enemy, 0.0)]
+        }
         None => vec![],
     };
     PixelView {
@@ -69,6 +66,22 @@ pub fn pixel_view(aux_logits: &[f32]) -> PixelView {
         },
         enemy_bearing,
     }
+}
+
+/// A sighting known only by its bearing (the heads tell no depth, size or identity).
+fn unseen_sighting(class: ObjectClass, bearing: f32) -> Sighting {
+    Sighting {
+        object_id: 0,
+        class,
+        crosshair_distance: bearing.abs(),
+        bearing,
+        depth: 0,
+        pixels: 0,
+    }
+}
+
+fn enemy_at(bearing: f32) -> Sighting {
+    unseen_sighting(ObjectClass::Enemy, bearing)
 }
 
 fn sigmoid(logit: f32) -> f32 {
@@ -88,6 +101,41 @@ pub struct Brain {
     last: Option<(FrameInfo, Hud)>,
     /// The way the running worker began turning off the obstacle ahead (rule 1).
     turning_away: Option<Side>,
+    track: AimTrack,
+    /// Tics per decision, to know how far a turn choice turns.
+    frame_skip: u32,
+}
+
+/// Steps the aim holds on an enemy the columns stop seeing: a detection that flickers off
+/// for a frame or two should not drop the target.
+pub const HOLD_AIM_STEPS: u32 = 2;
+
+/// The enemy last seen by the columns: its bearing, moved by each turn since, and the steps
+/// it has gone unseen.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct AimTrack(Option<(f32, u32)>);
+
+impl AimTrack {
+    /// The bearing to aim at now: this frame's detection, or else the last one for
+    /// [`HOLD_AIM_STEPS`] steps.
+    pub fn update(&mut self, seen: Option<f32>) -> Option<f32> {
+        self.0 = match seen {
+            Some(bearing) => Some((bearing, 0)),
+            None => self
+                .0
+                .filter(|&(_, unseen)| unseen < HOLD_AIM_STEPS)
+                .map(|(bearing, unseen)| (bearing, unseen + 1)),
+        };
+        self.0.map(|(bearing, _)| bearing)
+    }
+
+    /// Moves the held bearing by a turn of `degrees` (positive: right, which moves what is
+    /// ahead to the left).
+    pub fn turned(&mut self, degrees: f32) {
+        if let Some((bearing, _)) = &mut self.0 {
+            *bearing -= degrees / FIELD_OF_VIEW_DEGREES;
+        }
+    }
 }
 
 impl Brain {
@@ -97,6 +145,7 @@ impl Brain {
             Sampling::Stochastic { seed } => seed,
         };
         let masks = masks && policy.card().action_masks;
+        let frame_skip = policy.card().inputs.frame_skip;
         let space = policy.card().action_space.clone();
         Brain {
             policy,
@@ -108,7 +157,14 @@ impl Brain {
             option: None,
             last: None,
             turning_away: None,
+            track: AimTrack::default(),
+            frame_skip,
         }
+    }
+
+    /// Plays at `tics` per decision instead of the model card's frame skip.
+    pub fn set_frame_skip(&mut self, tics: u32) {
+        self.frame_skip = tics;
     }
 
     pub fn policy(&self) -> &Policy {
@@ -131,9 +187,14 @@ impl Brain {
         let out = self.policy.run(screen, hud_features)?;
         let aux_probabilities: Vec<f32> = out.aux_logits.iter().map(|&l| sigmoid(l)).collect();
         let PixelView {
-            frame,
+            mut frame,
             enemy_bearing,
         } = pixel_view(&out.aux_logits);
+        let seen = enemy_bearing;
+        let enemy_bearing = self.track.update(seen);
+        if let (None, Some(held)) = (seen, enemy_bearing) {
+            frame.enemies = vec![enemy_at(held)];
+        }
         let ends = match (&self.option, &self.last) {
             (Some((worker, steps)), Some((last_frame, last_hud))) => self.termination.option_ends(
                 *worker,
@@ -190,6 +251,9 @@ impl Brain {
             .collect();
         self.turning_away = self.turn_side(&joint).filter(|_| frame.obstacle_ahead);
         let buttons = self.space.decode(&joint)?;
+        // Turning right by d degrees moves what is ahead d degrees to the left.
+        let turned = self.space.turn_degrees(&buttons) * f64::from(self.frame_skip);
+        self.track.turned(turned as f32);
         self.last = Some((frame, hud));
         Ok(Decision {
             worker,
@@ -210,6 +274,7 @@ impl Brain {
         self.option = None;
         self.last = None;
         self.turning_away = None;
+        self.track = AimTrack::default();
     }
 }
 
@@ -217,6 +282,27 @@ impl Brain {
 mod tests {
     use super::*;
     use d2ah_agent::contract::ENEMY_COLUMNS;
+
+    #[test]
+    fn the_aim_holds_a_lost_enemy_for_a_few_steps_and_follows_the_turns() {
+        let mut track = AimTrack::default();
+        assert_eq!(track.update(None), None);
+        assert_eq!(track.update(Some(0.2)), Some(0.2));
+        // Turning 9 degrees right moves it a tenth of the view to the left.
+        track.turned(9.0);
+        let held = track.update(None).unwrap();
+        assert!((held - 0.1).abs() < 1e-6);
+        for _ in 1..HOLD_AIM_STEPS {
+            assert!(track.update(None).is_some());
+        }
+        assert_eq!(
+            track.update(None),
+            None,
+            "held {HOLD_AIM_STEPS} steps, then dropped"
+        );
+        track.turned(9.0);
+        assert_eq!(track.update(None), None);
+    }
 
     #[test]
     fn pixel_view_reads_flags_and_aims_at_the_lit_column_nearest_the_crosshair() {

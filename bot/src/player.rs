@@ -163,6 +163,7 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
         .frame_skip
         .unwrap_or(brain.policy().card().inputs.frame_skip)
         .max(1);
+    brain.set_frame_skip(frame_skip);
     // Before the engine starts, so an unwritable path fails at once.
     let mut trace = match &config.trace {
         Some(path) => Some(Trace::create(path, brain.policy())?),

@@ -446,7 +446,7 @@ pub struct PretrainConfig {
     /// Also fit the workers' heads to the demonstrator's actions (imitation start).
     #[arg(long)]
     pub workers: bool,
-    /// Weight of the enemy-visible / obstacle-ahead heads' loss.
+    /// Weight of the aux heads' loss (enemy-visible and obstacle-ahead flags, enemy columns).
     #[arg(long, default_value_t = 0.5)]
     pub aux_coef: f64,
     /// Weight, in every loss, of the samples labelled Attacker (an enemy in view) against
@@ -454,6 +454,11 @@ pub struct PretrainConfig {
     #[serde(default = "unit_weight")]
     #[arg(long, default_value_t = 1.0)]
     pub attacker_weight: f32,
+    /// Start from this checkpoint's weights (a round before, to go on fitting) instead of
+    /// fresh ones; its aux heads must match the demonstrations'.
+    #[serde(default)]
+    #[arg(long)]
+    pub init_from: Option<std::path::PathBuf>,
 }
 
 fn unit_weight() -> f32 {
@@ -544,10 +549,33 @@ pub fn pretrain(
         / heldout.len() as f32;
 
     // Recordings from before the enemy columns train a policy without them.
-    let policy = Policy::new(PolicyConfig {
-        enemy_columns: demos.aux_width == aux_width(true),
-        ..PolicyConfig::new(space.total(), config.seed)
-    })?;
+    let enemy_columns = demos.aux_width == aux_width(true);
+    let policy = match &config.init_from {
+        Some(path) => {
+            let policy =
+                Policy::load(path).with_context(|| format!("--init-from {}", path.display()))?;
+            let cfg = policy.config();
+            ensure!(
+                cfg.action_total == space.total() && cfg.enemy_columns == enemy_columns,
+                "--init-from {}: a policy with {} action logits and {} enemy columns cannot \
+                 fit demonstrations with {} and {}",
+                path.display(),
+                cfg.action_total,
+                if cfg.enemy_columns { "" } else { "no" },
+                space.total(),
+                if enemy_columns {
+                    "enemy columns"
+                } else {
+                    "none"
+                }
+            );
+            policy
+        }
+        None => Policy::new(PolicyConfig {
+            enemy_columns,
+            ..PolicyConfig::new(space.total(), config.seed)
+        })?,
+    };
     let mut adam = Adam::new(
         policy.vars(),
         AdamConfig {

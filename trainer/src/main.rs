@@ -104,7 +104,7 @@ struct RunArgs {
     /// Updates that train only the projection g (Eq 7) before the mask objective.
     #[arg(long, default_value_t = 5)]
     projection_pretrain_updates: usize,
-    /// Weight of the enemy-visible / obstacle-ahead heads' loss.
+    /// Weight of the aux heads' loss (enemy-visible and obstacle-ahead flags, enemy columns).
     #[arg(long, default_value_t = 0.5)]
     aux_coef: f64,
     /// Longest option, in worker steps.
