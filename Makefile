@@ -85,26 +85,29 @@ ablation: build
 	target/release/d2ah-train ablation-report --runs $(ABLATION_DIR) --metric charts/episodic_return \
 	  --png $(ABLATION_DIR)/fig3.png --json $(ABLATION_DIR)/summary.json
 
-# The shipped deathmatch agent's recipe: demonstrations by the scripted demonstrator on the
+# The enemy-column deathmatch model's recipe (models/d2ah_deathmatch_columns.onnx; see
+# models/README.md for the default model's steps): demonstrations by the scripted demonstrator on the
 # 7 maps of maps/train (the 2 envs take the maps in turn), Eq 2 pre-training (controller,
-# aux heads, workers by imitation, Attacker samples weighted up), one DAgger round (the
-# round-1 policy drives 70% of the steps, the demonstrator labels), pre-training again on
-# both pools. Each step is skipped when its output exists. Export: DM_DIR/d2ah_deathmatch.onnx.
+# aux heads with the enemy columns, workers by imitation, Attacker samples weighted up),
+# one DAgger round (the round-1 policy drives 70% of the steps, the demonstrator labels),
+# then round 2 goes on from round 1 on both pools with the aux heads weighted up. Each step
+# is skipped when its output exists. Export: DM_DIR/d2ah_deathmatch.onnx.
 DM_DIR ?= runs/deathmatch
 DM_FRAMES ?= 600000
 DM_DEMOS = target/release/d2ah-train demos --maps maps/train --envs 2 --bots 7 --timelimit 3
-DM_PRETRAIN = target/release/d2ah-train pretrain --batch 128 --workers --seed 1
+DM_PRETRAIN = target/release/d2ah-train pretrain --batch 128 --workers --attacker-weight 2
 train-deathmatch: build
-	test -f $(DM_DIR)/teacher/demos.safetensors || $(DM_DEMOS) --samples 140000 --seed 41 \
+	test -f $(DM_DIR)/teacher/demos.safetensors || $(DM_DEMOS) --samples 280000 --seed 43 \
 	  --out $(DM_DIR)/teacher
 	test -f $(DM_DIR)/round1.safetensors || $(DM_PRETRAIN) --demos $(DM_DIR)/teacher \
-	  --epochs 4 --attacker-weight 3 --out $(DM_DIR)/round1.safetensors
+	  --epochs 3 --seed 1 --out $(DM_DIR)/round1.safetensors
 	test -f $(DM_DIR)/round1.onnx || target/release/d2ah-train export \
 	  --checkpoint $(DM_DIR)/round1.safetensors --out $(DM_DIR)/round1.onnx
-	test -f $(DM_DIR)/dagger1/demos.safetensors || $(DM_DEMOS) --samples 70000 --seed 42 \
+	test -f $(DM_DIR)/dagger1/demos.safetensors || $(DM_DEMOS) --samples 70000 --seed 44 \
 	  --student $(DM_DIR)/round1.onnx --student-share 0.7 --out $(DM_DIR)/dagger1
 	test -f $(DM_DIR)/round2.safetensors || $(DM_PRETRAIN) --demos $(DM_DIR)/teacher \
-	  --demos $(DM_DIR)/dagger1 --epochs 3 --attacker-weight 2 --out $(DM_DIR)/round2.safetensors
+	  --demos $(DM_DIR)/dagger1 --init-from $(DM_DIR)/round1.safetensors --epochs 2 \
+	  --aux-coef 2 --seed 2 --out $(DM_DIR)/round2.safetensors
 	target/release/d2ah-train export --checkpoint $(DM_DIR)/round2.safetensors \
 	  --out $(DM_DIR)/d2ah_deathmatch.onnx
 

@@ -266,7 +266,13 @@ fn a_trace_has_one_row_per_decision_with_the_choices_taken() {
             "p_obstacle_ahead"
         ]
     );
-    assert_eq!(&header[5..], subs.as_slice());
+    // A model with enemy columns traces each of them after the flags.
+    let aux_end = 5 + d2ah_agent::contract::ENEMY_COLUMNS;
+    let columns: Vec<String> = (0..d2ah_agent::contract::ENEMY_COLUMNS)
+        .map(|c| format!("p_enemy_column{c}"))
+        .collect();
+    assert_eq!(&header[5..aux_end], columns.as_slice());
+    assert_eq!(&header[aux_end..], subs.as_slice());
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
     let decisions = read_json(&score)["decisions"].as_u64().unwrap();
     assert!(decisions > 0);
@@ -283,11 +289,11 @@ fn a_trace_has_one_row_per_decision_with_the_choices_taken() {
                 .any(|w| w.name() == row[2]),
             "{row:?}"
         );
-        for p in &row[3..5] {
+        for p in &row[3..aux_end] {
             let p: f32 = p.parse().unwrap();
             assert!((0.0..=1.0).contains(&p), "{row:?}");
         }
-        for (sub, choice) in card.action_space.sub_spaces.iter().zip(&row[5..]) {
+        for (sub, choice) in card.action_space.sub_spaces.iter().zip(&row[aux_end..]) {
             assert!(
                 sub.choices.iter().any(|c| c.name == *choice),
                 "{choice} in {}",

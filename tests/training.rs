@@ -279,9 +279,12 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         "held-out NLL falls: {epochs:?}"
     );
     assert!(train(&epochs[2]) < train(&epochs[0]), "{epochs:?}");
-    // Enemies were in view in the held-out block, so the enemy columns' aim is scored.
-    let aim = epochs[2]["heldout_aim_accuracy"].as_f64();
-    assert!(aim.is_some_and(|a| (0.0..=1.0).contains(&a)), "{epochs:?}");
+    // Scored only where the held-out block has an enemy in view.
+    let aim = &epochs[2]["heldout_aim_accuracy"];
+    assert!(
+        aim.is_null() || (0.0..=1.0).contains(&aim.as_f64().unwrap()),
+        "{aim}"
+    );
 
     // A second round goes on from the first round's weights: its first epoch fits far
     // better than the first round's did from fresh ones.
@@ -310,6 +313,8 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
             demos.to_str().unwrap(),
             "--out",
             again.to_str().unwrap(),
+            "--holdout",
+            "0.2",
             "--init-from",
             missing.to_str().unwrap(),
         ],
@@ -326,7 +331,11 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
     let init = ["--init-from", checkpoint.to_str().unwrap()];
     short_d2ah_run(&map, "1", "1", "256", &init, &run);
     assert!(read_json(&run.join("config.json"))["init_from"].is_string());
-    assert!(run.join("model.onnx").exists());
+    let exported = d2ah_bot::policy::Policy::load(&run.join("model.onnx")).unwrap();
+    assert!(
+        exported.enemy_columns(),
+        "demonstrations now train the enemy columns"
+    );
 
     // DAgger: the exported policy drives while the demonstrator labels; both pools train.
     let dagger = dir.path().join("dagger");

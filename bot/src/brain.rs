@@ -49,13 +49,9 @@ pub fn pixel_view(aux_logits: &[f32]) -> PixelView {
     let said = |head: AuxHead| aux_logits[head as usize] > 0.0;
     let enemy_bearing = aim_column(&aux_logits[AUX_COUNT..]).map(column_bearing);
     let sighting = |class, bearing| unseen_sighting(class, bearing);
-    let columns = aux_logits.len() > AUX_COUNT;
-    let flag_too = std::env::var("D2AH_PROBE_FLAG").is_ok(); // PROBE: temporary
     let enemies = match enemy_bearing {
         Some(bearing) => vec![sighting(ObjectClass::Enemy, bearing)],
-        None if (!columns || flag_too) && said(AuxHead::EnemyVisible) => {
-            vec![sighting(ObjectClass::Enemy, 0.0)]
-        }
+        None if said(AuxHead::EnemyVisible) => vec![sighting(ObjectClass::Enemy, 0.0)],
         None => vec![],
     };
     PixelView {

@@ -388,7 +388,7 @@ def main():
                 "rounds": args.step_rounds, "action_total": 24,
                 "network": "3x72x128 screen + 16 HUD; conv 32 8x8/4, 64 4x4/2, 64 3x3/1 (ReLU); "
                            "mask conv 32 3x3 + 1x1 sigmoid, (1+m)*f; dense 3840->512, HUD 16->64, "
-                           "trunk 576->512; heads option 4, action 4x24, value 5, aux 2",
+                           "trunk 576->512; heads option 4, action 4x24, value 5, aux 2+12",
                 "loss": "clipped surrogate (0.9-1.1) + 0.5 value + -0.01 entropy + aux BCE "
                         "+ 0.01 mask L1 (trainer/src/bench.rs ppo_like_loss)",
                 "adam": "lr 1e-4, betas 0.9/0.999, eps 1e-8, no weight decay, no clipping",
