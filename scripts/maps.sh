@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Generates the 7 training and 3 held-out test deathmatch maps (issue 6) with
+# Generates the 20 training and 3 held-out test deathmatch maps (issue 6) with
 # Oblige 7.70 (PyPI oblige==0.1.3), makes them deathmatch-ready with d2ah-maps,
 # writes maps/{train,test}/*.wad and maps/MANIFEST, then checks every map in the
 # real engine (maps/verify_maps.py). Everything it installs stays under .deps/.
@@ -73,6 +73,19 @@ train/train04 404 small bit_mixed
 train/train05 535 small tech
 train/train06 606 small jumble
 train/train07 707 small urban
+train/train08 2008 small hell
+train/train09 2015 small hell
+train/train10 2064 small bit_mixed
+train/train11 2036 small bit_mixed
+train/train12 2043 small bit_mixed
+train/train13 2050 small bit_mixed
+train/train14 2071 small jumble
+train/train15 2078 small jumble
+train/train16 2085 small jumble
+train/train17 2120 small tech
+train/train18 2113 small tech
+train/train19 2155 small urban
+train/train20 2148 small urban
 test/test01 1101 small tech
 test/test02 1212 small hell
 test/test03 1303 small urban
@@ -82,6 +95,9 @@ rejected="
 option set (mons=normal, health/ammo/items=more): no frags by the bots after arriving in the
 1 game-minute deathmatch of verify_maps.py.
 303 (train03), 515 and 525 (train05), 1202 (test02), with the options above: no armor.
+808 and 818 (train08), 2001, 2022, 2099, while picking the seeds of train08-train20: no armor.
+2106 (train17): no frags by the bots after arriving. 2029 and 2057 (train10): no kills in the e2e test's minute;
+2141 (train19): the e2e test's walking host saw no health pickup.
 "
 
 work="$deps/maps-work"

@@ -1,7 +1,7 @@
 //! The committed deathmatch maps (maps/train, maps/test) in the real engine.
 //!
 //! What is checked, and how:
-//! - The MANIFEST: one row per committed WAD (7 training, 3 test maps), each WAD's
+//! - The MANIFEST: one row per committed WAD (20 training, 3 test maps), each WAD's
 //!   sha256 equal to its row (hashed here with a SHA-256 written for this test), the
 //!   row's deathmatch-start count equal to the number of deathmatch starts in the WAD.
 //! - Deathmatch starts, from the WAD's THINGS (read with `d2ah-maps`): at least 8, on
@@ -245,7 +245,7 @@ fn sha256_matches_known_answers() {
 #[test]
 fn manifest_hashes_starts_and_pickups_match_the_committed_maps() {
     let (train, test) = (wads("train"), wads("test"));
-    assert_eq!((train.len(), test.len()), (7, 3), "{train:?} {test:?}");
+    assert_eq!((train.len(), test.len()), (20, 3), "{train:?} {test:?}");
     let manifest = std::fs::read_to_string(maps_dir().join("MANIFEST")).unwrap();
     let rows: Vec<Vec<&str>> = manifest
         .lines()
@@ -688,7 +688,7 @@ fn check_folder(folder: &str, expected: usize) {
 
 #[test]
 fn training_maps_host_a_playable_eight_player_bot_deathmatch() {
-    check_folder("train", 7);
+    check_folder("train", 20);
 }
 
 #[test]

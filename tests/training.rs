@@ -287,18 +287,20 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
     );
 
     // A second round goes on from the first round's weights: its first epoch fits far
-    // better than the first round's did from fresh ones.
+    // better than the first round's did from fresh ones, recoloured screens and all.
     let again = dir.path().join("again.safetensors");
     let init = [
         "--epochs",
         "1",
         "--workers",
+        "--recolour",
         "--init-from",
         checkpoint.to_str().unwrap(),
     ];
     pretrain(&[&demos], &again, &init);
     let continued = read_json(&again.with_extension("json"));
     assert!(continued["config"]["init_from"].is_string());
+    assert_eq!(continued["config"]["recolour"], true);
     let first = &continued["epochs"][0];
     assert!(
         train(first) < train(&epochs[0]),

@@ -40,10 +40,10 @@ fn adler32(data: &[u8]) -> u32 {
 }
 
 #[test]
-fn manifest_lists_seven_training_and_three_test_maps() {
+fn manifest_lists_twenty_training_and_three_test_maps() {
     let rows = manifest();
     let count = |dir: &str| rows.iter().filter(|r| r.file.starts_with(dir)).count();
-    assert_eq!((count("train/"), count("test/"), rows.len()), (7, 3, 10));
+    assert_eq!((count("train/"), count("test/"), rows.len()), (20, 3, 23));
 }
 
 #[test]

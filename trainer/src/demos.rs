@@ -207,18 +207,27 @@ impl Demos {
         })
     }
 
-    /// The policy inputs and targets of `rows`.
-    /// The samples at `rows`, the Attacker's weighing `attacker_weight` in the losses.
-    fn batch(&self, rows: &[usize], attacker_weight: f32) -> Result<DemoBatch> {
+    /// The policy inputs and targets of `rows`, the Attacker's weighing `attacker_weight` in
+    /// the losses; with `recolour_rng` each screen is recoloured (`recolour`).
+    fn batch(
+        &self,
+        rows: &[usize],
+        attacker_weight: f32,
+        mut recolour_rng: Option<&mut SplitMix64>,
+    ) -> Result<DemoBatch> {
         let b = rows.len();
         let dev = &Device::Cpu;
         let mut screen = Vec::with_capacity(b * SCREEN_LEN);
         for &r in rows {
+            let start = screen.len();
             screen.extend(
                 self.screen[r * SCREEN_LEN..(r + 1) * SCREEN_LEN]
                     .iter()
                     .map(|&v| f32::from(v) / 255.0),
             );
+            if let Some(rng) = recolour_rng.as_deref_mut() {
+                recolour(&mut screen[start..], rng);
+            }
         }
         let pick = |data: &[f32], width: usize| -> Vec<f32> {
             rows.iter()
@@ -400,6 +409,16 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         for (i, (step, extra)) in steps.iter().zip(&extras).enumerate() {
             if step.done && !step.restarted {
                 episode_frags.push(extra.hud.frags);
+                crate::announce(
+                    &bar,
+                    format!(
+                        "episode {} (env {i}): {} frags; {} of {} steps recorded",
+                        episode_frags.len(),
+                        extra.hud.frags,
+                        demos.len(),
+                        config.samples
+                    ),
+                );
             }
             if step.done {
                 if let Some(brain) = students.get_mut(i) {
@@ -459,6 +478,13 @@ pub struct PretrainConfig {
     #[serde(default)]
     #[arg(long)]
     pub init_from: Option<std::path::PathBuf>,
+    /// Recolour every training screen at random (`recolour`: the colour channels shuffled,
+    /// each scaled, the whole made brighter or darker), so the encoder learns enemies by
+    /// shape rather than by the colours of the training maps' walls. Held-out samples are
+    /// never recoloured.
+    #[serde(default)]
+    #[arg(long)]
+    pub recolour: bool,
 }
 
 fn unit_weight() -> f32 {
@@ -586,6 +612,7 @@ pub fn pretrain(
     )?;
     let offsets = space.offsets();
     let mut rng = SplitMix64::new(config.seed ^ 0x9e7a);
+    let mut recolour_rng = SplitMix64::for_name(config.seed, "recolour");
     let mut report = PretrainReport {
         config: config.clone(),
         train_samples: train.len(),
@@ -604,7 +631,11 @@ pub fn pretrain(
             if stop.load(Ordering::SeqCst) {
                 break;
             }
-            let batch = demos.batch(rows, config.attacker_weight)?;
+            let batch = demos.batch(
+                rows,
+                config.attacker_weight,
+                config.recolour.then_some(&mut recolour_rng),
+            )?;
             let losses = batch_losses(&policy, &batch, &offsets, space.total(), config)?;
             let loss = losses.total()?;
             loss_sum += loss.to_scalar::<f32>()?;
@@ -733,7 +764,7 @@ fn evaluate(
     let (mut aim_right, mut aim_count) = (0usize, 0usize);
     for rows in heldout.chunks(config.batch) {
         // Unweighted: the held-out NLL stays the plain mean, comparable across runs.
-        let batch = demos.batch(rows, 1.0)?;
+        let batch = demos.batch(rows, 1.0, None)?;
         let losses = batch_losses(policy, &batch, offsets, total, config)?;
         nll += f64::from(losses.controller.to_scalar::<f32>()?) * rows.len() as f64;
         let predicted = losses.option_logits.argmax(D::Minus1)?.to_vec1::<u32>()?;
@@ -785,6 +816,27 @@ fn evaluate(
     })
 }
 
+/// Recolours one CHW screen in `[0, 1]` in place: its colour channels in a random order,
+/// each scaled by a gain in [0.8, 1.2], then all by a brightness in [0.7, 1.3], clamped.
+/// The geometry (where walls and enemies are) is untouched, so every target still holds.
+pub fn recolour(screen: &mut [f32], rng: &mut SplitMix64) {
+    let plane = screen.len() / 3;
+    let mut order = [0usize, 1, 2];
+    rng.shuffle(&mut order);
+    let brightness = 1.0 + rng.symmetric(0.3);
+    let gains = [(); 3].map(|_| brightness * (1.0 + rng.symmetric(0.2)));
+    let source = screen.to_vec();
+    for (c, &from) in order.iter().enumerate() {
+        let gain = gains[c];
+        for (out, &v) in screen[c * plane..(c + 1) * plane]
+            .iter_mut()
+            .zip(&source[from * plane..(from + 1) * plane])
+        {
+            *out = (v * gain).min(1.0);
+        }
+    }
+}
+
 /// The worker a labelled option names (for reports).
 pub fn option_name(index: usize) -> &'static str {
     Worker::from_index(index).map_or("?", Worker::name)
@@ -793,6 +845,35 @@ pub fn option_name(index: usize) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn recolour_moves_whole_channels_and_keeps_the_picture() {
+        // Three planes of 4 pixels: each channel a distinct pattern.
+        let original: Vec<f32> = (0..12).map(|i| (i as f32 + 1.0) / 20.0).collect();
+        let mut seen_shuffled = false;
+        for seed in 0..20 {
+            let mut screen = original.clone();
+            recolour(&mut screen, &mut SplitMix64::new(seed));
+            assert!(screen.iter().all(|v| (0.0..=1.0).contains(v)));
+            for c in 0..3 {
+                let out = &screen[c * 4..(c + 1) * 4];
+                // Each output plane is one input plane times one gain (0.56..1.56).
+                let from = (0..3)
+                    .find(|&k| {
+                        let src = &original[k * 4..(k + 1) * 4];
+                        let gain = out[0] / src[0];
+                        (0.55..1.57).contains(&gain)
+                            && out
+                                .iter()
+                                .zip(src)
+                                .all(|(o, s)| (o - s * gain).abs() < 1e-5)
+                    })
+                    .expect("a plane that is not a scaled input plane");
+                seen_shuffled |= from != c;
+            }
+        }
+        assert!(seen_shuffled, "20 seeds never moved a channel");
+    }
 
     #[test]
     fn weighted_mean_weighs_each_sample() {

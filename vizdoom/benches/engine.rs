@@ -123,9 +123,13 @@ const ROUNDS: usize = 3;
 const VECTOR_ROUNDS: usize = 5;
 const VECTOR_STEPS: usize = 2 * STEPS;
 
-fn rust_pass(cpu: usize) -> Result<Vec<f64>> {
+/// One pass of the Rust workloads, each game pinned to `cpu` (`Game::pin_to_cpu`) or, with
+/// `None`, left where the scheduler puts it.
+fn rust_pass(cpu: Option<usize>) -> Result<Vec<f64>> {
     let pinned = |mut game: Game| -> Result<Game> {
-        game.pin_to_cpu(cpu)?;
+        if let Some(cpu) = cpu {
+            game.pin_to_cpu(cpu)?;
+        }
         Ok(game)
     };
     Ok(vec![
@@ -159,12 +163,14 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
     }
     let [vec1, vec2, vec1_free, vec2_free] = [0, 1, 2, 3].map(|k| median(vec_runs[k].clone()));
     let cpu = vizdoom::process::allowed_cpus()[0];
-    // [side][workload] -> one value per round; sides: rust, python, python pinned.
-    let mut passes = vec![vec![Vec::new(); WORKLOADS.len()]; 3];
+    // [side][workload] -> one value per round; sides: rust pinned, python, python pinned,
+    // rust unpinned.
+    let mut passes = vec![vec![Vec::new(); WORKLOADS.len()]; 4];
     for round in 0..ROUNDS {
         let python = python_results(&root, false)?;
         let python_pinned = python_results(&root, true)?;
-        let rust = rust_pass(cpu)?;
+        let rust = rust_pass(Some(cpu))?;
+        let rust_free = rust_pass(None)?;
         for (w, name) in WORKLOADS.iter().enumerate() {
             let of = |v: &serde_json::Value| {
                 v[name]
@@ -174,33 +180,41 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             passes[0][w].push(rust[w]);
             passes[1][w].push(of(&python)?);
             passes[2][w].push(of(&python_pinned)?);
+            passes[3][w].push(rust_free[w]);
         }
         eprintln!("round {} of {ROUNDS} done", round + 1);
     }
 
     let mut json = serde_json::Map::new();
     println!(
-        "{:<16} {:>12} {:>12} {:>8} {:>14} {:>8}",
-        "workload", "rust step/s", "python", "ratio", "python pinned", "ratio"
+        "{:<16} {:>11} {:>11} {:>11} {:>11} {:>8} {:>8} {:>8}",
+        "step/s", "rust pin", "rust free", "py pin", "py free", "best", "pinned", "free"
     );
     for (w, name) in WORKLOADS.iter().enumerate() {
-        let [rust, py, py_pinned] = [0, 1, 2].map(|side| median(passes[side][w].clone()));
-        let ratio = rust / py;
-        let ratio_pinned = rust / py_pinned;
+        let [rust, py, py_pinned, rust_free] =
+            [0, 1, 2, 3].map(|side| median(passes[side][w].clone()));
+        // Each side in its faster placement: pinning wins when the engine's tic is short
+        // (basic), leaving the engine its own core when the tic is long (cig with bots).
+        let best = rust.max(rust_free) / py.max(py_pinned);
+        let both_pinned = rust / py_pinned;
+        let both_free = rust_free / py;
         println!(
-            "{name:<16} {rust:>12.0} {py:>12.0} {ratio:>8.2} {py_pinned:>14.0} {ratio_pinned:>8.2}"
+            "{name:<16} {rust:>11.0} {rust_free:>11.0} {py_pinned:>11.0} {py:>11.0} \
+             {best:>8.2} {both_pinned:>8.2} {both_free:>8.2}"
         );
         json.insert(format!("rust_{name}_steps_per_s"), rust.into());
+        json.insert(
+            format!("rust_unpinned_{name}_steps_per_s"),
+            rust_free.into(),
+        );
         json.insert(format!("python_{name}_steps_per_s"), py.into());
         json.insert(
             format!("python_pinned_{name}_steps_per_s"),
             py_pinned.into(),
         );
-        json.insert(format!("ratio_{name}"), ratio.into());
-        json.insert(
-            format!("ratio_{name}_over_pinned_python"),
-            ratio_pinned.into(),
-        );
+        json.insert(format!("ratio_{name}"), best.into());
+        json.insert(format!("ratio_{name}_both_pinned"), both_pinned.into());
+        json.insert(format!("ratio_{name}_both_unpinned"), both_free.into());
     }
     println!(
         "{:<16} {:>12} {:>12} {:>8}",
@@ -240,7 +254,7 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
     );
     json.insert(
         "workloads".into(),
-        "medians over alternating rounds; rust: Game::pin_to_cpu (engine and stepping thread on one CPU), vec env pinned per env (the trainer's setting) and, beside it, unpinned; python: the PyPI package as it comes, and pinned with os.sched_setaffinity; basic: 160x120 GRAY8; cig: map01, 7 bots, 320x240 RGB24; privileged: basic with depth+labels+automap; vec: basic GRAY8 frame skip 4".into(),
+        "medians over alternating rounds; rust: Game::pin_to_cpu (engine and stepping thread on one CPU) and unpinned, vec env pinned per env (the trainer's setting) and, beside it, unpinned; python: the PyPI package as it comes, and pinned with os.sched_setaffinity; ratio_<workload>: each side in its faster placement, ratio_<workload>_both_pinned / _both_unpinned: like for like; basic: 160x120 GRAY8; cig: map01, 7 bots, 320x240 RGB24; privileged: basic with depth+labels+automap; vec: basic GRAY8 frame skip 4".into(),
     );
     let out = root.join("target/bench");
     std::fs::create_dir_all(&out)?;
