@@ -98,8 +98,53 @@ pub struct Brain {
     /// The way the running worker began turning off the obstacle ahead (rule 1).
     turning_away: Option<Side>,
     track: AimTrack,
+    stall: StallWatch,
     /// Tics per decision, to know how far a turn choice turns.
     frame_skip: u32,
+}
+
+/// Decisions in a row with an unchanged view after which the bot takes it that it is
+/// pressed against something the obstacle head misses (a wall filling the view looks like
+/// no wall at all to it, and the bot would walk into it for the rest of the match).
+pub const STALLED_STEPS: u32 = 2;
+/// Mean absolute change of the sampled screen values (in [0, 1]) below which the view
+/// counts as unchanged: walking or turning moves far more than this.
+const STILL_VIEW: f32 = 0.004;
+/// One screen value in this many is compared: enough for the mean, cheap per decision.
+const VIEW_SAMPLE_STRIDE: usize = 7;
+
+/// Watches the policy screen between decisions for a view that no longer changes.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StallWatch {
+    last: Vec<f32>,
+    still: u32,
+}
+
+impl StallWatch {
+    /// Takes this decision's screen: true once the view has stayed the same for
+    /// [`STALLED_STEPS`] decisions in a row.
+    pub fn stalled(&mut self, screen: &[f32]) -> bool {
+        let sample = screen.iter().step_by(VIEW_SAMPLE_STRIDE);
+        let same_size = self.last.len() == sample.len();
+        let change = if same_size {
+            let total: f32 = self
+                .last
+                .iter_mut()
+                .zip(sample)
+                .map(|(last, &now)| (std::mem::replace(last, now) - now).abs())
+                .sum();
+            total / self.last.len().max(1) as f32
+        } else {
+            self.last = sample.copied().collect();
+            f32::INFINITY
+        };
+        self.still = if change < STILL_VIEW {
+            self.still + 1
+        } else {
+            0
+        };
+        self.still >= STALLED_STEPS
+    }
 }
 
 /// Steps the aim holds on an enemy the columns stop seeing: a detection that flickers off
@@ -154,6 +199,7 @@ impl Brain {
             last: None,
             turning_away: None,
             track: AimTrack::default(),
+            stall: StallWatch::default(),
             frame_skip,
         }
     }
@@ -186,7 +232,17 @@ impl Brain {
             mut frame,
             enemy_bearing,
         } = pixel_view(&out.aux_logits);
-        let seen = enemy_bearing;
+        // A view that stopped changing is an obstacle ahead, whatever the heads say, and
+        // holds no live enemy: what they take for one there is a lamp or a pattern on the
+        // wall (a real one moves, or shoots back), and aiming at it would hold the bot still.
+        let stalled = self.stall.stalled(screen);
+        let mut seen = enemy_bearing;
+        if stalled {
+            frame.obstacle_ahead = true;
+            frame.enemies.clear();
+            seen = None;
+            self.track = AimTrack::default();
+        }
         let enemy_bearing = self.track.update(seen);
         if let (None, Some(held)) = (seen, enemy_bearing) {
             frame.enemies = vec![enemy_at(held)];
@@ -271,6 +327,7 @@ impl Brain {
         self.last = None;
         self.turning_away = None;
         self.track = AimTrack::default();
+        self.stall = StallWatch::default();
     }
 }
 
@@ -278,6 +335,29 @@ impl Brain {
 mod tests {
     use super::*;
     use d2ah_agent::contract::ENEMY_COLUMNS;
+
+    #[test]
+    fn a_view_that_stops_changing_is_an_obstacle_after_a_few_decisions() {
+        let moving = |k: usize| -> Vec<f32> {
+            (0..700)
+                .map(|i| ((i + 37 * k) % 50) as f32 / 50.0)
+                .collect()
+        };
+        let mut watch = StallWatch::default();
+        for k in 0..5 {
+            assert!(!watch.stalled(&moving(k)), "a changing view at step {k}");
+        }
+        let wall = moving(5);
+        // The first sight of the wall is a change; then it stays the same.
+        let seen: Vec<bool> = (0..4).map(|_| watch.stalled(&wall)).collect();
+        assert_eq!(seen, [false, false, true, true]);
+        // Flicker far below a step's change still counts as the same view.
+        let flicker: Vec<f32> = wall.iter().map(|v| v + 0.001).collect();
+        assert!(watch.stalled(&flicker));
+        assert!(!watch.stalled(&moving(6)), "moving again ends the stall");
+        let mut fresh = StallWatch::default();
+        assert!(!fresh.stalled(&wall) && !fresh.stalled(&wall) && fresh.stalled(&wall));
+    }
 
     #[test]
     fn the_aim_holds_a_lost_enemy_for_a_few_steps_and_follows_the_turns() {
