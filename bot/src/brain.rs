@@ -48,16 +48,15 @@ pub struct PixelView {
 pub fn pixel_view(aux_logits: &[f32]) -> PixelView {
     let said = |head: AuxHead| aux_logits[head as usize] > 0.0;
     let enemy_bearing = aim_column(&aux_logits[AUX_COUNT..]).map(column_bearing);
-    let sighting = |class, bearing| unseen_sighting(class, bearing);
     let enemies = match enemy_bearing {
-        Some(bearing) => vec![sighting(ObjectClass::Enemy, bearing)],
-        None if said(AuxHead::EnemyVisible) => vec![sighting(ObjectClass::Enemy, 0.0)],
+        Some(bearing) => vec![enemy_at(bearing)],
+        None if said(AuxHead::EnemyVisible) => vec![enemy_at(0.0)],
         None => vec![],
     };
     PixelView {
         frame: FrameInfo {
             enemies,
-            resources: vec![sighting(ObjectClass::Ammo, 0.0)],
+            resources: vec![unseen_sighting(ObjectClass::Ammo, 0.0)],
             obstacle_ahead: said(AuxHead::ObstacleAhead),
         },
         enemy_bearing,
@@ -236,13 +235,12 @@ impl Brain {
         // holds no live enemy: what they take for one there is a lamp or a pattern on the
         // wall (a real one moves, or shoots back), and aiming at it would hold the bot still.
         let stalled = self.stall.stalled(screen);
-        let mut seen = enemy_bearing;
         if stalled {
             frame.obstacle_ahead = true;
             frame.enemies.clear();
-            seen = None;
             self.track = AimTrack::default();
         }
+        let seen = enemy_bearing.filter(|_| !stalled);
         let enemy_bearing = self.track.update(seen);
         if let (None, Some(held)) = (seen, enemy_bearing) {
             frame.enemies = vec![enemy_at(held)];

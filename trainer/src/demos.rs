@@ -208,7 +208,7 @@ impl Demos {
     }
 
     /// The policy inputs and targets of `rows`, the Attacker's weighing `attacker_weight` in
-    /// the losses; with `recolour_rng` each screen is recoloured (`recolour`).
+    /// the losses; with `recolour_rng` each screen is recoloured (`extend_recoloured`).
     fn batch(
         &self,
         rows: &[usize],
@@ -219,14 +219,10 @@ impl Demos {
         let dev = &Device::Cpu;
         let mut screen = Vec::with_capacity(b * SCREEN_LEN);
         for &r in rows {
-            let start = screen.len();
-            screen.extend(
-                self.screen[r * SCREEN_LEN..(r + 1) * SCREEN_LEN]
-                    .iter()
-                    .map(|&v| f32::from(v) / 255.0),
-            );
-            if let Some(rng) = recolour_rng.as_deref_mut() {
-                recolour(&mut screen[start..], rng);
+            let bytes = &self.screen[r * SCREEN_LEN..(r + 1) * SCREEN_LEN];
+            match recolour_rng.as_deref_mut() {
+                Some(rng) => extend_recoloured(&mut screen, bytes, rng),
+                None => screen.extend(bytes.iter().map(|&v| f32::from(v) / 255.0)),
             }
         }
         let pick = |data: &[f32], width: usize| -> Vec<f32> {
@@ -478,7 +474,7 @@ pub struct PretrainConfig {
     #[serde(default)]
     #[arg(long)]
     pub init_from: Option<std::path::PathBuf>,
-    /// Recolour every training screen at random (`recolour`: the colour channels shuffled,
+    /// Recolour every training screen at random (`extend_recoloured`: the colour channels shuffled,
     /// each scaled, the whole made brighter or darker), so the encoder learns enemies by
     /// shape rather than by the colours of the training maps' walls. Held-out samples are
     /// never recoloured.
@@ -816,24 +812,23 @@ fn evaluate(
     })
 }
 
-/// Recolours one CHW screen in `[0, 1]` in place: its colour channels in a random order,
-/// each scaled by a gain in [0.8, 1.2], then all by a brightness in [0.7, 1.3], clamped.
-/// The geometry (where walls and enemies are) is untouched, so every target still holds.
-pub fn recolour(screen: &mut [f32], rng: &mut SplitMix64) {
+/// Appends one CHW byte screen to `out` as values in [0, 1], recoloured: its colour
+/// channels in a random order, each scaled by a gain in [0.8, 1.2], then all by a
+/// brightness in [0.7, 1.3], clamped. The geometry (where walls and enemies are) is
+/// untouched, so every target still holds.
+pub fn extend_recoloured(out: &mut Vec<f32>, screen: &[u8], rng: &mut SplitMix64) {
     let plane = screen.len() / 3;
     let mut order = [0usize, 1, 2];
     rng.shuffle(&mut order);
     let brightness = 1.0 + rng.symmetric(0.3);
     let gains = [(); 3].map(|_| brightness * (1.0 + rng.symmetric(0.2)));
-    let source = screen.to_vec();
-    for (c, &from) in order.iter().enumerate() {
-        let gain = gains[c];
-        for (out, &v) in screen[c * plane..(c + 1) * plane]
-            .iter_mut()
-            .zip(&source[from * plane..(from + 1) * plane])
-        {
-            *out = (v * gain).min(1.0);
-        }
+    for (&from, gain) in order.iter().zip(gains) {
+        let scale = gain / 255.0;
+        out.extend(
+            screen[from * plane..(from + 1) * plane]
+                .iter()
+                .map(|&v| (f32::from(v) * scale).min(1.0)),
+        );
     }
 }
 
@@ -849,11 +844,14 @@ mod tests {
     #[test]
     fn recolour_moves_whole_channels_and_keeps_the_picture() {
         // Three planes of 4 pixels: each channel a distinct pattern.
-        let original: Vec<f32> = (0..12).map(|i| (i as f32 + 1.0) / 20.0).collect();
+        let bytes: Vec<u8> = (0..12).map(|i| (i + 1) * 12).collect();
+        let original: Vec<f32> = bytes.iter().map(|&v| f32::from(v) / 255.0).collect();
         let mut seen_shuffled = false;
         for seed in 0..20 {
-            let mut screen = original.clone();
-            recolour(&mut screen, &mut SplitMix64::new(seed));
+            let mut screen = vec![0.5];
+            extend_recoloured(&mut screen, &bytes, &mut SplitMix64::new(seed));
+            assert_eq!(screen.remove(0), 0.5, "appended after what was there");
+            assert_eq!(screen.len(), bytes.len());
             assert!(screen.iter().all(|v| (0.0..=1.0).contains(v)));
             for c in 0..3 {
                 let out = &screen[c * 4..(c + 1) * 4];
