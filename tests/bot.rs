@@ -315,3 +315,56 @@ fn a_trace_that_cannot_be_written_is_a_one_line_error() {
         "the error names the file: {err}"
     );
 }
+
+/// A death the bot waits out (the competition's 10 s respawn delay) still counts: its
+/// obituary is shown while the bot is dead, and is read then.
+#[test]
+fn a_death_waited_out_before_respawning_is_counted() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path(), 4);
+    let trace = dir.path().join("trace.csv");
+    let score = dir.path().join("score.json");
+    let map = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../maps/test/test02.wad");
+    // On this map and seed a bot joining after us telefrags us on the first tic.
+    let (code, out, err) = run_bin(
+        "d2ah-bot",
+        &[
+            "play",
+            "--model",
+            model.to_str().unwrap(),
+            "--map",
+            map.to_str().unwrap(),
+            "--bots",
+            "7",
+            "--timelimit",
+            "1",
+            "--seed",
+            "4",
+            "--trace",
+            trace.to_str().unwrap(),
+            "--json",
+            score.to_str().unwrap(),
+        ],
+        Duration::from_secs(120),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    // Each wait for a respawn is a stretch of tics without a decision (the first one, when
+    // the bot starts dead, begins at tic 0).
+    let text = std::fs::read_to_string(&trace).unwrap();
+    let mut tics = vec![0u32];
+    tics.extend(
+        text.lines()
+            .skip(1)
+            .map(|l| l.split(',').next().unwrap().parse::<u32>().unwrap()),
+    );
+    let waits = tics.windows(2).filter(|w| w[1] - w[0] > 300).count();
+    assert!(
+        waits >= 1,
+        "the bot waited to respawn at least once: {tics:?}"
+    );
+    let deaths = read_json(&score)["deaths"].as_u64().unwrap();
+    assert!(
+        deaths >= waits as u64,
+        "{deaths} deaths counted for {waits} waits to respawn"
+    );
+}

@@ -572,7 +572,7 @@ fn play(wad: &Path) -> MatchReport {
                 report.telefrags += 1;
             } else if obituary.killer.as_deref().is_some_and(|k| k != HOST) {
                 report.kills += 1;
-            } else if obituary.killer.is_none() && obituary.victim != HOST {
+            } else if obituary.killer.is_none() && !obituary.by_monster && obituary.victim != HOST {
                 report.suicides += 1;
             }
         }

@@ -356,12 +356,64 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         summary["student_steps"].as_u64().unwrap() >= 300,
         "the student drove every step: {summary}"
     );
+    // The probe: the demonstrator drives, seeing enemies and walls through the student.
+    let probe = dir.path().join("probe");
+    let handicap = [
+        "--student",
+        student[1],
+        "--student-share",
+        "0",
+        "--student-perception",
+        "enemies,obstacle",
+    ];
+    record_demos(&map, "100", &probe, &handicap);
+    let summary = read_json(&probe.join("demos.json"));
+    assert_eq!(summary["student_steps"], 0, "{summary}");
+    assert_eq!(
+        summary["config"]["student_perception"],
+        serde_json::json!(["enemies", "obstacle"])
+    );
     let pooled = dir.path().join("pooled.safetensors");
     pretrain(&[&demos, &dagger], &pooled, &["--epochs", "1"]);
     let report = read_json(&pooled.with_extension("json"));
     let pooled_samples =
         report["train_samples"].as_u64().unwrap() + report["heldout_samples"].as_u64().unwrap();
     assert_eq!(pooled_samples, 1600, "both pools: {report}");
+
+    // The student's heads measured on the DAgger recording, step by step.
+    let measured = dir.path().join("perception.json");
+    let (code, out, err) = run_bin(
+        "d2ah-train",
+        &[
+            "perception",
+            "--model",
+            run.join("model.onnx").to_str().unwrap(),
+            "--demos",
+            dagger.to_str().unwrap(),
+            "--json",
+            measured.to_str().unwrap(),
+        ],
+        Duration::from_secs(120),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    assert!(
+        out.contains("enemy in view") && out.contains("obstacle ahead"),
+        "{out}"
+    );
+    let p = read_json(&measured);
+    assert_eq!(p["samples"], 300);
+    let count = |head: &str, field: &str| p[head][field].as_u64().unwrap();
+    for head in ["enemy", "obstacle"] {
+        assert_eq!(count(head, "present") + count(head, "absent"), 300, "{p}");
+        assert!(count(head, "hits") <= count(head, "present"), "{p}");
+        assert!(count(head, "false_alarms") <= count(head, "absent"), "{p}");
+    }
+    // Every labelled enemy lights its column, so each step with one is an aiming step.
+    assert_eq!(p["aim_steps"], p["enemy"]["present"], "{p}");
+    assert!(
+        p["aim_exact"].as_u64() <= p["aim_within_one"].as_u64(),
+        "{p}"
+    );
 
     // Saliency pictures: four panels of 256x144, a real screen in the first.
     let pictures = dir.path().join("saliency");

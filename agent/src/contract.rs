@@ -119,6 +119,11 @@ pub struct ModelCard {
     /// HUD). Off for policies trained without masks, whose aux heads never learned.
     #[serde(default = "yes")]
     pub action_masks: bool,
+    /// The logit above which the bot takes an enemy column (or the enemy flag) to hold an
+    /// enemy. Below 0 it sees more enemies and more phantoms; in measured play a missed
+    /// enemy cost far more frags than a phantom one (`models/README.md`).
+    #[serde(default)]
+    pub enemy_threshold: f32,
 }
 
 fn yes() -> bool {
@@ -195,6 +200,7 @@ impl ModelCard {
             training,
             controller: true,
             action_masks: true,
+            enemy_threshold: 0.0,
         }
     }
 

@@ -30,6 +30,9 @@ pub struct Decision {
     pub buttons: Vec<f64>,
     /// The aux heads' probabilities, in [`AuxHead`] order.
     pub aux_probabilities: Vec<f32>,
+    /// What the bot took the frame to hold (its heads, read with the stall watch and the
+    /// held aim): the perception its masks used.
+    pub seen: FrameInfo,
 }
 
 /// What the pixel-derived heads see in one frame.
@@ -44,13 +47,19 @@ pub struct PixelView {
 }
 
 /// Reads the aux heads' logits (flags, then enemy columns if the model has them): an enemy
-/// is in view when the enemy-visible flag or an enemy column (likelier than none) says so.
-pub fn pixel_view(aux_logits: &[f32]) -> PixelView {
+/// is in view when the enemy-visible flag or an enemy column is above `enemy_threshold`
+/// (0: likelier than not, or than none for a column).
+pub fn pixel_view(aux_logits: &[f32], enemy_threshold: f32) -> PixelView {
     let said = |head: AuxHead| aux_logits[head as usize] > 0.0;
-    let enemy_bearing = aim_column(&aux_logits[AUX_COUNT..]).map(column_bearing);
+    let columns: Vec<f32> = aux_logits[AUX_COUNT..]
+        .iter()
+        .map(|logit| logit - enemy_threshold)
+        .collect();
+    let enemy_bearing = aim_column(&columns).map(column_bearing);
+    let enemy_flag = aux_logits[AuxHead::EnemyVisible as usize] > enemy_threshold;
     let enemies = match enemy_bearing {
         Some(bearing) => vec![enemy_at(bearing)],
-        None if said(AuxHead::EnemyVisible) => vec![enemy_at(0.0)],
+        None if enemy_flag => vec![enemy_at(0.0)],
         None => vec![],
     };
     PixelView {
@@ -100,6 +109,8 @@ pub struct Brain {
     stall: StallWatch,
     /// Tics per decision, to know how far a turn choice turns.
     frame_skip: u32,
+    /// See [`pixel_view`]; the model card's unless set.
+    enemy_threshold: f32,
 }
 
 /// Decisions in a row with an unchanged view after which the bot takes it that it is
@@ -186,6 +197,7 @@ impl Brain {
         };
         let masks = masks && policy.card().action_masks;
         let frame_skip = policy.card().inputs.frame_skip;
+        let enemy_threshold = policy.card().enemy_threshold;
         let space = policy.card().action_space.clone();
         Brain {
             policy,
@@ -200,12 +212,18 @@ impl Brain {
             track: AimTrack::default(),
             stall: StallWatch::default(),
             frame_skip,
+            enemy_threshold,
         }
     }
 
     /// Plays at `tics` per decision instead of the model card's frame skip.
     pub fn set_frame_skip(&mut self, tics: u32) {
         self.frame_skip = tics;
+    }
+
+    /// Takes enemy columns above `logit` for enemies instead of the model card's threshold.
+    pub fn set_enemy_threshold(&mut self, logit: f32) {
+        self.enemy_threshold = logit;
     }
 
     pub fn policy(&self) -> &Policy {
@@ -230,7 +248,7 @@ impl Brain {
         let PixelView {
             mut frame,
             enemy_bearing,
-        } = pixel_view(&out.aux_logits);
+        } = pixel_view(&out.aux_logits, self.enemy_threshold);
         // A view that stopped changing is an obstacle ahead, whatever the heads say, and
         // holds no live enemy: what they take for one there is a lamp or a pattern on the
         // wall (a real one moves, or shoots back), and aiming at it would hold the bot still.
@@ -304,12 +322,13 @@ impl Brain {
         // Turning right by d degrees moves what is ahead d degrees to the left.
         let turned = self.space.turn_degrees(&buttons) * f64::from(self.frame_skip);
         self.track.turned(turned as f32);
-        self.last = Some((frame, hud));
+        self.last = Some((frame.clone(), hud));
         Ok(Decision {
             worker,
             joint,
             buttons,
             aux_probabilities,
+            seen: frame,
         })
     }
 
@@ -381,14 +400,14 @@ mod tests {
     #[test]
     fn pixel_view_reads_flags_and_aims_at_the_lit_column_nearest_the_crosshair() {
         // Flags alone (a model from before the enemy columns): no bearing to aim by.
-        let old = pixel_view(&[2.0, -1.0]);
+        let old = pixel_view(&[2.0, -1.0], 0.0);
         assert!(old.frame.enemy_visible());
         assert!(!old.frame.obstacle_ahead);
         assert_eq!(old.enemy_bearing, None);
 
         let mut logits = vec![-4.0; AUX_COUNT + ENEMY_COLUMNS];
         logits[AuxHead::ObstacleAhead as usize] = 1.0;
-        let none = pixel_view(&logits);
+        let none = pixel_view(&logits, 0.0);
         assert!(!none.frame.enemy_visible() && none.frame.obstacle_ahead);
         assert_eq!(none.enemy_bearing, None);
 
@@ -396,12 +415,34 @@ mod tests {
         // an enemy in view even when the flag says no.
         logits[AUX_COUNT + 1] = 3.0;
         logits[AUX_COUNT + 8] = 0.2;
-        let view = pixel_view(&logits);
+        let view = pixel_view(&logits, 0.0);
         assert_eq!(view.enemy_bearing, Some(column_bearing(1)));
         assert!(view.frame.enemy_visible());
         assert_eq!(
             view.frame.target_enemy().unwrap().bearing,
             column_bearing(1)
         );
+    }
+
+    #[test]
+    fn a_lower_enemy_threshold_sees_the_doubtful_enemies_too() {
+        let mut logits = vec![-4.0; AUX_COUNT + ENEMY_COLUMNS];
+        logits[AUX_COUNT + 3] = -1.0;
+        assert!(!pixel_view(&logits, 0.0).frame.enemy_visible());
+        let view = pixel_view(&logits, -1.5);
+        assert_eq!(view.enemy_bearing, Some(column_bearing(3)));
+        // Of two doubtful columns the likelier is aimed at, as above the default.
+        logits[AUX_COUNT + 9] = -0.5;
+        assert_eq!(
+            pixel_view(&logits, -1.5).enemy_bearing,
+            Some(column_bearing(9))
+        );
+        // The flag alone, below 0 but above the threshold, is an enemy ahead.
+        let flags = [-1.0, -3.0];
+        assert!(!pixel_view(&flags, 0.0).frame.enemy_visible());
+        assert!(pixel_view(&flags, -1.5).frame.enemy_visible());
+        // A higher threshold ignores what is only slightly likelier than not.
+        logits[AUX_COUNT + 9] = 0.5;
+        assert!(!pixel_view(&logits, 1.0).frame.enemy_visible());
     }
 }

@@ -56,8 +56,8 @@ pub struct HostedMatch {
     pub timelimit_tics: u32,
     pub players: Vec<PlayerRow>,
     /// The engine's own frag count per player still in the game at the end of a completed
-    /// match, for comparison with the rows' obituary count (the rules differ: the rows count
-    /// every death without a killer, falls and slime included, as a suicide).
+    /// match, for comparison with the rows' obituary count (the rules differ: the engine
+    /// credits a barrel's death to whoever set it off, which no obituary names).
     #[serde(default)]
     pub engine_frags: std::collections::BTreeMap<String, i32>,
     pub demo: Option<PathBuf>,

@@ -100,6 +100,10 @@ struct PlayArgs {
     /// Play without the rule-based action masks.
     #[arg(long)]
     no_masks: bool,
+    /// The logit above which an enemy column counts as an enemy in view (the model
+    /// card's by default); lower sees more enemies and more phantoms.
+    #[arg(long, allow_hyphen_values = true)]
+    enemy_threshold: Option<f32>,
     /// Seconds to wait for the host.
     #[arg(long, default_value_t = 30)]
     join_timeout: u64,
@@ -256,6 +260,7 @@ fn run_play(args: PlayArgs) -> Result<()> {
         colorset: args.colorset,
         timing: args.timing.timing(),
         frame_skip: args.frame_skip,
+        enemy_threshold: args.enemy_threshold,
         sampling,
         seed: args.seed,
         join_timeout_s: args.join_timeout,

@@ -38,6 +38,9 @@ pub struct PlayConfig {
     pub timing: Timing,
     /// Tics per decision; the model card's frame skip by default.
     pub frame_skip: Option<u32>,
+    /// The logit above which an enemy column counts as an enemy (the model card's if
+    /// `None`).
+    pub enemy_threshold: Option<f32>,
     pub sampling: Sampling,
     pub seed: Option<u32>,
     /// Seconds a join may wait for the host and a step for the peers.
@@ -164,6 +167,9 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
         .unwrap_or(brain.policy().card().inputs.frame_skip)
         .max(1);
     brain.set_frame_skip(frame_skip);
+    if let Some(logit) = config.enemy_threshold {
+        brain.set_enemy_threshold(logit);
+    }
     // Before the engine starts, so an unwritable path fails at once.
     let mut trace = match &config.trace {
         Some(path) => Some(Trace::create(path, brain.policy())?),
@@ -198,16 +204,23 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
             }
             break;
         }
-        if game.is_player_dead()? {
-            game.respawn_player()?;
-            brain.reset();
+        let dead = game.is_player_dead()?;
+        let Some(state) = game.state()? else {
+            if dead {
+                game.respawn_player()?;
+            }
             continue;
-        }
-        let Some(state) = game.state()? else { continue };
-        screen_to_input(state.screen, width, height, format, &mut screen)?;
-        let hud = Hud::from_values(state.game_variables)?;
-        let tic = state.tic;
+        };
+        // Read while dead too: the obituary of our own death, and of a kill by a rocket
+        // still in flight, is shown while we wait to respawn (10 s in the competition's
+        // settings), and would be gone by the time we are back.
         let notes = state.notifications.into_owned();
+        let alive = if dead {
+            None
+        } else {
+            screen_to_input(state.screen, width, height, format, &mut screen)?;
+            Some((Hud::from_values(state.game_variables)?, state.tic))
+        };
         if multiplayer {
             // Names change as players join; read them only when there is news.
             if !notes.is_empty() {
@@ -220,6 +233,11 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
             }
             log.record(&notes, &names);
         }
+        let Some((hud, tic)) = alive else {
+            game.respawn_player()?;
+            brain.reset();
+            continue;
+        };
         let features = hud.features();
         let decision = brain.decide(&screen, &features, hud)?;
         if let Some(trace) = &mut trace {

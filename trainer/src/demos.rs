@@ -25,7 +25,7 @@ use d2ah_agent::contract::{aux_width, AUX_COUNT, HUD_DIM, WORKER_COUNT};
 use d2ah_agent::masks::{action_mask, MaskInfo, MASKED_LOGIT};
 use d2ah_agent::obs::SCREEN_LEN;
 use d2ah_agent::options::{label_option, Worker};
-use d2ah_agent::perception::{aim_class, aim_column, aux_targets};
+use d2ah_agent::perception::{aim_class, aim_column, aux_targets, FrameInfo, Sighting};
 use d2ah_agent::rng::SplitMix64;
 use d2ah_agent::scripted::scripted_action;
 use d2ah_bot::brain::{Brain, Sampling};
@@ -61,6 +61,39 @@ pub struct DemoConfig {
     pub student: Option<PathBuf>,
     #[serde(default)]
     pub student_share: f32,
+    /// Parts of the demonstrator's perception taken from the student's pixel heads instead
+    /// of the labels and depth: a probe of what the student's perception costs (the
+    /// recorded choices are then the handicapped demonstrator's).
+    #[serde(default)]
+    pub student_perception: Vec<Percept>,
+}
+
+/// A part of what the demonstrator perceives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Percept {
+    /// The enemies in view and their bearings (the student tells no depth: the labelled
+    /// target's is kept, so that only sight and aim are the student's).
+    Enemies,
+    /// The obstacle-ahead flag.
+    Obstacle,
+}
+
+/// `frame` with the `parts` of `seen` (a student's reading of the same frame) in place of
+/// the labelled ones.
+fn perceived_with(mut frame: FrameInfo, seen: &FrameInfo, parts: &[Percept]) -> FrameInfo {
+    if parts.contains(&Percept::Enemies) {
+        let depth = frame.target_enemy().map_or(u8::MAX, |e| e.depth);
+        frame.enemies = seen
+            .enemies
+            .iter()
+            .map(|e| Sighting { depth, ..*e })
+            .collect();
+    }
+    if parts.contains(&Percept::Obstacle) {
+        frame.obstacle_ahead = seen.obstacle_ahead;
+    }
+    frame
 }
 
 /// What `demos.json` says about a recording.
@@ -312,6 +345,10 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         "--student-share must lie in [0, 1], got {}",
         config.student_share
     );
+    ensure!(
+        config.student_perception.is_empty() || config.student.is_some(),
+        "--student-perception needs a --student whose heads to see with"
+    );
     let mut students = match &config.student {
         Some(path) => (0..config.envs)
             .map(|_| {
@@ -353,23 +390,28 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         let extras = env.extras().to_vec();
         let mut actions = Vec::with_capacity(config.envs);
         for (i, extra) in extras.iter().enumerate() {
-            let frame = extra.frame.clone().unwrap_or_default();
-            let worker = label_option(&frame, &extra.hud);
-            let allowed = action_mask(&space, worker, &MaskInfo::privileged(&frame, extra.hud));
-            let expert = scripted_action(&space, worker, &frame, &extra.hud, rng.unit());
+            let labelled = extra.frame.clone().unwrap_or_default();
             let base = i * layout.per_env();
             let hud_features = &obs[base + ObsLayout::HUD..base + ObsLayout::HUD + HUD_DIM];
             // The student decides every step, so its options run their course.
-            let student = match students.get_mut(i) {
+            let decision = match students.get_mut(i) {
                 Some(brain) => {
-                    let decision =
-                        brain.decide(&obs[base..base + SCREEN_LEN], hud_features, extra.hud)?;
-                    let drives = rng.unit() < config.student_share;
-                    student_steps += u64::from(drives);
-                    drives.then_some(decision.joint)
+                    Some(brain.decide(&obs[base..base + SCREEN_LEN], hud_features, extra.hud)?)
                 }
                 None => None,
             };
+            let frame = match &decision {
+                Some(d) => perceived_with(labelled.clone(), &d.seen, &config.student_perception),
+                None => labelled.clone(),
+            };
+            let worker = label_option(&frame, &extra.hud);
+            let allowed = action_mask(&space, worker, &MaskInfo::privileged(&frame, extra.hud));
+            let expert = scripted_action(&space, worker, &frame, &extra.hud, rng.unit());
+            let student = decision.and_then(|d| {
+                let drives = rng.unit() < config.student_share;
+                student_steps += u64::from(drives);
+                drives.then_some(d.joint)
+            });
             let executed: Vec<usize> = student.unwrap_or_else(|| {
                 expert
                     .iter()
@@ -396,7 +438,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                 demos.option.push(worker.index() as u32);
                 demos.joint.extend(expert.iter().map(|&c| c as u32));
                 demos.allowed.extend(allowed.iter().map(|&a| u8::from(a)));
-                demos.aux.extend(aux_targets(&frame, true));
+                demos.aux.extend(aux_targets(&labelled, true));
                 counts[worker.index()] += 1;
             }
             actions.push(space.decode(&executed)?);
@@ -840,6 +882,56 @@ pub fn option_name(index: usize) -> &'static str {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use d2ah_agent::perception::ObjectClass;
+
+    fn enemy(bearing: f32, depth: u8) -> Sighting {
+        Sighting {
+            object_id: 3,
+            class: ObjectClass::Enemy,
+            crosshair_distance: bearing.abs(),
+            bearing,
+            depth,
+            pixels: 40,
+        }
+    }
+
+    #[test]
+    fn the_demonstrator_can_see_with_the_students_heads_part_by_part() {
+        let labelled = FrameInfo {
+            enemies: vec![enemy(0.3, 40), enemy(-0.05, 20)],
+            resources: vec![],
+            obstacle_ahead: false,
+        };
+        let seen = FrameInfo {
+            enemies: vec![enemy(0.125, 0)],
+            resources: vec![],
+            obstacle_ahead: true,
+        };
+        let both = perceived_with(
+            labelled.clone(),
+            &seen,
+            &[Percept::Enemies, Percept::Obstacle],
+        );
+        assert!(both.obstacle_ahead);
+        // The student's bearing, with the depth of the labelled target (nearest the
+        // crosshair), as the student tells none.
+        assert_eq!(both.enemies.len(), 1);
+        assert_eq!(
+            (both.enemies[0].bearing, both.enemies[0].depth),
+            (0.125, 20)
+        );
+        let walls_only = perceived_with(labelled.clone(), &seen, &[Percept::Obstacle]);
+        assert!(walls_only.obstacle_ahead);
+        assert_eq!(walls_only.enemies, labelled.enemies);
+        // A student that sees no enemy leaves the demonstrator blind to them.
+        let blind = FrameInfo::default();
+        assert!(
+            perceived_with(labelled.clone(), &blind, &[Percept::Enemies])
+                .enemies
+                .is_empty()
+        );
+        assert_eq!(perceived_with(labelled.clone(), &blind, &[]), labelled);
+    }
 
     #[test]
     fn recolour_moves_whole_channels_and_keeps_the_picture() {

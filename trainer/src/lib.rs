@@ -7,6 +7,7 @@ pub mod envs;
 pub mod kernels;
 pub mod metrics;
 pub mod onnx;
+pub mod perception;
 pub mod policy;
 pub mod ppo;
 pub mod saliency;

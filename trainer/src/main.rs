@@ -347,6 +347,12 @@ enum Command {
         /// Share of steps on which the student's choices are executed.
         #[arg(long, default_value_t = 0.5, requires = "student")]
         student_share: f32,
+        /// A probe of what the student's perception costs: the demonstrator acts on the
+        /// student's pixel reading of these (comma-separated) instead of its labels; with
+        /// --student-share 0 the demonstrator drives, and its frags per episode are the
+        /// measure.
+        #[arg(long, value_delimiter = ',', requires = "student")]
+        student_perception: Vec<demos::Percept>,
     },
     /// Pre-train the controller on demonstrations by negative log-likelihood (Eq 2),
     /// reporting held-out accuracy; the result is a checkpoint for `d2ah --init-from`.
@@ -359,6 +365,24 @@ enum Command {
         out: PathBuf,
         #[command(flatten)]
         config: demos::PretrainConfig,
+    },
+    /// How well an exported model's pixel heads see enemies, their columns and walls on a
+    /// recording (`demos`), against its privileged labels; record one on the held-out maps
+    /// to measure what the bot will see there.
+    Perception {
+        /// The exported policy (.onnx).
+        #[arg(long)]
+        model: PathBuf,
+        /// A `demos` recording (its folder or its .safetensors file).
+        #[arg(long)]
+        demos: PathBuf,
+        /// The logit above which an enemy column counts as an enemy (the model card's by
+        /// default), as the bot's `play --enemy-threshold`.
+        #[arg(long, allow_hyphen_values = true)]
+        enemy_threshold: Option<f32>,
+        /// Also write the counts as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
     },
     /// Fig. 4: screen | depth | m(s) | |grad_s m(s)| as PNGs, from a trainer checkpoint.
     Saliency {
@@ -476,6 +500,7 @@ fn main() -> Result<()> {
                 colorset: 0,
                 timing: d2ah_bot::setup::Timing::Sync,
                 frame_skip: None,
+                enemy_threshold: None,
                 sampling: if sample {
                     d2ah_bot::brain::Sampling::Stochastic {
                         seed: u64::from(seed.unwrap_or(0)),
@@ -553,6 +578,7 @@ fn main() -> Result<()> {
             out,
             student,
             student_share,
+            student_perception,
         } => {
             let config = demos::DemoConfig {
                 maps: expand_maps(&maps)?,
@@ -565,6 +591,7 @@ fn main() -> Result<()> {
                 bots_cfg: None,
                 student,
                 student_share,
+                student_perception,
             };
             let summary = demos::record(&config, &out, stop_on_ctrl_c()?)?;
             let counts: Vec<String> = summary
@@ -602,6 +629,18 @@ fn main() -> Result<()> {
                     out.display(),
                     out.with_extension("json").display()
                 );
+            }
+        }
+        Command::Perception {
+            model,
+            demos,
+            enemy_threshold,
+            json,
+        } => {
+            let report = d2ah_trainer::perception::measure(&model, &demos, enemy_threshold)?;
+            println!("{}", report.summary());
+            if let Some(path) = json {
+                d2ah_bot::write_json(&path, &report)?;
             }
         }
         Command::Saliency {

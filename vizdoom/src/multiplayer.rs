@@ -165,9 +165,32 @@ pub fn add_bots(game: &mut Game, count: usize) -> Result<()> {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Obituary {
     pub victim: String,
-    /// `None` for suicides and deaths by the world (falling, slime, crushing).
+    /// `None` for suicides, deaths by the world (falling, slime, crushing) and by a
+    /// monster of the map.
     pub killer: Option<String>,
+    /// Killed by a monster ("... was killed by a zombie."): a death, yet no suicide, as
+    /// the engine takes no frag for it.
+    pub by_monster: bool,
 }
+
+/// What follows the victim's name in the obituaries of suicides and of deaths by the
+/// world, for which the engine takes a frag (ZDoom's OB_SUICIDE, OB_FALLING, OB_CRUSH,
+/// OB_EXIT, OB_WATER, OB_SLIME, OB_LAVA, OB_BARREL, OB_SPLASH, OB_R_SPLASH, OB_KILLEDSELF,
+/// OB_DEFAULT). A death without a player killer and none of these is by a monster.
+const WORLD_DEATHS: [&str; 12] = [
+    "suicides",
+    "fell too far",
+    "was squished",
+    "tried to leave",
+    "can't swim",
+    "mutated",
+    "melted",
+    "went boom",
+    "stood in the wrong spot",
+    "should have stood back",
+    "killed ",
+    "died",
+];
 
 /// The longest known name `text` starts with.
 fn leading_name<'a>(text: &str, names: &'a [String]) -> Option<&'a String> {
@@ -228,9 +251,14 @@ pub fn parse_obituary(line: &str, names: &[String]) -> Option<Obituary> {
         .filter_map(|n| rest.find(n.as_str()).map(|at| (at, n)))
         .min_by_key(|(at, n)| (*at, usize::MAX - n.len()))
         .map(|(_, n)| n.clone());
+    let by_monster = killer.is_none()
+        && !WORLD_DEATHS
+            .iter()
+            .any(|words| rest[1..].starts_with(words));
     Some(Obituary {
         victim: victim.clone(),
         killer,
+        by_monster,
     })
 }
 
@@ -290,6 +318,7 @@ impl FragLog {
                 .deaths += 1;
             match obituary.killer {
                 Some(killer) => self.records.entry(killer).or_default().kills += 1,
+                None if obituary.by_monster => {}
                 None => self.records.entry(obituary.victim).or_default().suicides += 1,
             }
         }
@@ -398,7 +427,8 @@ mod tests {
             kill,
             Obituary {
                 victim: "Rambo".into(),
-                killer: Some("Bot2".into())
+                killer: Some("Bot2".into()),
+                by_monster: false,
             }
         );
         let suicide = parse_obituary("Bot2 killed himself.", &n).unwrap();
@@ -406,12 +436,32 @@ mod tests {
             suicide,
             Obituary {
                 victim: "Bot2".into(),
-                killer: None
+                killer: None,
+                by_monster: false,
             }
         );
         assert_eq!(
             parse_obituary("D2AH fell too far.", &n).unwrap().killer,
             None
+        );
+        // A monster's kill is a death, not a suicide; the world's is a suicide.
+        let zombie = parse_obituary("D2AH was killed by a zombie.", &n).unwrap();
+        assert!(zombie.by_monster && zombie.killer.is_none());
+        for world in ["D2AH went boom.", "D2AH was squished.", "D2AH died."] {
+            assert!(!parse_obituary(world, &n).unwrap().by_monster, "{world}");
+        }
+        let mut log = FragLog::default();
+        log.record(
+            "D2AH was perforated by a shotgun zombie.\nD2AH should have stood back.",
+            &n,
+        );
+        assert_eq!(
+            log.get("D2AH"),
+            PlayerRecord {
+                kills: 0,
+                suicides: 1,
+                deaths: 2
+            }
         );
         assert!(parse_obituary("Rambo picked up a shotgun.", &n).is_none());
         assert!(parse_obituary("You got the rocket launcher!", &n).is_none());
