@@ -205,39 +205,35 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
             break;
         }
         let dead = game.is_player_dead()?;
-        let Some(state) = game.state()? else {
-            if dead {
-                game.respawn_player()?;
+        let mut alive = None;
+        if let Some(state) = game.state()? {
+            // Read while dead too: the obituary of our own death, and of a kill by a rocket
+            // still in flight, is shown while we wait to respawn (10 s in the competition's
+            // settings), and would be gone by the time we are back.
+            let notes = state.notifications.into_owned();
+            if !dead {
+                screen_to_input(state.screen, width, height, format, &mut screen)?;
+                alive = Some((Hud::from_values(state.game_variables)?, state.tic));
             }
-            continue;
-        };
-        // Read while dead too: the obituary of our own death, and of a kill by a rocket
-        // still in flight, is shown while we wait to respawn (10 s in the competition's
-        // settings), and would be gone by the time we are back.
-        let notes = state.notifications.into_owned();
-        let alive = if dead {
-            None
-        } else {
-            screen_to_input(state.screen, width, height, format, &mut screen)?;
-            Some((Hud::from_values(state.game_variables)?, state.tic))
-        };
-        if multiplayer {
-            // Names change as players join; read them only when there is news.
-            if !notes.is_empty() {
-                names = game
-                    .server_state()?
-                    .players
-                    .into_iter()
-                    .map(|p| p.name)
-                    .collect();
+            if multiplayer {
+                // Names change as players join; read them only when there is news.
+                if !notes.is_empty() {
+                    names = game
+                        .server_state()?
+                        .players
+                        .into_iter()
+                        .map(|p| p.name)
+                        .collect();
+                }
+                log.record(&notes, &names);
             }
-            log.record(&notes, &names);
         }
-        let Some((hud, tic)) = alive else {
+        if dead {
             game.respawn_player()?;
             brain.reset();
             continue;
-        };
+        }
+        let Some((hud, tic)) = alive else { continue };
         let features = hud.features();
         let decision = brain.decide(&screen, &features, hud)?;
         if let Some(trace) = &mut trace {
