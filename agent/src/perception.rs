@@ -203,16 +203,17 @@ pub fn column_bearing(column: usize) -> f32 {
     (column as f32 + 0.5) / ENEMY_COLUMNS as f32 - 0.5
 }
 
-/// The column to aim at from enemy-column scores (logits, or 0/1 targets less one half):
-/// the highest-scoring column, if its score is above 0 (above the fixed "none" logit of
-/// `aux_logits`' column softmax); of equal scores, the one nearest the crosshair.
-pub fn aim_column(column_scores: &[f32]) -> Option<usize> {
+/// The column to aim at from enemy-column scores: the highest-scoring column, if its score
+/// is above `above` (for logits 0, the fixed "none" logit of `aux_logits`' column softmax,
+/// or the bot's enemy threshold; for 0/1 targets one half); of equal scores, the one
+/// nearest the crosshair.
+pub fn aim_column(column_scores: &[f32], above: f32) -> Option<usize> {
     // In half-columns from the centre: exact, where bearings would round.
     let off = |c: usize| (2 * c + 1).abs_diff(ENEMY_COLUMNS);
     column_scores
         .iter()
         .enumerate()
-        .filter(|(_, &score)| score > 0.0)
+        .filter(|(_, &score)| score > above)
         .max_by(|(a, sa), (b, sb)| sa.total_cmp(sb).then(off(*b).cmp(&off(*a))))
         .map(|(column, _)| column)
 }
@@ -220,8 +221,7 @@ pub fn aim_column(column_scores: &[f32]) -> Option<usize> {
 /// The class `aux_logits`' column softmax is trained to: 0 for no enemy in view, `1 + c`
 /// for the [`aim_column`] `c` of 0/1 column targets.
 pub fn aim_class(column_targets: &[f32]) -> u32 {
-    let scores: Vec<f32> = column_targets.iter().map(|t| t - 0.5).collect();
-    aim_column(&scores).map_or(0, |c| 1 + c as u32)
+    aim_column(column_targets, 0.5).map_or(0, |c| 1 + c as u32)
 }
 
 /// The aux heads' 0/1 targets for `frame`, in `aux_logits` order: enemy visible, obstacle
@@ -698,17 +698,16 @@ mod tests {
             .collect();
         assert_eq!(lit, [2, 6]);
         assert_eq!(frame.target_enemy().unwrap().bearing, 0.02);
-        let scores: Vec<f32> = with[AUX_COUNT..].iter().map(|t| t - 0.5).collect();
-        assert_eq!(aim_column(&scores), Some(6));
+        assert_eq!(aim_column(&with[AUX_COUNT..], 0.5), Some(6));
         let mut logits = vec![-3.0; ENEMY_COLUMNS];
-        assert_eq!(aim_column(&logits), None);
+        assert_eq!(aim_column(&logits, 0.0), None);
         logits[0] = 0.5;
-        assert_eq!(aim_column(&logits), Some(0));
+        assert_eq!(aim_column(&logits, 0.0), Some(0));
         logits[9] = 1.5;
-        assert_eq!(aim_column(&logits), Some(9), "the surest");
+        assert_eq!(aim_column(&logits, 0.0), Some(9), "the surest");
         logits[4] = 1.5;
         assert_eq!(
-            aim_column(&logits),
+            aim_column(&logits, 0.0),
             Some(4),
             "of two as sure, the nearer the centre"
         );

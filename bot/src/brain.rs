@@ -51,11 +51,7 @@ pub struct PixelView {
 /// (0: likelier than not, or than none for a column).
 pub fn pixel_view(aux_logits: &[f32], enemy_threshold: f32) -> PixelView {
     let said = |head: AuxHead| aux_logits[head as usize] > 0.0;
-    let columns: Vec<f32> = aux_logits[AUX_COUNT..]
-        .iter()
-        .map(|logit| logit - enemy_threshold)
-        .collect();
-    let enemy_bearing = aim_column(&columns).map(column_bearing);
+    let enemy_bearing = aim_column(&aux_logits[AUX_COUNT..], enemy_threshold).map(column_bearing);
     let enemy_flag = aux_logits[AuxHead::EnemyVisible as usize] > enemy_threshold;
     let enemies = match enemy_bearing {
         Some(bearing) => vec![enemy_at(bearing)],

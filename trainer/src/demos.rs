@@ -819,10 +819,9 @@ fn evaluate(
                 .zip(&t[..AUX_COUNT])
                 .filter(|(logit, target)| (**logit > 0.0) == (**target > 0.5))
                 .count();
-            let wanted: Vec<f32> = t[AUX_COUNT..].iter().map(|t| t - 0.5).collect();
-            if let Some(column) = aim_column(&wanted) {
+            if let Some(column) = aim_column(&t[AUX_COUNT..], 0.5) {
                 aim_count += 1;
-                aim_right += usize::from(aim_column(&a[AUX_COUNT..]) == Some(column));
+                aim_right += usize::from(aim_column(&a[AUX_COUNT..], 0.0) == Some(column));
             }
         }
         if config.workers {

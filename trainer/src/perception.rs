@@ -105,9 +105,8 @@ pub fn measure(
             targets[AuxHead::ObstacleAhead as usize] > 0.5,
             view.frame.obstacle_ahead,
         );
-        let scores: Vec<f32> = targets[AUX_COUNT..].iter().map(|t| t - 0.5).collect();
         let has_columns = out.aux_logits.len() > AUX_COUNT;
-        if let Some(wanted) = aim_column(&scores).filter(|_| has_columns) {
+        if let Some(wanted) = aim_column(&targets[AUX_COUNT..], 0.5).filter(|_| has_columns) {
             report.aim_steps += 1;
             let aimed = view.enemy_bearing.map(enemy_column);
             report.aim_exact += usize::from(aimed == Some(wanted));
