@@ -255,7 +255,7 @@ impl Demos {
             let bytes = &self.screen[r * SCREEN_LEN..(r + 1) * SCREEN_LEN];
             match recolour_rng.as_deref_mut() {
                 Some(rng) => extend_recoloured(&mut screen, bytes, rng),
-                None => screen.extend(bytes.iter().map(|&v| f32::from(v) / 255.0)),
+                None => extend_screen(&mut screen, bytes),
             }
         }
         let pick = |data: &[f32], width: usize| -> Vec<f32> {
@@ -400,9 +400,11 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                 }
                 None => None,
             };
+            // The targets are the labels' whatever the demonstrator was made to see.
+            let targets = aux_targets(&labelled, true);
             let frame = match &decision {
-                Some(d) => perceived_with(labelled.clone(), &d.seen, &config.student_perception),
-                None => labelled.clone(),
+                Some(d) => perceived_with(labelled, &d.seen, &config.student_perception),
+                None => labelled,
             };
             let worker = label_option(&frame, &extra.hud);
             let allowed = action_mask(&space, worker, &MaskInfo::privileged(&frame, extra.hud));
@@ -438,7 +440,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                 demos.option.push(worker.index() as u32);
                 demos.joint.extend(expert.iter().map(|&c| c as u32));
                 demos.allowed.extend(allowed.iter().map(|&a| u8::from(a)));
-                demos.aux.extend(aux_targets(&labelled, true));
+                demos.aux.extend(targets);
                 counts[worker.index()] += 1;
             }
             actions.push(space.decode(&executed)?);
@@ -851,6 +853,11 @@ fn evaluate(
             .workers
             .then(|| action_right as f32 / action_count.max(1) as f32),
     })
+}
+
+/// Appends one recorded byte screen to `out` as the policy's values in [0, 1].
+pub fn extend_screen(out: &mut Vec<f32>, screen: &[u8]) {
+    out.extend(screen.iter().map(|&v| f32::from(v) / 255.0));
 }
 
 /// Appends one CHW byte screen to `out` as values in [0, 1], recoloured: its colour

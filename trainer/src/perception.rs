@@ -14,7 +14,7 @@ use serde::Serialize;
 
 use d2ah_agent::obs::SCREEN_LEN;
 
-use crate::demos::Demos;
+use crate::demos::{extend_screen, Demos};
 
 /// Counts behind a hit rate and a false-alarm rate.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
@@ -87,12 +87,13 @@ pub fn measure(
     };
     let bar = ProgressBar::new(recording.len() as u64);
     bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} steps").unwrap());
-    let mut screen = vec![0f32; SCREEN_LEN];
+    let mut screen = Vec::with_capacity(SCREEN_LEN);
     for row in 0..recording.len() {
-        let bytes = &recording.screen[row * SCREEN_LEN..(row + 1) * SCREEN_LEN];
-        for (value, &byte) in screen.iter_mut().zip(bytes) {
-            *value = f32::from(byte) / 255.0;
-        }
+        screen.clear();
+        extend_screen(
+            &mut screen,
+            &recording.screen[row * SCREEN_LEN..(row + 1) * SCREEN_LEN],
+        );
         let hud = &recording.hud[row * HUD_DIM..(row + 1) * HUD_DIM];
         let out = policy.run(&screen, hud)?;
         let view = pixel_view(&out.aux_logits, enemy_threshold);
