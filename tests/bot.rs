@@ -272,7 +272,9 @@ fn a_trace_has_one_row_per_decision_with_the_choices_taken() {
         .map(|c| format!("p_enemy_column{c}"))
         .collect();
     assert_eq!(&header[5..aux_end], columns.as_slice());
-    assert_eq!(&header[aux_end..], subs.as_slice());
+    let subs_end = aux_end + subs.len();
+    assert_eq!(&header[aux_end..subs_end], subs.as_slice());
+    assert_eq!(header[subs_end..], ["view_change"]);
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
     let decisions = read_json(&score)["decisions"].as_u64().unwrap();
     assert!(decisions > 0);
@@ -293,13 +295,20 @@ fn a_trace_has_one_row_per_decision_with_the_choices_taken() {
             let p: f32 = p.parse().unwrap();
             assert!((0.0..=1.0).contains(&p), "{row:?}");
         }
-        for (sub, choice) in card.action_space.sub_spaces.iter().zip(&row[aux_end..]) {
+        for (sub, choice) in card
+            .action_space
+            .sub_spaces
+            .iter()
+            .zip(&row[aux_end..subs_end])
+        {
             assert!(
                 sub.choices.iter().any(|c| c.name == *choice),
                 "{choice} in {}",
                 sub.name
             );
         }
+        let change: f32 = row[subs_end].parse().unwrap();
+        assert!(change >= 0.0, "{row:?}");
     }
 }
 

@@ -26,7 +26,7 @@ fn assert_frags_are_kills_minus_suicides(report: &serde_json::Value) {
 fn outside_bot(extra: &str) -> String {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("outside_bot.py");
     format!(
-        "{} {} --host {{host}} --port {{port}} --name {{name}} --colorset {{colorset}} {extra}",
+        "{} {} --host {{host}} --port {{port}} --name {{name}} --colorset {{colorset}} --wad {{wad}} {extra}",
         venv_python().display(),
         script.display()
     )
@@ -121,13 +121,7 @@ fn a_player_killed_mid_match_is_a_forfeit_and_nothing_hangs() {
 
 /// Whether engine `pid` plays as `name` (its command line carries `+name NAME`).
 fn engine_of_player(pid: i32, name: &str) -> bool {
-    std::fs::read(format!("/proc/{pid}/cmdline"))
-        .map(|raw| {
-            let args: Vec<&[u8]> = raw.split(|b| *b == 0).collect();
-            args.windows(2)
-                .any(|w| w[0] == b"+name" && w[1] == name.as_bytes())
-        })
-        .unwrap_or(false)
+    engine_args(pid).is_some_and(|args| args.windows(2).any(|w| w[0] == "+name" && w[1] == name))
 }
 
 #[test]
@@ -148,4 +142,83 @@ fn a_player_that_never_joins_forfeits_and_the_match_ends_cleanly() {
     // in), so it says why the match did not start.
     let detail = report["matches"][0]["detail"].as_str().unwrap();
     assert!(detail.contains("did not all join"), "{detail}");
+}
+
+/// The host's WAD is loaded by every player: without it a joining bot played the IWAD's
+/// MAP01 while the host played the test map (ZDoom sends no maps), until the game it saw
+/// ended at that level's exit.
+#[test]
+fn our_bot_loads_the_hosts_wad_and_stays_in_the_match_to_its_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path(), 14);
+    let report_path = dir.path().join("report.json");
+    let map = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("maps/test/test01.wad")
+        .canonicalize()
+        .unwrap();
+    let args = [
+        "match",
+        "--model",
+        model.to_str().unwrap(),
+        "--map",
+        map.to_str().unwrap(),
+        "--bots",
+        "2",
+        "--timelimit",
+        "1",
+        "--json",
+        report_path.to_str().unwrap(),
+        // A name no other test's bot has: tests run side by side.
+        "--name",
+        "Loader",
+    ];
+    let bin = d2ah_e2e::workspace_bin("d2ah-bot");
+    let running = d2ah_e2e::Peer::spawn(bin.to_str().unwrap(), &args);
+    let start = Instant::now();
+    let ours = loop {
+        let found = vizdoom::process::all_engines()
+            .into_iter()
+            .find_map(|pid| engine_of_player(pid, "Loader").then(|| engine_args(pid)))
+            .flatten();
+        if let Some(args) = found {
+            break args;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "our bot's engine never started"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    let (code, out, err) = running.finish(Duration::from_secs(240));
+    assert_eq!(code, Some(0), "{out} {err}");
+    assert!(ours.iter().any(|a| a == "-join"), "{ours:?}");
+    let loads = ours
+        .windows(2)
+        .any(|w| w[0] == "-file" && Path::new(&w[1]).canonicalize().ok().as_ref() == Some(&map));
+    assert!(
+        loads,
+        "the joining engine loads {}: {ours:?}",
+        map.display()
+    );
+    let report = d2ah_e2e::read_json(&report_path);
+    let played = &report["matches"][0];
+    assert_eq!(played["status"], "completed", "{report}");
+    let at_the_end = played["engine_frags"].as_object().unwrap();
+    assert!(at_the_end.contains_key("Loader"), "{report}");
+    assert_eq!(
+        at_the_end.len(),
+        3,
+        "our bot and two built-in bots: {report}"
+    );
+}
+
+/// The command line of engine `pid`, if it still runs.
+fn engine_args(pid: i32) -> Option<Vec<String>> {
+    let raw = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+    Some(
+        raw.split(|b| *b == 0)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect(),
+    )
 }

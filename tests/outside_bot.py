@@ -1,7 +1,9 @@
 """An outside bot, as a competitor would write one with the PyPI `vizdoom` package: it
 joins a host by address and plays random moves until the match ends.
 
-    python outside_bot.py --host 127.0.0.1 --port 5029 --name Rando --colorset 2 [--die-after N]
+    python outside_bot.py --host 127.0.0.1 --port 5029 --name Rando --colorset 2 --wad cig.wad [--die-after N]
+
+--wad is the WAD the host plays: every player loads it (the engine sends no maps).
 
 --die-after N kills this process (SIGKILL, no clean-up) after N steps, to test how a
 harness copes with a player that crashes mid-match.
@@ -18,12 +20,15 @@ parser.add_argument("--host", required=True)
 parser.add_argument("--port", type=int, required=True)
 parser.add_argument("--name", required=True)
 parser.add_argument("--colorset", type=int, default=0)
+parser.add_argument("--wad", default=None)
 parser.add_argument("--die-after", type=int, default=0)
 parser.add_argument("--async", dest="async_", action="store_true")
 args = parser.parse_args()
 
 game = vzd.DoomGame()
 game.load_config(os.path.join(vzd.scenarios_path, "cig.cfg"))
+if args.wad:
+    game.set_doom_scenario_path(args.wad)
 game.set_mode(vzd.Mode.ASYNC_PLAYER if args.async_ else vzd.Mode.PLAYER)
 game.set_window_visible(False)
 game.set_screen_resolution(vzd.ScreenResolution.RES_160X120)

@@ -5,7 +5,7 @@ use crate::policy::Policy;
 use crate::Result;
 use d2ah_agent::actions::TURN;
 use d2ah_agent::actions::{masked_argmax, masked_sample};
-use d2ah_agent::contract::{AuxHead, AUX_COUNT};
+use d2ah_agent::contract::{AuxHead, AUX_COUNT, SCREEN_HEIGHT, SCREEN_WIDTH};
 use d2ah_agent::masks::{action_mask, MaskInfo, Side, FIELD_OF_VIEW_DEGREES};
 use d2ah_agent::obs::Hud;
 use d2ah_agent::options::{Situation, Termination, Worker};
@@ -33,6 +33,8 @@ pub struct Decision {
     /// What the bot took the frame to hold (its heads, read with the stall watch and the
     /// held aim): the perception its masks used.
     pub seen: FrameInfo,
+    /// How much the view changed since the last decision ([`StallWatch::stalled`]).
+    pub view_change: f32,
 }
 
 /// What the pixel-derived heads see in one frame.
@@ -109,48 +111,106 @@ pub struct Brain {
     enemy_threshold: f32,
 }
 
-/// Decisions in a row with an unchanged view after which the bot takes it that it is
-/// pressed against something the obstacle head misses (a wall filling the view looks like
-/// no wall at all to it, and the bot would walk into it for the rest of the match).
-pub const STALLED_STEPS: u32 = 2;
-/// Mean absolute change of the sampled screen values (in [0, 1]) below which the view
-/// counts as unchanged: walking or turning moves far more than this.
-const STILL_VIEW: f32 = 0.004;
-/// One screen value in this many is compared: enough for the mean, cheap per decision.
-const VIEW_SAMPLE_STRIDE: usize = 7;
+/// Decisions between the two views the stall watch compares: about a second of play, in
+/// which walking or turning takes the bot far from where it was, while a bot pressed into a
+/// corner, or rocking left and right in one, sees the same view again.
+pub const STALL_LAG: usize = 10;
+/// Decisions a stall is held once seen, as an obstacle ahead: long enough for the turn away
+/// to face another way (rule 1), not only to nudge the view out of the watch's match.
+pub const STALL_HOLD: u32 = 6;
+/// Below this dissimilarity (one less the normalized correlation of the two views'
+/// brightness, at their best match) the view counts as unchanged. Correlation, not plain
+/// difference, because flickering sector lights change every pixel's brightness while the
+/// picture stays the same; measured on the test maps it is under 0.1 for a bot that stayed
+/// put over the lag and above 0.27 for 95% of the lags in which it moved 120 map units.
+pub const STILL_VIEW: f32 = 0.15;
+/// Rows and columns of the policy screen the watch compares: the view above the weapon
+/// (its sprite sways while the player pushes against a wall), inside a margin for shifts.
+const VIEW_ROWS: std::ops::Range<usize> = 4..40;
+const VIEW_COLUMNS: std::ops::Range<usize> = 5..SCREEN_WIDTH - 5;
+/// Rows and columns the whole view may move between the two views without counting as a
+/// change: the view bobs while the player walks, against a wall too.
+const BOB_ROWS: isize = 3;
+const BOB_COLUMNS: isize = 4;
 
-/// Watches the policy screen between decisions for a view that no longer changes.
+/// Watches the policy screen for a view that comes back after [`STALL_LAG`] decisions.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct StallWatch {
-    last: Vec<f32>,
-    still: u32,
+    /// The last views' brightness, oldest first, at most `STALL_LAG + 1`.
+    views: std::collections::VecDeque<Vec<f32>>,
+    /// Decisions left of the stall being held.
+    hold: u32,
 }
 
 impl StallWatch {
-    /// Takes this decision's screen: true once the view has stayed the same for
-    /// [`STALLED_STEPS`] decisions in a row.
-    pub fn stalled(&mut self, screen: &[f32]) -> bool {
-        let sample = screen.iter().step_by(VIEW_SAMPLE_STRIDE);
-        let same_size = self.last.len() == sample.len();
-        let change = if same_size {
-            let total: f32 = self
-                .last
-                .iter_mut()
-                .zip(sample)
-                .map(|(last, &now)| (std::mem::replace(last, now) - now).abs())
-                .sum();
-            total / self.last.len().max(1) as f32
-        } else {
-            self.last = sample.copied().collect();
-            f32::INFINITY
+    /// Takes this decision's screen (CHW, `SCREEN_LEN` values): true while the view is
+    /// the one of [`STALL_LAG`] decisions ago, and for [`STALL_HOLD`] decisions after.
+    /// Also returns the dissimilarity measured (infinite until the watch has a view that
+    /// old), for the trace.
+    pub fn stalled(&mut self, screen: &[f32]) -> (bool, f32) {
+        if self.views.len() > STALL_LAG {
+            self.views.pop_front();
+        }
+        self.views.push_back(brightness(screen));
+        let change = match (self.views.front(), self.views.back()) {
+            (Some(before), Some(now)) if self.views.len() > STALL_LAG => view_change(before, now),
+            _ => f32::INFINITY,
         };
-        self.still = if change < STILL_VIEW {
-            self.still + 1
-        } else {
-            0
-        };
-        self.still >= STALLED_STEPS
+        if change < STILL_VIEW {
+            self.hold = STALL_HOLD;
+        }
+        let stalled = self.hold > 0;
+        self.hold = self.hold.saturating_sub(1);
+        (stalled, change)
     }
+}
+
+/// The mean of the three colour planes of a CHW screen.
+fn brightness(screen: &[f32]) -> Vec<f32> {
+    let plane = SCREEN_HEIGHT * SCREEN_WIDTH;
+    (0..plane)
+        .map(|i| (screen[i] + screen[plane + i] + screen[2 * plane + i]) / 3.0)
+        .collect()
+}
+
+/// One less the normalized correlation of `after`'s view with `before`'s, at the shift of
+/// up to [`BOB_ROWS`] and [`BOB_COLUMNS`] that matches them best: 0 for the same picture
+/// (under any brightness), about 1 for unrelated ones. Two flat views (nothing to
+/// correlate) count as the same when their brightness is.
+fn view_change(before: &[f32], after: &[f32]) -> f32 {
+    let mut best = f32::INFINITY;
+    for dy in -BOB_ROWS..=BOB_ROWS {
+        for dx in -BOB_COLUMNS..=BOB_COLUMNS {
+            let (mut sa, mut sb, mut saa, mut sbb, mut sab) = (0f64, 0f64, 0f64, 0f64, 0f64);
+            for y in VIEW_ROWS {
+                let row_after = &after[y * SCREEN_WIDTH..][VIEW_COLUMNS];
+                let start = y.saturating_add_signed(dy) * SCREEN_WIDTH;
+                let columns = VIEW_COLUMNS.start.saturating_add_signed(dx)..;
+                let row_before = &before[start..][columns];
+                for (&a, &b) in row_after.iter().zip(row_before) {
+                    let (a, b) = (f64::from(a), f64::from(b));
+                    sa += a;
+                    sb += b;
+                    saa += a * a;
+                    sbb += b * b;
+                    sab += a * b;
+                }
+            }
+            let n = (VIEW_ROWS.len() * VIEW_COLUMNS.len()) as f64;
+            let var_a = saa - sa * sa / n;
+            let var_b = sbb - sb * sb / n;
+            let covariance = sab - sa * sb / n;
+            // A variance of 1e-4 per pixel is a flat wall, below any texture's.
+            let flat = 1e-4 * n;
+            let change = if var_a < flat && var_b < flat {
+                ((sa - sb) / n).abs() as f32 * 10.0
+            } else {
+                (1.0 - covariance / (var_a * var_b).sqrt().max(f64::MIN_POSITIVE)) as f32
+            };
+            best = best.min(change);
+        }
+    }
+    best
 }
 
 /// Steps the aim holds on an enemy the columns stop seeing: a detection that flickers off
@@ -248,7 +308,7 @@ impl Brain {
         // A view that stopped changing is an obstacle ahead, whatever the heads say, and
         // holds no live enemy: what they take for one there is a lamp or a pattern on the
         // wall (a real one moves, or shoots back), and aiming at it would hold the bot still.
-        let stalled = self.stall.stalled(screen);
+        let (stalled, view_change) = self.stall.stalled(screen);
         if stalled {
             frame.obstacle_ahead = true;
             frame.enemies.clear();
@@ -325,6 +385,7 @@ impl Brain {
             buttons,
             aux_probabilities,
             seen: frame,
+            view_change,
         })
     }
 
@@ -349,27 +410,84 @@ mod tests {
     use super::*;
     use d2ah_agent::contract::ENEMY_COLUMNS;
 
-    #[test]
-    fn a_view_that_stops_changing_is_an_obstacle_after_a_few_decisions() {
-        let moving = |k: usize| -> Vec<f32> {
-            (0..700)
-                .map(|i| ((i + 37 * k) % 50) as f32 / 50.0)
-                .collect()
+    /// A CHW screen of a textured wall, `across` pixels to the side and `up` rows up, lit
+    /// at `light`, with the weapon sprite's rows filled with `weapon`.
+    fn wall_view(across: usize, up: usize, light: f32, weapon: f32) -> Vec<f32> {
+        let texel = |x: usize, y: usize| {
+            // SplitMix64's finalizer: no correlation between neighbouring texels.
+            let mut z = ((x as u64) << 16) | y as u64;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            ((z ^ (z >> 31)) % 100) as f32 / 100.0
         };
-        let mut watch = StallWatch::default();
-        for k in 0..5 {
-            assert!(!watch.stalled(&moving(k)), "a changing view at step {k}");
+        let mut screen = Vec::with_capacity(3 * SCREEN_HEIGHT * SCREEN_WIDTH);
+        for _channel in 0..3 {
+            for y in 0..SCREEN_HEIGHT {
+                for x in 0..SCREEN_WIDTH {
+                    let value = if y >= 44 {
+                        weapon
+                    } else {
+                        light * texel(x + across, y + up)
+                    };
+                    screen.push(value);
+                }
+            }
         }
-        let wall = moving(5);
-        // The first sight of the wall is a change; then it stays the same.
-        let seen: Vec<bool> = (0..4).map(|_| watch.stalled(&wall)).collect();
-        assert_eq!(seen, [false, false, true, true]);
-        // Flicker far below a step's change still counts as the same view.
-        let flicker: Vec<f32> = wall.iter().map(|v| v + 0.001).collect();
-        assert!(watch.stalled(&flicker));
-        assert!(!watch.stalled(&moving(6)), "moving again ends the stall");
-        let mut fresh = StallWatch::default();
-        assert!(!fresh.stalled(&wall) && !fresh.stalled(&wall) && fresh.stalled(&wall));
+        screen
+    }
+
+    #[test]
+    fn a_view_that_comes_back_a_second_later_is_a_stall_held_for_the_turn_away() {
+        let mut watch = StallWatch::default();
+        for k in 0..3 * STALL_LAG {
+            let (stalled, change) = watch.stalled(&wall_view(7 * k, 0, 1.0, 0.0));
+            assert!(!stalled, "walking past at step {k}: {change}");
+            assert_eq!(
+                change.is_finite(),
+                k >= STALL_LAG,
+                "a view {STALL_LAG} old at {k}"
+            );
+        }
+        // Pressed against the wall: the view bobs up and down and sways a little, the weapon
+        // swings and the sector light flickers, and none of that is a change of view.
+        let pressed: Vec<bool> = (0..STALL_LAG + 2)
+            .map(|i| {
+                let (across, up) = (500 + i % 3, i % 4);
+                let light = [1.0, 0.7, 0.85][i % 3];
+                watch
+                    .stalled(&wall_view(across, up, light, (i % 2) as f32))
+                    .0
+            })
+            .collect();
+        let mut expected = vec![false; STALL_LAG];
+        expected.extend([true, true]);
+        assert_eq!(pressed, expected);
+        // Turning away: the stall holds for the turn, then ends.
+        let turning: Vec<bool> = (0..STALL_HOLD + 1)
+            .map(|i| {
+                watch
+                    .stalled(&wall_view(900 + 40 * i as usize, 0, 1.0, 0.0))
+                    .0
+            })
+            .collect();
+        let mut expected = vec![true; STALL_HOLD as usize - 1];
+        expected.extend([false, false]);
+        assert_eq!(turning, expected);
+    }
+
+    #[test]
+    fn views_differ_by_their_picture_not_by_small_shifts_or_light() {
+        let view = wall_view(0, 0, 1.0, 0.0);
+        let same = view_change(&view, &view);
+        assert!(same.abs() < 1e-4, "{same}");
+        let bobbed = view_change(&view, &wall_view(BOB_COLUMNS as usize, 2, 0.6, 1.0));
+        assert!(bobbed < 1e-3, "{bobbed}");
+        let elsewhere = view_change(&view, &wall_view(BOB_COLUMNS as usize + 3, 0, 1.0, 0.0));
+        assert!(elsewhere > 0.5, "{elsewhere}");
+        // Flat walls: alike when equally lit, not when one is much darker.
+        let flat = |v: f32| vec![v; 3 * SCREEN_HEIGHT * SCREEN_WIDTH];
+        assert!(view_change(&flat(0.3), &flat(0.305)) < STILL_VIEW);
+        assert!(view_change(&flat(0.3), &flat(0.6)) > STILL_VIEW);
     }
 
     #[test]

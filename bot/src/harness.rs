@@ -22,7 +22,8 @@ const HOST_STEP_TIMEOUT_S: u64 = 10;
 pub enum Entrant {
     /// Our bot with this model.
     Model { model: PathBuf, name: String },
-    /// An outside bot: a shell command with `{host}`, `{port}`, `{name}`, `{colorset}`.
+    /// An outside bot: a shell command with `{host}`, `{port}`, `{name}`, `{colorset}`, and
+    /// `{wad}`, `{map}` for the host's WAD (which every player must load) and level.
     Command { template: String, name: String },
 }
 
@@ -95,8 +96,10 @@ fn free_port(from: Option<u16>) -> u16 {
     }
 }
 
-fn fill(template: &str, host: &str, port: u16, name: &str, colorset: u32) -> String {
+fn fill(template: &str, host: &str, port: u16, name: &str, colorset: u32, map: &MapRef) -> String {
     template
+        .replace("{wad}", &map.wad.display().to_string())
+        .replace("{map}", &map.map)
         .replace("{host}", host)
         .replace("{port}", &port.to_string())
         .replace("{name}", name)
@@ -188,6 +191,7 @@ fn play_match(
                 c.arg("play")
                     .args(["--model", &model.display().to_string()])
                     .args(["--join", &format!("127.0.0.1:{port}")])
+                    .args(["--map", &format!("{}:{}", map.wad.display(), map.map)])
                     .args(["--name", name])
                     .args(["--colorset", &colorset.to_string()])
                     .args(["--join-timeout", &plan.join_timeout_s.to_string()])
@@ -205,7 +209,7 @@ fn play_match(
             Entrant::Command { template, name } => {
                 let mut c = Command::new("sh");
                 c.arg("-c")
-                    .arg(fill(template, "127.0.0.1", port, name, colorset));
+                    .arg(fill(template, "127.0.0.1", port, name, colorset, map));
                 c
             }
         };

@@ -77,7 +77,8 @@ struct PlayArgs {
     /// Episodes of the scenario to play.
     #[arg(long, default_value_t = 1)]
     episodes: usize,
-    /// Local deathmatch map, WAD[:MAPNN].
+    /// Local deathmatch map, WAD[:MAPNN]; with --join, the WAD the host plays (every
+    /// player must load it: the engine sends no maps, and the host picks the level).
     #[arg(long, default_value = "cig.wad:map01")]
     map: String,
     /// Built-in bots in a local deathmatch.
@@ -164,8 +165,9 @@ struct MatchArgs {
     /// Copies of our bot per model.
     #[arg(long, default_value_t = 1)]
     copies: usize,
-    /// An outside bot as a shell command with {host} {port} {name} {colorset}; its name is
-    /// given before a '=' (NAME=COMMAND) or taken as agentN.
+    /// An outside bot as a shell command with {host} {port} {name} {colorset}, and {wad}
+    /// {map} for the WAD it must load and the level; its name is given before a '='
+    /// (NAME=COMMAND) or taken as agentN.
     #[arg(long)]
     agent: Vec<String>,
     /// WAD[:MAPNN], repeatable.
@@ -234,7 +236,11 @@ fn run_play(args: PlayArgs) -> Result<()> {
     let arena = match (&args.join, &args.config) {
         (Some(address), _) => {
             let (host, port) = JoinSettings::parse_address(address)?;
-            Arena::Join { host, port }
+            Arena::Join {
+                host,
+                port,
+                map: MapRef::parse(&args.map, &runtime)?,
+            }
         }
         (None, Some(config)) => Arena::Scenario {
             config: scenario_path(&runtime, config)?,

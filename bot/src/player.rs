@@ -17,8 +17,14 @@ use vizdoom::{Game, Timeouts};
 /// Where the bot plays.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Arena {
-    /// Join a host at this address.
-    Join { host: String, port: u16 },
+    /// Join a host at this address, loading the WAD the host plays: ZDoom sends no maps
+    /// over the network, and a player without the host's WAD plays the IWAD's level of
+    /// that name while the others play the host's, until the desynchronized game drops it.
+    Join {
+        host: String,
+        port: u16,
+        map: MapRef,
+    },
     /// Host a local deathmatch on `map` against `bots` built-in bots.
     Deathmatch {
         map: MapRef,
@@ -100,7 +106,8 @@ fn start(config: &PlayConfig, brain: &Brain) -> Result<Game> {
     }
     let step = Duration::from_secs(config.step_timeout_s);
     match &config.arena {
-        Arena::Join { host, port } => {
+        Arena::Join { host, port, map } => {
+            use_map(&mut game, map)?;
             let join = JoinSettings {
                 host: host.clone(),
                 port: *port,
@@ -257,8 +264,9 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
     Ok(score)
 }
 
-/// Decisions as CSV rows: `tic,health,worker,p_<aux head>...,<sub-space>...` with the
-/// name of the choice taken in each sub-space.
+/// Decisions as CSV rows: `tic,health,worker,p_<aux head>...,<sub-space>...,view_change`
+/// with the name of the choice taken in each sub-space and the stall watch's measure of
+/// how much the view changed (`inf` on the first decision of a life).
 pub struct Trace {
     path: PathBuf,
     out: std::io::LineWriter<std::fs::File>,
@@ -285,6 +293,7 @@ impl Trace {
             header.extend((0..ENEMY_COLUMNS).map(|c| format!("p_enemy_column{c}")));
         }
         header.extend(trace.space.sub_spaces.iter().map(|sub| sub.name.clone()));
+        header.push("view_change".into());
         trace.line(&header.join(","))?;
         Ok(trace)
     }
@@ -308,6 +317,7 @@ impl Trace {
                 .zip(&decision.joint)
                 .map(|(sub, &i)| sub.choices[i].name.clone()),
         );
+        row.push(format!("{:.4}", decision.view_change));
         self.line(&row.join(","))
     }
 
