@@ -145,8 +145,8 @@ fn a_player_that_never_joins_forfeits_and_the_match_ends_cleanly() {
 }
 
 /// The host's WAD is loaded by every player: without it a joining bot played the IWAD's
-/// MAP01 while the host played the test map (ZDoom sends no maps), until the game it saw
-/// ended at that level's exit.
+/// MAP01 while the host played the test map (ZDoom sends no maps), and its own game ended
+/// after about 500 tics while the host's went on.
 #[test]
 fn our_bot_loads_the_hosts_wad_and_stays_in_the_match_to_its_end() {
     let dir = tempfile::tempdir().unwrap();

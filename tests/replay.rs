@@ -153,6 +153,32 @@ fn a_recorded_match_writes_a_demo_that_replays_into_a_gif() {
         frames.windows(2).any(|w| w[0] != w[1]),
         "every frame is the same"
     );
+
+    // A stretch: seconds 10 to 14, one frame a second.
+    let stretch = dir.path().join("stretch.gif");
+    let (code, out, err) = run_bin(
+        "d2ah-bot",
+        &[
+            "replay",
+            demo.to_str().unwrap(),
+            "--gif",
+            stretch.to_str().unwrap(),
+            "--every",
+            "35",
+            "--from",
+            "10",
+            "--seconds",
+            "14",
+        ],
+        Duration::from_secs(180),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    let stretch = gif_frames(&stretch);
+    assert_eq!(stretch.len(), 4, "tics 350, 385, 420 and 455");
+    assert_eq!(
+        stretch[0], frames[10],
+        "the frame of second 10 of the whole demo"
+    );
 }
 
 #[test]

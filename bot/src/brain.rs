@@ -121,22 +121,29 @@ pub const STALL_HOLD: u32 = 6;
 /// Below this dissimilarity (one less the normalized correlation of the two views'
 /// brightness, at their best match) the view counts as unchanged. Correlation, not plain
 /// difference, because flickering sector lights change every pixel's brightness while the
-/// picture stays the same; measured on the test maps it is under 0.1 for a bot that stayed
-/// put over the lag and above 0.27 for 95% of the lags in which it moved 120 map units.
+/// picture stays the same. Measured on the test maps (three 5-minute games, positions from
+/// a diagnostic build): under 0.15 for every lag in which a bot pressed into a corner
+/// stayed put, and for 4 of 561 lags in which it moved 120 map units.
 pub const STILL_VIEW: f32 = 0.15;
-/// Rows and columns of the policy screen the watch compares: the view above the weapon
-/// (its sprite sways while the player pushes against a wall), inside a margin for shifts.
-const VIEW_ROWS: std::ops::Range<usize> = 4..40;
-const VIEW_COLUMNS: std::ops::Range<usize> = 5..SCREEN_WIDTH - 5;
-/// Rows and columns the whole view may move between the two views without counting as a
-/// change: the view bobs while the player walks, against a wall too.
-const BOB_ROWS: isize = 3;
-const BOB_COLUMNS: isize = 4;
+/// The watch compares views at half the policy screen's resolution: a quarter of the work,
+/// and the pooling smooths the half-pixel sway of a view pressed against a wall.
+const VIEW_WIDTH: usize = SCREEN_WIDTH / 2;
+const VIEW_HEIGHT: usize = SCREEN_HEIGHT / 2;
+/// Rows and columns of the half-resolution view compared: the view above the weapon (its
+/// sprite sways while the player pushes against a wall), inside a margin for shifts.
+const VIEW_ROWS: std::ops::Range<usize> = 2..20;
+const VIEW_COLUMNS: std::ops::Range<usize> = 3..VIEW_WIDTH - 3;
+/// Rows and columns (of the half-resolution view) the whole view may move between the two
+/// views without counting as a change: the view bobs while the player walks, against a
+/// wall too.
+const BOB_ROWS: isize = 2;
+const BOB_COLUMNS: isize = 2;
 
 /// Watches the policy screen for a view that comes back after [`STALL_LAG`] decisions.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct StallWatch {
-    /// The last views' brightness, oldest first, at most `STALL_LAG + 1`.
+    /// The last views' pooled brightness ([`brightness`]), oldest first, at most
+    /// `STALL_LAG + 1`.
     views: std::collections::VecDeque<Vec<f32>>,
     /// Decisions left of the stall being held.
     hold: u32,
@@ -165,12 +172,26 @@ impl StallWatch {
     }
 }
 
-/// The mean of the three colour planes of a CHW screen.
+/// The brightness of a CHW screen (the mean of its colour planes) pooled over 2x2 pixels:
+/// [`VIEW_HEIGHT`] rows of [`VIEW_WIDTH`].
 fn brightness(screen: &[f32]) -> Vec<f32> {
     let plane = SCREEN_HEIGHT * SCREEN_WIDTH;
-    (0..plane)
-        .map(|i| (screen[i] + screen[plane + i] + screen[2 * plane + i]) / 3.0)
-        .collect()
+    let pixel = |y: usize, x: usize| {
+        let i = y * SCREEN_WIDTH + x;
+        screen[i] + screen[plane + i] + screen[2 * plane + i]
+    };
+    let mut view = Vec::with_capacity(VIEW_HEIGHT * VIEW_WIDTH);
+    for y in 0..VIEW_HEIGHT {
+        for x in 0..VIEW_WIDTH {
+            let (top, left) = (2 * y, 2 * x);
+            let sum = pixel(top, left)
+                + pixel(top, left + 1)
+                + pixel(top + 1, left)
+                + pixel(top + 1, left + 1);
+            view.push(sum / 12.0);
+        }
+    }
+    view
 }
 
 /// One less the normalized correlation of `after`'s view with `before`'s, at the shift of
@@ -183,8 +204,8 @@ fn view_change(before: &[f32], after: &[f32]) -> f32 {
         for dx in -BOB_COLUMNS..=BOB_COLUMNS {
             let (mut sa, mut sb, mut saa, mut sbb, mut sab) = (0f64, 0f64, 0f64, 0f64, 0f64);
             for y in VIEW_ROWS {
-                let row_after = &after[y * SCREEN_WIDTH..][VIEW_COLUMNS];
-                let start = y.saturating_add_signed(dy) * SCREEN_WIDTH;
+                let row_after = &after[y * VIEW_WIDTH..][VIEW_COLUMNS];
+                let start = y.saturating_add_signed(dy) * VIEW_WIDTH;
                 let columns = VIEW_COLUMNS.start.saturating_add_signed(dx)..;
                 let row_before = &before[start..][columns];
                 for (&a, &b) in row_after.iter().zip(row_before) {
@@ -440,7 +461,7 @@ mod tests {
     fn a_view_that_comes_back_a_second_later_is_a_stall_held_for_the_turn_away() {
         let mut watch = StallWatch::default();
         for k in 0..3 * STALL_LAG {
-            let (stalled, change) = watch.stalled(&wall_view(7 * k, 0, 1.0, 0.0));
+            let (stalled, change) = watch.stalled(&wall_view(14 * k, 0, 1.0, 0.0));
             assert!(!stalled, "walking past at step {k}: {change}");
             assert_eq!(
                 change.is_finite(),
@@ -452,7 +473,7 @@ mod tests {
         // swings and the sector light flickers, and none of that is a change of view.
         let pressed: Vec<bool> = (0..STALL_LAG + 2)
             .map(|i| {
-                let (across, up) = (500 + i % 3, i % 4);
+                let (across, up) = (1000 + 2 * (i % 3), 2 * (i % 3));
                 let light = [1.0, 0.7, 0.85][i % 3];
                 watch
                     .stalled(&wall_view(across, up, light, (i % 2) as f32))
@@ -466,7 +487,7 @@ mod tests {
         let turning: Vec<bool> = (0..STALL_HOLD + 1)
             .map(|i| {
                 watch
-                    .stalled(&wall_view(900 + 40 * i as usize, 0, 1.0, 0.0))
+                    .stalled(&wall_view(2000 + 40 * i as usize, 0, 1.0, 0.0))
                     .0
             })
             .collect();
@@ -477,17 +498,20 @@ mod tests {
 
     #[test]
     fn views_differ_by_their_picture_not_by_small_shifts_or_light() {
+        let change = |a: &[f32], b: &[f32]| view_change(&brightness(a), &brightness(b));
         let view = wall_view(0, 0, 1.0, 0.0);
-        let same = view_change(&view, &view);
+        let same = change(&view, &view);
         assert!(same.abs() < 1e-4, "{same}");
-        let bobbed = view_change(&view, &wall_view(BOB_COLUMNS as usize, 2, 0.6, 1.0));
+        // Shifts up to the bob allowance (in screen pixels, twice the pooled view's).
+        let most = 2 * BOB_COLUMNS as usize;
+        let bobbed = change(&view, &wall_view(most, 2 * BOB_ROWS as usize, 0.6, 1.0));
         assert!(bobbed < 1e-3, "{bobbed}");
-        let elsewhere = view_change(&view, &wall_view(BOB_COLUMNS as usize + 3, 0, 1.0, 0.0));
+        let elsewhere = change(&view, &wall_view(most + 4, 0, 1.0, 0.0));
         assert!(elsewhere > 0.5, "{elsewhere}");
         // Flat walls: alike when equally lit, not when one is much darker.
         let flat = |v: f32| vec![v; 3 * SCREEN_HEIGHT * SCREEN_WIDTH];
-        assert!(view_change(&flat(0.3), &flat(0.305)) < STILL_VIEW);
-        assert!(view_change(&flat(0.3), &flat(0.6)) > STILL_VIEW);
+        assert!(change(&flat(0.3), &flat(0.305)) < STILL_VIEW);
+        assert!(change(&flat(0.3), &flat(0.6)) > STILL_VIEW);
     }
 
     #[test]

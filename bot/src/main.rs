@@ -114,8 +114,9 @@ struct PlayArgs {
     /// Also write the score as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
-    /// Write one CSV row per decision here: tic, health, the worker, the aux heads'
-    /// probabilities and the choice taken in each sub-space.
+    /// Write one CSV row per decision here: tic, health, ammo in hand, the worker, the aux
+    /// heads' probabilities, the choice taken in each sub-space and the stall watch's view
+    /// change.
     #[arg(long)]
     trace: Option<PathBuf>,
 }
@@ -221,6 +222,9 @@ struct ReplayArgs {
     /// Stop after this many seconds of game time.
     #[arg(long)]
     seconds: Option<f64>,
+    /// Start the GIF this many seconds into the demo (the demo still plays from its start).
+    #[arg(long, default_value_t = 0.0)]
+    from: f64,
 }
 
 fn scenario_path(runtime: &Runtime, config: &str) -> Result<PathBuf> {
@@ -419,6 +423,7 @@ fn run_replay(args: ReplayArgs) -> Result<()> {
     let config = ReplayConfig {
         player: target.player,
         every: args.every,
+        first_tic: (args.from.max(0.0) * 35.0) as u32,
         max_tics: args.seconds.map(|s| (s * 35.0) as u32),
         window: args.gif.is_none(),
     };

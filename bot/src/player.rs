@@ -19,7 +19,7 @@ use vizdoom::{Game, Timeouts};
 pub enum Arena {
     /// Join a host at this address, loading the WAD the host plays: ZDoom sends no maps
     /// over the network, and a player without the host's WAD plays the IWAD's level of
-    /// that name while the others play the host's, until the desynchronized game drops it.
+    /// that name while the others play the host's (its game ended after about 500 tics).
     Join {
         host: String,
         port: u16,
@@ -264,9 +264,10 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
     Ok(score)
 }
 
-/// Decisions as CSV rows: `tic,health,worker,p_<aux head>...,<sub-space>...,view_change`
-/// with the name of the choice taken in each sub-space and the stall watch's measure of
-/// how much the view changed (`inf` on the first decision of a life).
+/// Decisions as CSV rows: `tic,health,ammo,worker,p_<aux head>...,<sub-space>...,view_change`
+/// with the ammunition of the weapon in hand as the HUD shows it, the name of the choice
+/// taken in each sub-space and the stall watch's measure of how much the view changed
+/// (`inf` until it has a view a second old).
 pub struct Trace {
     path: PathBuf,
     out: std::io::LineWriter<std::fs::File>,
@@ -287,7 +288,12 @@ impl Trace {
             out: std::io::LineWriter::new(file),
             space: card.action_space.clone(),
         };
-        let mut header = vec!["tic".to_string(), "health".into(), "worker".into()];
+        let mut header = vec![
+            "tic".to_string(),
+            "health".into(),
+            "ammo".into(),
+            "worker".into(),
+        ];
         header.extend(AUX_HEADS.iter().map(|head| format!("p_{}", head.name())));
         if policy.enemy_columns() {
             header.extend((0..ENEMY_COLUMNS).map(|c| format!("p_enemy_column{c}")));
@@ -307,6 +313,7 @@ impl Trace {
         let mut row = vec![
             tic.to_string(),
             hud.health.to_string(),
+            hud.selected_weapon_ammo.to_string(),
             decision.worker.name().to_string(),
         ];
         row.extend(decision.aux_probabilities.iter().map(|p| format!("{p:.3}")));

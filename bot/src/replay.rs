@@ -22,6 +22,8 @@ pub struct ReplayConfig {
     pub player: u32,
     /// Keep one frame in `every` tics of the GIF.
     pub every: u32,
+    /// The GIF's first frame is taken at this tic.
+    pub first_tic: u32,
     /// Stop after this many tics (the whole demo when `None`).
     pub max_tics: Option<u32>,
     pub window: bool,
@@ -114,7 +116,7 @@ pub fn replay(demo: &Path, map: &MapRef, gif: Option<&Path>, config: &ReplayConf
     let mut frames = Vec::new();
     let mut tics = 0;
     while !game.is_episode_finished()? && config.max_tics.is_none_or(|m| tics < m) {
-        if gif.is_some() && tics % every == 0 {
+        if gif.is_some() && tics >= config.first_tic && tics % every == 0 {
             if let Some(state) = game.state()? {
                 frames.push(rgba(state.screen, width as u32, height as u32)?);
             }
