@@ -292,6 +292,17 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Set an exported model's play-time enemy threshold in its card (the logit above which
+    /// the bot takes an enemy to be in view); the network is unchanged. Writes OUT, which
+    /// may be MODEL itself.
+    Retune {
+        #[arg(long)]
+        model: PathBuf,
+        #[arg(long, allow_hyphen_values = true)]
+        enemy_threshold: f32,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Write a seeded random policy as an ONNX model.
     Init {
         #[arg(long)]
@@ -531,6 +542,19 @@ fn main() -> Result<()> {
                 std::fs::write(&path, serde_json::to_string_pretty(&value)?)
                     .with_context(|| format!("writing {}", path.display()))?;
             }
+        }
+        Command::Retune {
+            model,
+            enemy_threshold,
+            out,
+        } => {
+            let bytes = onnx::retuned_bytes(&model, enemy_threshold)?;
+            d2ah_trainer::write_file_atomically(&out, &bytes)?;
+            println!(
+                "{}: enemy threshold {enemy_threshold} in the card of {}",
+                out.display(),
+                model.display()
+            );
         }
         Command::Card { out } => {
             let card = train::model_card(

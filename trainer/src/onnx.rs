@@ -42,6 +42,23 @@ pub enum ExportError {
         path: String,
         source: std::io::Error,
     },
+    #[error("reading {path}: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path} is not an ONNX model: {source}")]
+    NotOnnx {
+        path: String,
+        source: prost::DecodeError,
+    },
+    #[error("{path} has no model card ({key} metadata): not a D2AH policy")]
+    NoCard { path: String, key: &'static str },
+    #[error("the model card of {path}: {source}")]
+    BadCard {
+        path: String,
+        source: d2ah_agent::Error,
+    },
 }
 
 /// A minimal model card for a policy when no real one is given.
@@ -187,6 +204,37 @@ pub fn write_model(policy: &Policy, card_json: &str, path: &Path) -> Result<(), 
         path: path.display().to_string(),
         source,
     })
+}
+
+/// The bytes of the ONNX file at `path` with its model card's play-time enemy threshold set
+/// to `enemy_threshold`; the network and the rest of the card stay as they were.
+pub fn retuned_bytes(path: &Path, enemy_threshold: f32) -> Result<Vec<u8>, ExportError> {
+    let shown = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|source| ExportError::Read {
+        path: shown.clone(),
+        source,
+    })?;
+    let mut model =
+        ModelProto::decode(bytes.as_slice()).map_err(|source| ExportError::NotOnnx {
+            path: shown.clone(),
+            source,
+        })?;
+    let entry = model
+        .metadata_props
+        .iter_mut()
+        .find(|p| p.key == contract::MODEL_CARD_KEY)
+        .ok_or_else(|| ExportError::NoCard {
+            path: shown.clone(),
+            key: contract::MODEL_CARD_KEY,
+        })?;
+    let bad_card = |source| ExportError::BadCard {
+        path: shown.clone(),
+        source,
+    };
+    let mut card = contract::ModelCard::from_json(&entry.value).map_err(bad_card)?;
+    card.enemy_threshold = enemy_threshold;
+    entry.value = card.to_json().map_err(bad_card)?;
+    Ok(model.encode_to_vec())
 }
 
 fn batched_value(name: &str, dims: &[usize]) -> ValueInfoProto {

@@ -119,3 +119,51 @@ fn export_takes_the_checkpoint_weights_and_the_given_card() {
     assert!(!run.status.success());
     assert!(String::from_utf8_lossy(&run.stderr).contains("missing.safetensors"));
 }
+
+#[test]
+fn retune_sets_the_cards_enemy_threshold_and_keeps_the_network() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("random.onnx");
+    let tuned = dir.path().join("tuned.onnx");
+    train(&["init", "--out", model.to_str().unwrap(), "--seed", "3"]);
+    train(&[
+        "retune",
+        "--model",
+        model.to_str().unwrap(),
+        "--enemy-threshold",
+        "-1.5",
+        "--out",
+        tuned.to_str().unwrap(),
+    ]);
+    let (before, after) = (read_model(&model), read_model(&tuned));
+    let card_of = |m: &ModelProto| contract::ModelCard::from_json(&card(m)).unwrap();
+    assert_eq!(card_of(&before).enemy_threshold, 0.0);
+    assert_eq!(card_of(&after).enemy_threshold, -1.5);
+    let mut rest = card_of(&after);
+    rest.enemy_threshold = 0.0;
+    assert_eq!(rest, card_of(&before), "the rest of the card is as it was");
+    assert_eq!(before.graph, after.graph, "the network is unchanged");
+
+    // In place, and a file that is no model is refused by name, leaving it as it was.
+    train(&[
+        "retune",
+        "--model",
+        tuned.to_str().unwrap(),
+        "--enemy-threshold",
+        "2",
+        "--out",
+        tuned.to_str().unwrap(),
+    ]);
+    assert_eq!(card_of(&read_model(&tuned)).enemy_threshold, 2.0);
+    let junk = dir.path().join("junk.onnx");
+    std::fs::write(&junk, b"not a model").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_d2ah-train"))
+        .args(["retune", "--model", junk.to_str().unwrap()])
+        .args(["--enemy-threshold", "1", "--out", junk.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("junk.onnx is not an ONNX model"), "{err}");
+    assert_eq!(std::fs::read(&junk).unwrap(), b"not a model");
+}
