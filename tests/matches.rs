@@ -121,7 +121,8 @@ fn a_player_killed_mid_match_is_a_forfeit_and_nothing_hangs() {
 
 /// Whether engine `pid` plays as `name` (its command line carries `+name NAME`).
 fn engine_of_player(pid: i32, name: &str) -> bool {
-    engine_args(pid).is_some_and(|args| args.windows(2).any(|w| w[0] == "+name" && w[1] == name))
+    vizdoom::process::command_line(pid)
+        .is_some_and(|args| args.windows(2).any(|w| w[0] == "+name" && w[1] == name))
 }
 
 #[test]
@@ -179,7 +180,9 @@ fn our_bot_loads_the_hosts_wad_and_stays_in_the_match_to_its_end() {
     let ours = loop {
         let found = vizdoom::process::all_engines()
             .into_iter()
-            .find_map(|pid| engine_of_player(pid, "Loader").then(|| engine_args(pid)))
+            .find_map(|pid| {
+                engine_of_player(pid, "Loader").then(|| vizdoom::process::command_line(pid))
+            })
             .flatten();
         if let Some(args) = found {
             break args;
@@ -211,14 +214,4 @@ fn our_bot_loads_the_hosts_wad_and_stays_in_the_match_to_its_end() {
         3,
         "our bot and two built-in bots: {report}"
     );
-}
-
-/// The command line of engine `pid`, if it still runs.
-fn engine_args(pid: i32) -> Option<Vec<String>> {
-    let raw = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
-    Some(
-        raw.split(|b| *b == 0)
-            .map(|a| String::from_utf8_lossy(a).into_owned())
-            .collect(),
-    )
 }

@@ -11,10 +11,9 @@ fn processes_mentioning(marker: &str) -> Vec<i32> {
     };
     dir.filter_map(|e| e.ok()?.file_name().to_str()?.parse::<i32>().ok())
         .filter(|pid| vizdoom::process::is_running(*pid))
-        .filter(|pid| {
-            std::fs::read(format!("/proc/{pid}/cmdline"))
-                .map(|raw| String::from_utf8_lossy(&raw).contains(marker))
-                .unwrap_or(false)
+        .filter(|&pid| {
+            vizdoom::process::command_line(pid)
+                .is_some_and(|args| args.iter().any(|arg| arg.contains(marker)))
         })
         .collect()
 }

@@ -33,7 +33,7 @@ pub struct Decision {
     /// What the bot took the frame to hold (its heads, read with the stall watch and the
     /// held aim): the perception its masks used.
     pub seen: FrameInfo,
-    /// How much the view changed since the last decision ([`StallWatch::stalled`]).
+    /// How much the view changed since [`STALL_LAG`] decisions ago ([`StallWatch::stalled`]).
     pub view_change: f32,
 }
 
@@ -326,7 +326,7 @@ impl Brain {
             mut frame,
             enemy_bearing,
         } = pixel_view(&out.aux_logits, self.enemy_threshold);
-        // A view that stopped changing is an obstacle ahead, whatever the heads say, and
+        // A view that came back is an obstacle ahead, whatever the heads say, and
         // holds no live enemy: what they take for one there is a lamp or a pattern on the
         // wall (a real one moves, or shoots back), and aiming at it would hold the bot still.
         let (stalled, view_change) = self.stall.stalled(screen);

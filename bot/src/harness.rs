@@ -157,7 +157,7 @@ fn play_match(
     let mut host_cmd = Command::new(exe);
     host_cmd
         .arg("host")
-        .args(["--map", &format!("{}:{}", map.wad.display(), map.map)])
+        .args(["--map", &map.arg()])
         .args(["--players", &plan.entrants.len().to_string()])
         .args(["--bots", &plan.bots.to_string()])
         .args(["--timelimit", &plan.timelimit_minutes.to_string()])
@@ -191,7 +191,7 @@ fn play_match(
                 c.arg("play")
                     .args(["--model", &model.display().to_string()])
                     .args(["--join", &format!("127.0.0.1:{port}")])
-                    .args(["--map", &format!("{}:{}", map.wad.display(), map.map)])
+                    .args(["--map", &map.arg()])
                     .args(["--name", name])
                     .args(["--colorset", &colorset.to_string()])
                     .args(["--join-timeout", &plan.join_timeout_s.to_string()])

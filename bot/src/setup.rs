@@ -40,6 +40,11 @@ impl MapRef {
         Ok(MapRef { wad: path, map })
     }
 
+    /// The `WAD:MAPNN` argument that names this map to `--map`.
+    pub fn arg(&self) -> String {
+        format!("{}:{}", self.wad.display(), self.map)
+    }
+
     /// `name.wad:map01`, for reports.
     pub fn label(&self) -> String {
         let name = self

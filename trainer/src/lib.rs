@@ -27,15 +27,7 @@ pub(crate) fn announce(bar: &indicatif::ProgressBar, line: String) {
 
 /// Writes `path` through `write` on a temporary beside it, then renames it into place: a
 /// crash mid-write never leaves a broken file.
-/// Writes `bytes` to `path` through a temporary file beside it, so that a reader never
-/// sees half a file and a failed write leaves the old one.
-pub fn write_file_atomically(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    write_atomically(path, |tmp| {
-        std::fs::write(tmp, bytes).map_err(|e| anyhow::anyhow!("writing {}: {e}", tmp.display()))
-    })
-}
-
-pub(crate) fn write_atomically(
+pub fn write_atomically(
     path: &Path,
     write: impl FnOnce(&Path) -> anyhow::Result<()>,
 ) -> anyhow::Result<()> {

@@ -549,7 +549,9 @@ fn main() -> Result<()> {
             out,
         } => {
             let bytes = onnx::retuned_bytes(&model, enemy_threshold)?;
-            d2ah_trainer::write_file_atomically(&out, &bytes)?;
+            d2ah_trainer::write_atomically(&out, |tmp| {
+                std::fs::write(tmp, &bytes).with_context(|| format!("writing {}", tmp.display()))
+            })?;
             println!(
                 "{}: enemy threshold {enemy_threshold} in the card of {}",
                 out.display(),

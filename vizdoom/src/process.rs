@@ -76,15 +76,22 @@ pub(crate) fn unclaimed_engines() -> Vec<i32> {
 
 /// The engine started with `+viz_instance_id <id>`.
 pub(crate) fn engine_with_instance(id: &str) -> Option<i32> {
-    own_engines().into_iter().find(|pid| {
-        std::fs::read(format!("/proc/{pid}/cmdline"))
-            .map(|raw| {
-                let args: Vec<&[u8]> = raw.split(|b| *b == 0).collect();
-                args.windows(2)
-                    .any(|w| w[0] == b"+viz_instance_id" && w[1] == id.as_bytes())
-            })
-            .unwrap_or(false)
+    own_engines().into_iter().find(|&pid| {
+        command_line(pid).is_some_and(|args| {
+            args.windows(2)
+                .any(|w| w[0] == "+viz_instance_id" && w[1] == id)
+        })
     })
+}
+
+/// The command line of process `pid`, one argument each, while it runs.
+pub fn command_line(pid: i32) -> Option<Vec<String>> {
+    let raw = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+    Some(
+        raw.split(|b| *b == 0)
+            .map(|arg| String::from_utf8_lossy(arg).into_owned())
+            .collect(),
+    )
 }
 
 pub(crate) fn claim(pid: i32) {
