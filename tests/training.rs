@@ -448,20 +448,45 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
             (0..256).map(|x| img.get_pixel(x, 72).0).collect();
         assert!(first.len() > 10, "the screen panel shows a scene");
     }
-    // An exported model cannot give gradients: a clear refusal.
+    // An exported model gives them too: it imports back into the trainer's network.
+    let from_onnx = dir.path().join("saliency-onnx");
+    let (code, out, err) = run_bin(
+        "d2ah-train",
+        &[
+            "--threads",
+            "1",
+            "saliency",
+            "--model",
+            run.join("model.onnx").to_str().unwrap(),
+            "--frames",
+            "1",
+            "--map",
+            &map,
+            "--bots",
+            "1",
+            "--out",
+            from_onnx.to_str().unwrap(),
+        ],
+        Duration::from_secs(300),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    assert!(from_onnx.join("frame_0001.png").exists());
+    // A file that is no model: a clear refusal naming it.
+    let junk = dir.path().join("junk.onnx");
+    std::fs::write(&junk, "not a model").unwrap();
     let (code, _, err) = run_bin(
         "d2ah-train",
         &[
             "saliency",
             "--model",
-            run.join("model.onnx").to_str().unwrap(),
+            junk.to_str().unwrap(),
             "--out",
             pictures.to_str().unwrap(),
         ],
         Duration::from_secs(60),
     );
     assert_ne!(code, Some(0));
-    assert!(err.contains("checkpoint"), "{err}");
+    assert!(err.contains("junk.onnx"), "{err}");
 }
 
 #[test]

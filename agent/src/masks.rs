@@ -25,6 +25,10 @@ pub const FIRE_WITHIN_DEGREES: f32 = 5.0;
 pub struct MaskInfo {
     pub enemy_visible: bool,
     pub obstacle_ahead: bool,
+    /// Whether what a shot would hit ahead may be within a rocket's blast of the shooter:
+    /// the enemy aimed at, or a wall. Wider than [`MaskInfo::obstacle_ahead`], which means
+    /// one step away.
+    pub blast_near: bool,
     pub hud: Hud,
     /// Whether the selected inventory item can be activated; `None` when unknown (the game
     /// variables do not tell), which leaves it to the other rules.
@@ -62,6 +66,8 @@ impl MaskInfo {
         MaskInfo {
             enemy_visible: frame.enemy_visible(),
             obstacle_ahead: frame.obstacle_ahead,
+            blast_near: frame.obstacle_ahead
+                || frame.target_enemy().is_some_and(|s| s.depth < BLAST_DEPTH),
             hud,
             usable_item: None,
             turning_away: None,
@@ -84,6 +90,10 @@ pub fn turn_toward(degrees: f32) -> Option<&'static str> {
     }
 }
 
+/// Depth-buffer value of a rocket's blast radius (128 map units; the scale of
+/// [`crate::perception::OBSTACLE_DEPTH`]): a target nearer than this hurts the shooter too.
+pub const BLAST_DEPTH: u8 = 18;
+
 /// Whether a target at `bearing` is close enough to the crosshair to shoot at.
 pub fn on_target(bearing: f32) -> bool {
     (bearing * FIELD_OF_VIEW_DEGREES).abs() <= FIRE_WITHIN_DEGREES
@@ -99,8 +109,10 @@ pub const MASKED_LOGIT: f32 = -1e9;
 ///    the Attacker (whose "obstacle" may be the enemy it is shooting), no standing there
 ///    either: it must turn away, as the demonstrator does, and keep turning the way it
 ///    began ([`MaskInfo::turning_away`]), or it rocks left and right facing the same wall;
-/// 2. no firing without a visible enemy, nor with a splash weapon (rocket launcher, BFG)
-///    at something directly ahead: the blast would hit the shooter;
+/// 2. no firing without a visible enemy; with a splash weapon (rocket launcher, BFG) in
+///    hand, only the Attacker fires, and never at something within the blast
+///    ([`MaskInfo::blast_near`]): the blast would hit the shooter, and an unaimed rocket
+///    at a wall too;
 /// 3. no healing (activating the item) at full health, or when the item is known unusable;
 ///    and only the Tools User may activate items (USE, for doors and switches, stays open to
 ///    all, or navigation would stall at every door);
@@ -162,7 +174,8 @@ fn allowed(sub_space: &str, choice: &str, worker: Worker, info: &MaskInfo) -> bo
             choice != FIRE
                 || (info.enemy_visible
                     && aim(worker, info).is_none_or(on_target)
-                    && !(info.obstacle_ahead && splash_in_hand(&info.hud)))
+                    && !(splash_in_hand(&info.hud)
+                        && (info.blast_near || worker != Worker::Attacker)))
         }
         TOOL => {
             choice != ACTIVATE_ITEM
@@ -209,6 +222,7 @@ pub fn apply_mask(logits: &mut [f32], mask: &[bool]) {
 mod tests {
     use super::*;
     use crate::actions::{Choice, SubSpace};
+    use crate::perception::{ObjectClass, Sighting};
     use vizdoom::Button;
 
     /// Fist, pistol with bullets, shotgun without shells; hurt; nothing in view.
@@ -216,6 +230,7 @@ mod tests {
         MaskInfo {
             enemy_visible: false,
             obstacle_ahead: false,
+            blast_near: false,
             hud: Hud {
                 health: 60,
                 armor: 0,
@@ -291,7 +306,7 @@ mod tests {
             FIRE
         ));
         // Up close, the pistol fires and the rocket launcher does not.
-        i.obstacle_ahead = true;
+        i.blast_near = true;
         let fires = |i: &MaskInfo| {
             allowed_in(
                 &space,
@@ -303,8 +318,19 @@ mod tests {
         assert!(fires(&i));
         i.hud.selected_weapon = 5;
         assert!(!fires(&i));
-        i.obstacle_ahead = false;
+        i.blast_near = false;
         assert!(fires(&i), "a rocket at a distant enemy is fine");
+        // Only the Attacker fires rockets: another worker's shot is unaimed.
+        for worker in [Worker::EnemiesNavigator, Worker::ResourcesCollector] {
+            let mask = action_mask(&space, worker, &i);
+            assert!(!allowed_in(&space, &mask, ATTACK, FIRE), "{worker:?}");
+        }
+        i.hud.selected_weapon = 2;
+        let mask = action_mask(&space, Worker::EnemiesNavigator, &i);
+        assert!(
+            allowed_in(&space, &mask, ATTACK, FIRE),
+            "the pistol is safe"
+        );
     }
 
     #[test]
@@ -481,5 +507,23 @@ mod tests {
         };
         let i = MaskInfo::privileged(&frame, info().hud);
         assert!(i.obstacle_ahead && !i.enemy_visible && i.usable_item.is_none());
+        assert!(i.blast_near, "a wall a step away is within the blast");
+        // An enemy within a rocket's blast, and one beyond it, in open space.
+        let enemy = |depth| Sighting {
+            object_id: 1,
+            class: ObjectClass::Enemy,
+            crosshair_distance: 0.0,
+            bearing: 0.0,
+            depth,
+            pixels: 400,
+        };
+        for (depth, near) in [(BLAST_DEPTH - 1, true), (BLAST_DEPTH + 10, false)] {
+            let frame = FrameInfo {
+                enemies: vec![enemy(depth)],
+                ..FrameInfo::default()
+            };
+            let i = MaskInfo::privileged(&frame, info().hud);
+            assert_eq!(i.blast_near, near, "depth {depth}");
+        }
     }
 }

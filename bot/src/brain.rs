@@ -234,6 +234,11 @@ fn view_change(before: &[f32], after: &[f32]) -> f32 {
     best
 }
 
+/// The obstacle head's probability above which a wall may be within a rocket's blast. The
+/// head is trained for a wall one step (30 map units) ahead, none for the blast's 128;
+/// a doubtful reading of it stands in for the wider distance.
+pub const BLAST_NEAR_OBSTACLE: f32 = 0.2;
+
 /// Steps the aim holds on an enemy the columns stop seeing: a detection that flickers off
 /// for a frame or two should not drop the target.
 pub const HOLD_AIM_STEPS: u32 = 2;
@@ -373,6 +378,8 @@ impl Brain {
         let info = MaskInfo {
             enemy_visible: frame.enemy_visible(),
             obstacle_ahead: frame.obstacle_ahead,
+            blast_near: frame.obstacle_ahead
+                || aux_probabilities[AuxHead::ObstacleAhead as usize] > BLAST_NEAR_OBSTACLE,
             hud,
             usable_item: None,
             turning_away: self.turning_away.filter(|_| frame.obstacle_ahead && !ends),

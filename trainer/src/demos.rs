@@ -513,8 +513,9 @@ pub struct PretrainConfig {
     #[serde(default = "unit_weight")]
     #[arg(long, default_value_t = 1.0)]
     pub attacker_weight: f32,
-    /// Start from this checkpoint's weights (a round before, to go on fitting) instead of
-    /// fresh ones; its aux heads must match the demonstrations'.
+    /// Start from these weights (a round before, to go on fitting) instead of fresh ones: a
+    /// checkpoint, or an exported model (`.onnx`, a shipped one, say); its aux heads must
+    /// match the demonstrations'.
     #[serde(default)]
     #[arg(long)]
     pub init_from: Option<std::path::PathBuf>,
@@ -618,8 +619,8 @@ pub fn pretrain(
     let enemy_columns = demos.aux_width == aux_width(true);
     let policy = match &config.init_from {
         Some(path) => {
-            let policy =
-                Policy::load(path).with_context(|| format!("--init-from {}", path.display()))?;
+            let policy = crate::onnx::load_policy(path)
+                .with_context(|| format!("--init-from {}", path.display()))?;
             let cfg = policy.config();
             ensure!(
                 cfg.action_total == space.total() && cfg.enemy_columns == enemy_columns,

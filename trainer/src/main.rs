@@ -110,7 +110,8 @@ struct RunArgs {
     /// Longest option, in worker steps.
     #[arg(long, default_value_t = 64)]
     option_max_steps: u32,
-    /// Start from these weights (e.g. a controller pre-trained by `pretrain`).
+    /// Start from these weights: a checkpoint (e.g. a controller pre-trained by `pretrain`)
+    /// or an exported model (`.onnx`; its training-only projection starts fresh).
     #[arg(long)]
     init_from: Option<PathBuf>,
     /// Built-in bots' definitions (a bots.cfg) instead of the engine's own.
@@ -395,9 +396,10 @@ enum Command {
         #[arg(long)]
         json: Option<PathBuf>,
     },
-    /// Fig. 4: screen | depth | m(s) | |grad_s m(s)| as PNGs, from a trainer checkpoint.
+    /// Fig. 4: screen | depth | m(s) | |grad_s m(s)| as PNGs, from a trainer checkpoint or
+    /// an exported model.
     Saliency {
-        /// A trainer checkpoint (.safetensors).
+        /// A trainer checkpoint (.safetensors) or an exported model (.onnx).
         #[arg(long)]
         model: PathBuf,
         #[arg(long, default_value_t = 8)]

@@ -8,6 +8,7 @@
 //! Gemm(transB=1) on candle's `[out, in]` weights. The projection g_psi is training-only and
 //! not exported.
 
+use std::collections::HashMap;
 use std::path::Path;
 
 use candle_core::Tensor;
@@ -54,6 +55,10 @@ pub enum ExportError {
     },
     #[error("{path} has no model card ({key} metadata): not a D2AH policy")]
     NoCard { path: String, key: &'static str },
+    #[error("{path} lacks the weight `{name}`: not a model this trainer exported")]
+    MissingWeight { path: String, name: String },
+    #[error(transparent)]
+    Weights(#[from] crate::policy::PolicyError),
     #[error("the model card of {path}: {source}")]
     BadCard {
         path: String,
@@ -235,6 +240,98 @@ pub fn retuned_bytes(path: &Path, enemy_threshold: f32) -> Result<Vec<u8>, Expor
     card.enemy_threshold = enemy_threshold;
     entry.value = card.to_json().map_err(bad_card)?;
     Ok(model.encode_to_vec())
+}
+
+/// A policy rebuilt from an ONNX file this module exported: its sizes read off the
+/// initializers' shapes, every exported weight loaded (the mask's 1x1 conv from its first
+/// replicated filter). The training-only projection g_psi is not in the file; it starts
+/// fresh, seeded by the card's training seed, as in a new run.
+pub fn import_policy(path: &Path) -> Result<Policy, ExportError> {
+    let shown = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|source| ExportError::Read {
+        path: shown.clone(),
+        source,
+    })?;
+    let model = ModelProto::decode(bytes.as_slice()).map_err(|source| ExportError::NotOnnx {
+        path: shown.clone(),
+        source,
+    })?;
+    let card = model
+        .metadata_props
+        .iter()
+        .find(|p| p.key == contract::MODEL_CARD_KEY)
+        .ok_or_else(|| ExportError::NoCard {
+            path: shown.clone(),
+            key: contract::MODEL_CARD_KEY,
+        })?;
+    let card: serde_json::Value = serde_json::from_str(&card.value).map_err(ExportError::Card)?;
+    let seed = card["training"]["seed"]
+        .as_u64()
+        .or_else(|| card["seed"].as_u64())
+        .unwrap_or(0);
+    let graph = model.graph.unwrap_or_default();
+    let mut found: HashMap<String, Tensor> = HashMap::new();
+    for init in &graph.initializer {
+        if init.data_type != DataType::Float as i32 {
+            continue;
+        }
+        let dims: Vec<usize> = init.dims.iter().map(|&d| d as usize).collect();
+        let values: Vec<f32> = init
+            .raw_data
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        let tensor = Tensor::from_vec(values, dims, &candle_core::Device::Cpu)?;
+        found.insert(init.name.clone(), tensor);
+    }
+    let dim = |name: &str, axis: usize| -> Result<usize, ExportError> {
+        found
+            .get(name)
+            .and_then(|t| t.dims().get(axis).copied())
+            .ok_or_else(|| ExportError::MissingWeight {
+                path: shown.clone(),
+                name: name.to_string(),
+            })
+    };
+    let aux = dim("heads.aux.weight", 0)?;
+    let config = PolicyConfig {
+        action_total: dim("heads.action.weight", 0)? / contract::WORKER_COUNT,
+        hud_dim: dim("torso.hud.weight", 1)?,
+        seed,
+        screen_hidden: dim("torso.screen.weight", 0)?,
+        hud_hidden: dim("torso.hud.weight", 0)?,
+        trunk_hidden: dim("torso.trunk.weight", 0)?,
+        mask_hidden: dim("mask.conv1.weight", 0)?,
+        enemy_columns: aux == contract::aux_width(true),
+    };
+    let policy = Policy::new(config)?;
+    let mut tensors = HashMap::new();
+    for (name, var) in policy.named_vars() {
+        let tensor = if name.starts_with("projection.") {
+            // A copy: a variable cannot be set to its own storage.
+            var.as_tensor().copy()?
+        } else if let Some(t) = found.remove(&name) {
+            t
+        } else if let Some(t) = found.remove(&format!("{name}.replicated")) {
+            // Every replicated filter is the same one: keep the first.
+            t.narrow(0, 0, var.dims()[0])?
+        } else {
+            return Err(ExportError::MissingWeight { path: shown, name });
+        };
+        tensors.insert(name, tensor);
+    }
+    policy.set_tensors(&shown, tensors)?;
+    Ok(policy)
+}
+
+/// The policy in `path`: a training checkpoint (safetensors), or an exported model
+/// (`.onnx`, [`import_policy`]).
+pub fn load_policy(path: &Path) -> anyhow::Result<Policy> {
+    if path.extension().is_some_and(|e| e == "onnx") {
+        Ok(import_policy(path)?)
+    } else {
+        Ok(Policy::load(path)?)
+    }
 }
 
 fn batched_value(name: &str, dims: &[usize]) -> ValueInfoProto {

@@ -509,7 +509,28 @@ impl Policy {
     }
 
     fn set_weights(&self, path: &str, data: &[u8]) -> Result<(), PolicyError> {
-        let mut tensors = candle_core::safetensors::load_buffer(data, &Device::Cpu)?;
+        let tensors = candle_core::safetensors::load_buffer(data, &Device::Cpu)?;
+        self.set_tensors(path, tensors)
+    }
+
+    /// Replaces every variable with `other`'s of the same name (a policy imported from an
+    /// exported model, say); `source` names where `other` came from in errors.
+    pub fn copy_weights_from(&self, source: &str, other: &Policy) -> Result<(), PolicyError> {
+        let tensors = other
+            .named_vars()
+            .into_iter()
+            .map(|(name, var)| (name, var.as_tensor().clone()))
+            .collect();
+        self.set_tensors(source, tensors)
+    }
+
+    /// Replaces every variable with the tensor of the same name in `tensors`, which must hold
+    /// exactly this policy's, with the same shapes; `path` names their source in errors.
+    pub(crate) fn set_tensors(
+        &self,
+        path: &str,
+        mut tensors: HashMap<String, Tensor>,
+    ) -> Result<(), PolicyError> {
         let vars = self.named_vars();
         // Check everything before writing anything, so a bad file leaves the policy as it was.
         for (name, var) in &vars {

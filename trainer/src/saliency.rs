@@ -40,16 +40,7 @@ pub struct SaliencyConfig {
 /// Plays, and writes `out/frame_NNNN.png` for `frames` frames; returns the paths.
 pub fn write_saliency(config: &SaliencyConfig) -> Result<Vec<PathBuf>> {
     ensure!(config.frames > 0, "--frames must be at least 1");
-    ensure!(
-        config
-            .checkpoint
-            .extension()
-            .is_some_and(|e| e == "safetensors"),
-        "--model {}: saliency needs gradients, so it takes a trainer checkpoint \
-         (.safetensors, e.g. runs/d2ah/checkpoint.safetensors), not an exported ONNX model",
-        config.checkpoint.display()
-    );
-    let policy = Policy::load(&config.checkpoint)
+    let policy = crate::onnx::load_policy(&config.checkpoint)
         .with_context(|| format!("loading {}", config.checkpoint.display()))?;
     let space = ActionSpace::deathmatch();
     ensure!(

@@ -365,8 +365,10 @@ pub fn train(
     } else {
         let p = Policy::new(PolicyConfig::new(total, config.seed))?;
         if let Some(init) = &config.init_from {
-            p.load_weights(init)
-                .with_context(|| format!("loading pre-trained weights {}", init.display()))?;
+            let shown = init.display().to_string();
+            let pretrained = crate::onnx::load_policy(init)
+                .with_context(|| format!("loading pre-trained weights {shown}"))?;
+            p.copy_weights_from(&shown, &pretrained)?;
         }
         p
     };

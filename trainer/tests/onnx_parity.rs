@@ -138,3 +138,41 @@ fn file_follows_the_contract() {
     assert!(graph.node.iter().any(|n| n.op_type == "Mul"));
     assert!(onnx::export_bytes(&policy, "not json").is_err());
 }
+
+#[test]
+fn an_exported_model_imports_back_to_the_same_policy() {
+    let mut config = PolicyConfig::new(24, 5);
+    config.screen_hidden = 96;
+    config.mask_hidden = 8;
+    let policy = Policy::new(config.clone()).unwrap();
+    let card = r#"{"training":{"seed":5}}"#;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("p.onnx");
+    onnx::write_model(&policy, card, &path).unwrap();
+    let back = onnx::import_policy(&path).unwrap();
+    // The sizes come back from the weights' shapes, the seed from the card.
+    assert_eq!(back.config(), &config);
+    let (screen, hud) = sample_inputs(2, contract::HUD_DIM, 3).unwrap();
+    let (a, b) = (
+        policy.forward(&screen, &hud).unwrap(),
+        back.forward(&screen, &hud).unwrap(),
+    );
+    for (want, got) in candle_outputs(&a).into_iter().zip(candle_outputs(&b)) {
+        let d = (want - got).unwrap().abs().unwrap().flatten_all().unwrap();
+        assert_eq!(d.max(0).unwrap().to_scalar::<f32>().unwrap(), 0.0);
+    }
+    // A training run copies it in by name; a checkpoint of another size is refused.
+    let fresh = Policy::new(config.clone()).unwrap();
+    fresh.copy_weights_from("p.onnx", &back).unwrap();
+    let other = Policy::new(PolicyConfig::new(24, 5)).unwrap();
+    let err = other.copy_weights_from("p.onnx", &back).unwrap_err();
+    assert!(err.to_string().contains("p.onnx"), "{err}");
+    // A file that is not an exported policy is named in the error.
+    let junk = dir.path().join("junk.onnx");
+    std::fs::write(&junk, b"not a model").unwrap();
+    let err = match onnx::import_policy(&junk) {
+        Ok(_) => panic!("junk imported as a policy"),
+        Err(e) => e.to_string(),
+    };
+    assert!(err.contains("junk.onnx"), "{err}");
+}
