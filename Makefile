@@ -4,7 +4,7 @@ CARGO ?= cargo
 export CARGO_TERM_COLOR ?= never
 
 .PHONY: setup setup-engine setup-python build run test lint fmt bench bench-engine \
-        bench-trainer setup-bench bench-bot maps eval ablation train-deathmatch train-deathmatch-ppo no-engines-left clean-engines
+        bench-trainer setup-bench bench-bot maps eval ablation train-deathmatch train-deathmatch-dagger train-deathmatch-ppo no-engines-left clean-engines
 
 setup: setup-engine setup-python
 
@@ -110,6 +110,21 @@ train-deathmatch: build
 	  --aux-coef 2 --seed 2 --out $(DM_DIR)/round2.safetensors
 	target/release/d2ah-train export --checkpoint $(DM_DIR)/round2.safetensors \
 	  --out $(DM_DIR)/d2ah_deathmatch.onnx
+
+# The shipped default's recipe (models/d2ah_deathmatch.onnx): a DAgger round from an
+# exported model (DAGGER_FROM, the enemy-column model by default). It drives 90% of 80,000
+# new steps on maps/train while the demonstrator labels them all, then two epochs of
+# pre-training go on from its own weights (imported from the .onnx) on that recording.
+# Export: DM_DIR/dagger/d2ah_deathmatch.onnx.
+DAGGER_FROM ?= models/d2ah_deathmatch_columns.onnx
+train-deathmatch-dagger: build
+	test -f $(DM_DIR)/dagger/demos/demos.safetensors || $(DM_DEMOS) --samples 80000 --seed 47 \
+	  --student $(DAGGER_FROM) --student-share 0.9 --out $(DM_DIR)/dagger/demos
+	test -f $(DM_DIR)/dagger/round.safetensors || $(DM_PRETRAIN) --demos $(DM_DIR)/dagger/demos \
+	  --init-from $(DAGGER_FROM) --epochs 2 --lr 1.5e-4 --aux-coef 2 --seed 7 \
+	  --out $(DM_DIR)/dagger/round.safetensors
+	target/release/d2ah-train export --checkpoint $(DM_DIR)/dagger/round.safetensors \
+	  --out $(DM_DIR)/dagger/d2ah_deathmatch.onnx
 
 # D2AH-PPO on maps/train against 7 built-in bots with a bot-skill curriculum, from the
 # pre-trained weights; resumes when rerun. Export: DM_DIR/d2ah/model.onnx.
