@@ -215,23 +215,8 @@ pub fn write_model(policy: &Policy, card_json: &str, path: &Path) -> Result<(), 
 /// to `enemy_threshold`; the network and the rest of the card stay as they were.
 pub fn retuned_bytes(path: &Path, enemy_threshold: f32) -> Result<Vec<u8>, ExportError> {
     let shown = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|source| ExportError::Read {
-        path: shown.clone(),
-        source,
-    })?;
-    let mut model =
-        ModelProto::decode(bytes.as_slice()).map_err(|source| ExportError::NotOnnx {
-            path: shown.clone(),
-            source,
-        })?;
-    let entry = model
-        .metadata_props
-        .iter_mut()
-        .find(|p| p.key == contract::MODEL_CARD_KEY)
-        .ok_or_else(|| ExportError::NoCard {
-            path: shown.clone(),
-            key: contract::MODEL_CARD_KEY,
-        })?;
+    let mut model = read_model(path)?;
+    let entry = card_entry(&mut model, &shown)?;
     let bad_card = |source| ExportError::BadCard {
         path: shown.clone(),
         source,
@@ -242,28 +227,42 @@ pub fn retuned_bytes(path: &Path, enemy_threshold: f32) -> Result<Vec<u8>, Expor
     Ok(model.encode_to_vec())
 }
 
+/// The ONNX model in `path`.
+fn read_model(path: &Path) -> Result<ModelProto, ExportError> {
+    let shown = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|source| ExportError::Read {
+        path: shown.clone(),
+        source,
+    })?;
+    ModelProto::decode(bytes.as_slice()).map_err(|source| ExportError::NotOnnx {
+        path: shown,
+        source,
+    })
+}
+
+/// The model card entry of `model` (read from `shown`), which every D2AH policy has.
+fn card_entry<'a>(
+    model: &'a mut ModelProto,
+    shown: &str,
+) -> Result<&'a mut StringStringEntryProto, ExportError> {
+    model
+        .metadata_props
+        .iter_mut()
+        .find(|p| p.key == contract::MODEL_CARD_KEY)
+        .ok_or_else(|| ExportError::NoCard {
+            path: shown.to_string(),
+            key: contract::MODEL_CARD_KEY,
+        })
+}
+
 /// A policy rebuilt from an ONNX file this module exported: its sizes read off the
 /// initializers' shapes, every exported weight loaded (the mask's 1x1 conv from its first
 /// replicated filter). The training-only projection g_psi is not in the file; it starts
 /// fresh, seeded by the card's training seed, as in a new run.
 pub fn import_policy(path: &Path) -> Result<Policy, ExportError> {
     let shown = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|source| ExportError::Read {
-        path: shown.clone(),
-        source,
-    })?;
-    let model = ModelProto::decode(bytes.as_slice()).map_err(|source| ExportError::NotOnnx {
-        path: shown.clone(),
-        source,
-    })?;
-    let card = model
-        .metadata_props
-        .iter()
-        .find(|p| p.key == contract::MODEL_CARD_KEY)
-        .ok_or_else(|| ExportError::NoCard {
-            path: shown.clone(),
-            key: contract::MODEL_CARD_KEY,
-        })?;
+    let mut model = read_model(path)?;
+    let card = card_entry(&mut model, &shown)?;
     let card: serde_json::Value = serde_json::from_str(&card.value).map_err(ExportError::Card)?;
     let seed = card["training"]["seed"]
         .as_u64()
