@@ -323,14 +323,31 @@ pub fn import_policy(path: &Path) -> Result<Policy, ExportError> {
     Ok(policy)
 }
 
+/// Whether `path` names an exported model rather than a training checkpoint.
+fn is_exported(path: &Path) -> bool {
+    path.extension().is_some_and(|e| e == "onnx")
+}
+
 /// The policy in `path`: a training checkpoint (safetensors), or an exported model
 /// (`.onnx`, [`import_policy`]).
 pub fn load_policy(path: &Path) -> anyhow::Result<Policy> {
-    if path.extension().is_some_and(|e| e == "onnx") {
+    if is_exported(path) {
         Ok(import_policy(path)?)
     } else {
         Ok(Policy::load(path)?)
     }
+}
+
+/// Sets `policy`'s weights from `path`: a checkpoint's tensors read straight in, or an
+/// exported model imported first ([`import_policy`]); the sizes must match either way.
+pub fn load_weights_into(policy: &Policy, path: &Path) -> anyhow::Result<()> {
+    if is_exported(path) {
+        let exported = import_policy(path)?;
+        policy.copy_weights_from(&path.display().to_string(), &exported)?;
+    } else {
+        policy.load_weights(path)?;
+    }
+    Ok(())
 }
 
 fn batched_value(name: &str, dims: &[usize]) -> ValueInfoProto {

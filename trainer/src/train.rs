@@ -365,10 +365,8 @@ pub fn train(
     } else {
         let p = Policy::new(PolicyConfig::new(total, config.seed))?;
         if let Some(init) = &config.init_from {
-            let shown = init.display().to_string();
-            let pretrained = crate::onnx::load_policy(init)
-                .with_context(|| format!("loading pre-trained weights {shown}"))?;
-            p.copy_weights_from(&shown, &pretrained)?;
+            crate::onnx::load_weights_into(&p, init)
+                .with_context(|| format!("loading pre-trained weights {}", init.display()))?;
         }
         p
     };

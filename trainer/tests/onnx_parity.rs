@@ -167,6 +167,10 @@ fn an_exported_model_imports_back_to_the_same_policy() {
     let other = Policy::new(PolicyConfig::new(24, 5)).unwrap();
     let err = other.copy_weights_from("p.onnx", &back).unwrap_err();
     assert!(err.to_string().contains("p.onnx"), "{err}");
+    // As a run's --init-from does: straight from the file.
+    onnx::load_weights_into(&fresh, &path).unwrap();
+    let err = onnx::load_weights_into(&other, &path).unwrap_err();
+    assert!(format!("{err:#}").contains("p.onnx"), "{err:#}");
     // A file that is not an exported policy is named in the error.
     let junk = dir.path().join("junk.onnx");
     std::fs::write(&junk, b"not a model").unwrap();
