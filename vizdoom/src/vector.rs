@@ -2,9 +2,31 @@
 //! contiguous batch buffer. Episodes reset themselves; an engine that dies or stalls is
 //! replaced by a fresh one and the restart is reported in that env's step.
 use crate::{Game, Result, State};
-use std::sync::mpsc::{channel, Receiver, Sender};
+use std::sync::mpsc::{channel, Receiver, RecvError, Sender, TryRecvError};
 use std::sync::Arc;
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// How long an env thread keeps polling (yielding its CPU to anything runnable) for the
+/// next command before it sleeps. Waking a thread whose CPU went idle costs about 170 us on
+/// the 2-core VM this was measured on, close to half a basic step at frame skip 4. Polling
+/// took 2 basic engines from about 2,100 to about 2,550 env steps/s there (medians of 4 and
+/// 8 runs of 8,000 steps; single runs swing by a third) and left PPO's frames/s as it was.
+/// A caller busy for longer (a policy update) finds its envs asleep.
+const COMMAND_POLL: Duration = Duration::from_millis(3);
+
+/// `commands.recv()`, polling first for up to [`COMMAND_POLL`].
+fn next_command(commands: &Receiver<Command>) -> std::result::Result<Command, RecvError> {
+    let start = Instant::now();
+    while start.elapsed() < COMMAND_POLL {
+        match commands.try_recv() {
+            Ok(command) => return Ok(command),
+            Err(TryRecvError::Disconnected) => return Err(RecvError),
+            Err(TryRecvError::Empty) => std::thread::yield_now(),
+        }
+    }
+    commands.recv()
+}
 
 /// Builds (and starts) the engine for env `index`'s `episode`-th game (counting from 0);
 /// called again with the same numbers after a crash, and with the next episode when
@@ -176,7 +198,7 @@ impl<T> EnvLoop<T> {
 
     fn run(mut self, commands: Receiver<Command>, replies: Sender<Reply<T>>) {
         self.pin();
-        while let Ok(Command::Step(action, mut obs)) = commands.recv() {
+        while let Ok(Command::Step(action, mut obs)) = next_command(&commands) {
             let outcome = self.step(&action, &mut obs);
             let failed = outcome.is_err();
             let engine_pid = self.game.engine_pid();
