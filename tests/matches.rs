@@ -119,6 +119,32 @@ fn a_player_killed_mid_match_is_a_forfeit_and_nothing_hangs() {
     );
 }
 
+/// A player that leaves cleanly before the end does not stop the match, but it did not
+/// play the match out: a forfeit too.
+#[test]
+fn a_player_that_leaves_early_forfeits_a_completed_match() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path(), 15);
+    let agent = format!("Quitter={}", outside_bot("--leave-after 100"));
+    let (report, _) = play_match(
+        &model,
+        "1",
+        "1",
+        &["--agent", &agent],
+        &dir.path().join("report.json"),
+        Duration::from_secs(240),
+    );
+    assert_eq!(report["matches"][0]["status"], "completed", "{report}");
+    assert!(
+        row(&report, "Quitter")["forfeit"].as_bool().unwrap(),
+        "{report}"
+    );
+    assert!(
+        !row(&report, "D2AH")["forfeit"].as_bool().unwrap(),
+        "{report}"
+    );
+}
+
 /// Whether engine `pid` plays as `name` (its command line carries `+name NAME`).
 fn engine_of_player(pid: i32, name: &str) -> bool {
     vizdoom::process::command_line(pid)

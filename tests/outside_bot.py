@@ -6,7 +6,8 @@ joins a host by address and plays random moves until the match ends.
 --wad is the WAD the host plays: every player loads it (the engine sends no maps).
 
 --die-after N kills this process (SIGKILL, no clean-up) after N steps, to test how a
-harness copes with a player that crashes mid-match.
+harness copes with a player that crashes mid-match; --leave-after N leaves the game
+cleanly after N steps, as a bot that gives up early does.
 """
 import argparse
 import os
@@ -22,6 +23,7 @@ parser.add_argument("--name", required=True)
 parser.add_argument("--colorset", type=int, default=0)
 parser.add_argument("--wad", default=None)
 parser.add_argument("--die-after", type=int, default=0)
+parser.add_argument("--leave-after", type=int, default=0)
 parser.add_argument("--async", dest="async_", action="store_true")
 args = parser.parse_args()
 
@@ -46,6 +48,8 @@ while not game.is_episode_finished():
     steps += 1
     if args.die_after and steps >= args.die_after:
         os.kill(os.getpid(), signal.SIGKILL)
+    if args.leave_after and steps >= args.leave_after:
+        break
 
 print(f"{args.name}: frags {game.get_game_variable(vzd.GameVariable.FRAGCOUNT)}")
 game.close()

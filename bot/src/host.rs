@@ -13,6 +13,10 @@ use vizdoom::{Game, Timeouts};
 /// The host's own name; it watches and is left out of the results.
 pub const HOST_NAME: &str = "_host";
 
+/// How long before the end of a match a player may be gone and still count as having
+/// played it out: the host looks once a game second, and players quit on the last tic.
+const LEAVE_GRACE_TICS: u32 = 3 * 35;
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct HostConfig {
     pub map: MapRef,
@@ -137,12 +141,13 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
     add_bots(&mut game, config.bots)?;
 
     let mut log = FragLog::default();
-    // Everyone seen in the match, including players who left before its end.
-    let mut seen: Vec<String> = Vec::new();
+    // Everyone seen in the match, including players who left before its end, with the
+    // last tic each was seen in the game.
+    let mut seen: Vec<(String, u32)> = Vec::new();
     // Who held each player number, for the demo's sidecar.
     let mut slots: Vec<DemoPlayer> = Vec::new();
     let mut names: Vec<String> = Vec::new();
-    refresh(&mut game, &mut names, &mut seen, &mut slots)?;
+    refresh(&mut game, 0, &mut names, &mut seen, &mut slots)?;
     let outcome = (|| -> Result<()> {
         while !game.is_episode_finished()? {
             game.advance_action(1, true)?;
@@ -153,7 +158,7 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
             // On news, and once a game second as well: a player who joins late, is in no
             // obituary and leaves as the match ends would otherwise never be seen.
             if !notes.is_empty() || new_second {
-                refresh(&mut game, &mut names, &mut seen, &mut slots)?;
+                refresh(&mut game, tic, &mut names, &mut seen, &mut slots)?;
             }
             log.record(&notes, &names);
             result.tics = tic;
@@ -172,7 +177,7 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
     };
     // After an abort the engine is gone: the names seen while it ran are all there is.
     if outcome.is_ok() {
-        refresh(&mut game, &mut names, &mut seen, &mut slots)?;
+        refresh(&mut game, result.tics, &mut names, &mut seen, &mut slots)?;
         result.engine_frags = game
             .server_state()?
             .players
@@ -198,10 +203,18 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
             }
         }
     }
+    // A player gone from a completed match more than a few game seconds before its end
+    // left it early: a forfeit, as a crash is. (Players who stay to the end may quit on
+    // its last tic, before the host's last look; after an abort nobody can tell who
+    // would have stayed.)
+    let left_early = |last: u32| outcome.is_ok() && last + LEAVE_GRACE_TICS < result.tics;
     result.players = seen
         .iter()
-        .filter(|n| n.as_str() != HOST_NAME)
-        .map(|name| PlayerRow::from_record(name, &log.get(name)))
+        .filter(|(name, _)| name.as_str() != HOST_NAME)
+        .map(|(name, last)| PlayerRow {
+            forfeit: left_early(*last),
+            ..PlayerRow::from_record(name, &log.get(name))
+        })
         .collect();
     progress(result.tics, timelimit_tics);
     Ok(result)
@@ -245,12 +258,13 @@ impl DemoInfo {
     }
 }
 
-/// Reads the players in game now: their names (for the obituaries), everyone seen so far,
-/// and who holds which player number.
+/// Reads the players in game at `tic`: their names (for the obituaries), everyone seen so
+/// far, and who holds which player number.
 fn refresh(
     game: &mut Game,
+    tic: u32,
     names: &mut Vec<String>,
-    seen: &mut Vec<String>,
+    seen: &mut Vec<(String, u32)>,
     slots: &mut Vec<DemoPlayer>,
 ) -> Result<()> {
     let players = game.server_state()?.players;
@@ -266,14 +280,15 @@ fn refresh(
     }
     slots.sort_by_key(|s| s.number);
     *names = players.into_iter().map(|p| p.name).collect();
-    remember(seen, names);
+    remember(seen, names, tic);
     Ok(())
 }
 
-fn remember(seen: &mut Vec<String>, names: &[String]) {
+fn remember(seen: &mut Vec<(String, u32)>, names: &[String], tic: u32) {
     for name in names {
-        if !seen.contains(name) {
-            seen.push(name.clone());
+        match seen.iter_mut().find(|(seen_name, _)| seen_name == name) {
+            Some((_, last)) => *last = tic,
+            None => seen.push((name.clone(), tic)),
         }
     }
 }

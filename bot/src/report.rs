@@ -17,7 +17,7 @@ pub struct PlayerRow {
     pub kills: f64,
     pub suicides: f64,
     pub deaths: f64,
-    /// Did not join, crashed or was killed in at least one match.
+    /// Did not join, crashed, was killed or left early in at least one match.
     pub forfeit: bool,
     /// Matches this row averages over.
     #[serde(default = "one")]
