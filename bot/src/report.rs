@@ -25,6 +25,9 @@ pub struct PlayerRow {
     /// Standard deviation of frags over those matches.
     #[serde(default)]
     pub frags_std: f64,
+    /// Suicides by obituary (see `PlayerRecord::suicide_causes`), summed over the matches.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub suicide_causes: BTreeMap<String, u32>,
 }
 
 fn one() -> usize {
@@ -50,6 +53,7 @@ impl PlayerRow {
             forfeit: false,
             matches: 1,
             frags_std: 0.0,
+            suicide_causes: record.suicide_causes.clone(),
         }
     }
 
@@ -121,6 +125,10 @@ impl Report {
                 let frags = mean(|r| r.frags);
                 let deaths = mean(|r| r.deaths);
                 let var = rows.iter().map(|r| (r.frags - frags).powi(2)).sum::<f64>() / n;
+                let mut suicide_causes = BTreeMap::new();
+                for (cause, count) in rows.iter().flat_map(|r| &r.suicide_causes) {
+                    *suicide_causes.entry(cause.clone()).or_default() += count;
+                }
                 PlayerRow {
                     name: name.to_string(),
                     frags,
@@ -131,6 +139,7 @@ impl Report {
                     forfeit: rows.iter().any(|r| r.forfeit),
                     matches: rows.len(),
                     frags_std: var.sqrt(),
+                    suicide_causes,
                 }
             })
             .collect();
@@ -201,6 +210,10 @@ mod tests {
                 kills,
                 suicides,
                 deaths,
+                suicide_causes: [("killed himself.".to_string(), suicides)]
+                    .into_iter()
+                    .filter(|(_, n)| *n > 0)
+                    .collect(),
             },
         )
     }
@@ -240,6 +253,9 @@ mod tests {
         assert!((d2ah.fd_ratio - 7.0 / 3.0).abs() < 1e-9);
         assert_eq!(d2ah.matches, 2);
         assert!((d2ah.frags_std - 2.0).abs() < 1e-9);
+        // Causes are totals, not means: 1 suicide in each match.
+        assert_eq!(d2ah.suicide_causes, [("killed himself.".into(), 2)].into());
+        assert!(report.players[1].suicide_causes.values().eq([&2]));
         assert_eq!(report.players[1].frags, 3.0);
         assert!(report.table().contains("D2AH"));
         assert!(report

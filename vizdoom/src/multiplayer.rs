@@ -268,6 +268,10 @@ pub struct PlayerRecord {
     pub kills: u32,
     pub suicides: u32,
     pub deaths: u32,
+    /// Suicides by the obituary's words after the victim's name ("should have stood
+    /// back.", "went boom.", "mutated."...): which of its own rockets, barrels and floors
+    /// kill a player.
+    pub suicide_causes: std::collections::BTreeMap<String, u32>,
 }
 
 impl PlayerRecord {
@@ -319,7 +323,12 @@ impl FragLog {
             match obituary.killer {
                 Some(killer) => self.records.entry(killer).or_default().kills += 1,
                 None if obituary.by_monster => {}
-                None => self.records.entry(obituary.victim).or_default().suicides += 1,
+                None => {
+                    let cause = line[obituary.victim.len()..].trim().to_string();
+                    let record = self.records.entry(obituary.victim).or_default();
+                    record.suicides += 1;
+                    *record.suicide_causes.entry(cause).or_default() += 1;
+                }
             }
         }
         self.previous = lines;
@@ -460,7 +469,8 @@ mod tests {
             PlayerRecord {
                 kills: 0,
                 suicides: 1,
-                deaths: 2
+                deaths: 2,
+                suicide_causes: [("should have stood back.".to_string(), 1)].into(),
             }
         );
         assert!(parse_obituary("Rambo picked up a shotgun.", &n).is_none());
@@ -490,7 +500,8 @@ mod tests {
             PlayerRecord {
                 kills: 1,
                 suicides: 2,
-                deaths: 2
+                deaths: 2,
+                suicide_causes: [("killed himself.".to_string(), 2)].into(),
             }
         );
         assert_eq!(log.get("Rambo").deaths, 1);
@@ -513,16 +524,16 @@ mod tests {
             PlayerRecord {
                 kills: 2,
                 suicides: 1,
-                deaths: 1
+                deaths: 1,
+                suicide_causes: [("killed himself.".to_string(), 1)].into(),
             }
         );
         assert_eq!(d2ah.frags(), 1);
         assert_eq!(
             log.get("Rambo"),
             PlayerRecord {
-                kills: 0,
-                suicides: 0,
-                deaths: 1
+                deaths: 1,
+                ..PlayerRecord::default()
             }
         );
         assert_eq!(log.get("Nobody"), PlayerRecord::default());
