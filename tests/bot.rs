@@ -380,3 +380,51 @@ fn a_death_waited_out_before_respawning_is_counted() {
         "{deaths} deaths counted for {waits} waits to respawn"
     );
 }
+
+/// Every policy shipped in `models/` loads through the bot's own path (tract, contract and
+/// card checks), decides on a blank view with finite outputs, and says how it was trained.
+#[test]
+fn every_shipped_model_loads_and_decides() {
+    let models = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
+    let mut shipped: Vec<_> = std::fs::read_dir(&models)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "onnx"))
+        .collect();
+    shipped.sort();
+    assert!(
+        shipped.iter().any(|p| p.ends_with("d2ah_deathmatch.onnx")),
+        "{shipped:?}"
+    );
+    let [c, h, w] = d2ah_agent::contract::SCREEN_SHAPE;
+    for path in &shipped {
+        let policy = d2ah_bot::policy::Policy::load(path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let card = policy.card();
+        assert!(card.training.frames > 0, "{}: no frames", path.display());
+        assert!(!card.training.command.is_empty(), "{}", path.display());
+        let name = path.file_name().unwrap().to_string_lossy();
+        // The deathmatch models are the full hierarchy, with the enemy columns since the
+        // columns model.
+        if name.starts_with("d2ah_deathmatch") {
+            assert!(card.controller, "{name}");
+            assert_eq!(
+                policy.enemy_columns(),
+                name != "d2ah_deathmatch_flags.onnx",
+                "{name}"
+            );
+        }
+        let out = policy
+            .run(&vec![0.0; c * h * w], &[0.0; d2ah_agent::contract::HUD_DIM])
+            .unwrap();
+        for v in [
+            &out.option_logits,
+            &out.action_logits,
+            &out.values,
+            &out.mask,
+            &out.aux_logits,
+        ] {
+            assert!(v.iter().all(|x| x.is_finite()), "{name}: {v:?}");
+        }
+    }
+}
