@@ -121,12 +121,18 @@ fn a_killed_run_resumes_from_its_checkpoint_and_continues() {
         "metrics go on to the end"
     );
     assert!(run.join("model.onnx").exists() && run.join("curves.png").exists());
-    // Resuming with other settings is refused, naming the reason.
+    // Resuming with other settings is refused, naming the setting.
     let mut changed = resumed.clone();
     changed[6] = "3";
     let (code, _, err) = run_bin("d2ah-train", &changed, Duration::from_secs(60));
     assert_ne!(code, Some(0));
-    assert!(err.contains("differ"), "{err}");
+    assert!(err.contains("rollout: 16 -> 3"), "{err}");
+    // A larger frame budget trains the finished run on.
+    let mut longer = resumed.clone();
+    longer[8] = "12288";
+    let (code, out, err) = run_bin("d2ah-train", &longer, Duration::from_secs(300));
+    assert_eq!(code, Some(0), "{out} {err}");
+    assert_eq!(updates_done(&run), 96, "12288 frames is 96 updates");
 }
 
 #[test]

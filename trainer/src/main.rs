@@ -53,7 +53,8 @@ struct RunArgs {
     /// Run directory: config, checkpoints, metrics, curves, model.onnx.
     #[arg(long)]
     run_dir: Option<PathBuf>,
-    /// Continue the run in --run-dir from its last checkpoint.
+    /// Continue the run in --run-dir from its last checkpoint, with the same flags; a
+    /// larger --frames trains it longer.
     #[arg(long)]
     resume: bool,
     /// Steps per env per rollout.

@@ -332,10 +332,13 @@ pub fn train(
                     config_path.display()
                 )
             })?)?;
-        if saved != *config {
+        let differences = resume_differences(&saved, config)?;
+        if !differences.is_empty() {
             bail!(
-                "--resume: the flags differ from {}; resume with the same settings",
-                config_path.display()
+                "--resume: the flags differ from {}: {}; resume with the same settings \
+                 (only --frames may change, to train longer)",
+                config_path.display(),
+                differences.join(", ")
             );
         }
         state = serde_json::from_str(
@@ -1004,9 +1007,59 @@ fn save_checkpoint(
     Ok(())
 }
 
+/// The settings of `now` that differ from the run's `saved` ones, as `name: saved -> now`.
+/// The frame budget is left out: resuming with a larger `--frames` trains the run longer
+/// (a curriculum's stages stretch with it).
+fn resume_differences(saved: &TrainConfig, now: &TrainConfig) -> Result<Vec<String>> {
+    let fields = |config: &TrainConfig| match serde_json::to_value(config) {
+        Ok(serde_json::Value::Object(map)) => Ok(map),
+        Ok(_) => bail!("a run's config serializes to a JSON object"),
+        Err(e) => Err(e.into()),
+    };
+    let (saved, now) = (fields(saved)?, fields(now)?);
+    Ok(saved
+        .iter()
+        .filter(|(name, _)| name.as_str() != "frames")
+        .filter_map(|(name, before)| {
+            let after = now.get(name).unwrap_or(&serde_json::Value::Null);
+            (after != before).then(|| format!("{name}: {before} -> {after}"))
+        })
+        .collect())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_resume_may_only_change_the_frame_budget() {
+        let saved: TrainConfig = serde_json::from_str(
+            r#"{"hierarchical": true, "scenario": null, "maps": ["maps/train/train01.wad"],
+                "bots": 7, "timelimit_minutes": 3.0, "envs": 2, "frames": 500000, "seed": 11,
+                "rollout": 32, "epochs": 2, "minibatches": 2, "lr": 0.00003, "gamma": 0.99,
+                "gae_lambda": 0.95, "clip": 0.2, "vf_coef": 0.5, "ent_coef": 0.003,
+                "target_kl": 0.02, "max_grad_norm": 4.0, "reward_scale": 1.0,
+                "checkpoint_every": 5, "d2a": true, "irs": true, "rbam": true,
+                "intrinsic_coef": 0.05, "lambda_m": 0.01, "mask_coef": 0.1,
+                "projection_pretrain_updates": 5, "aux_coef": 2.0, "option_max_steps": 64,
+                "init_from": null, "bots_cfg": null, "curriculum": []}"#,
+        )
+        .unwrap();
+        let longer = TrainConfig {
+            frames: saved.frames * 3,
+            ..saved.clone()
+        };
+        assert!(resume_differences(&saved, &longer).unwrap().is_empty());
+        let changed = TrainConfig {
+            lr: saved.lr * 2.0,
+            seed: saved.seed + 1,
+            ..longer
+        };
+        let differences = resume_differences(&saved, &changed).unwrap();
+        assert_eq!(differences.len(), 2, "{differences:?}");
+        assert!(differences.iter().any(|d| d.starts_with("lr: ")));
+        assert!(differences.iter().any(|d| d.starts_with("seed: ")));
+    }
 
     #[test]
     fn curriculum_stages_split_the_frames_equally() {
