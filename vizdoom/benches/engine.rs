@@ -61,6 +61,52 @@ fn run(mut game: Game, frame_skip: u32, steps: usize) -> Result<f64> {
     Ok(steps as f64 / start.elapsed().as_secs_f64())
 }
 
+/// Env `i`'s button values in the vector workloads (basic: move left, move right, attack).
+fn vector_action(i: usize) -> Vec<f64> {
+    vec![(i % 2) as f64, 0.0, 1.0]
+}
+
+/// What the machine itself gives `n` engines: the vector workload on `n` basic engines,
+/// each stepped by a thread of its own pinned with its engine to its own CPU, with nothing
+/// between them (total steps per second). The vector env cannot beat this.
+fn independent(n: usize, steps: usize) -> Result<f64> {
+    let cpus = vizdoom::process::allowed_cpus();
+    let start_line = Arc::new(std::sync::Barrier::new(n + 1));
+    let threads: Vec<_> = (0..n)
+        .map(|i| {
+            let start_line = Arc::clone(&start_line);
+            let cpu = cpus[i % cpus.len()];
+            std::thread::spawn(move || -> Result<()> {
+                let ready = basic(ScreenFormat::Gray8, false).and_then(|mut game| {
+                    game.pin_to_cpu(cpu)?;
+                    game.new_episode()?;
+                    Ok(game)
+                });
+                // Every thread reaches the line, ready or not, so none waits forever.
+                start_line.wait();
+                let mut game = ready?;
+                let action = vector_action(i);
+                for _ in 0..steps {
+                    game.make_action(&action, 4)?;
+                    if game.is_episode_finished()? {
+                        game.new_episode()?;
+                    }
+                    if let Some(state) = game.state()? {
+                        std::hint::black_box(state.screen[0]);
+                    }
+                }
+                Ok(())
+            })
+        })
+        .collect();
+    start_line.wait();
+    let start = Instant::now();
+    for thread in threads {
+        thread.join().expect("a benchmark thread panicked")?;
+    }
+    Ok((n * steps) as f64 / start.elapsed().as_secs_f64())
+}
+
 /// Total env-steps per second of `envs` basic engines at frame skip 4.
 fn vector(envs: usize, steps: usize, pin_cpus: bool) -> Result<f64> {
     let factory: Arc<vizdoom::GameFactory> = Arc::new(|_, _| basic(ScreenFormat::Gray8, false));
@@ -76,7 +122,7 @@ fn vector(envs: usize, steps: usize, pin_cpus: bool) -> Result<f64> {
         engine_per_episode: false,
     };
     let mut env = VecEnv::new(config, factory, observer)?;
-    let actions: Vec<Vec<f64>> = (0..envs).map(|i| vec![(i % 2) as f64, 0.0, 1.0]).collect();
+    let actions: Vec<Vec<f64>> = (0..envs).map(vector_action).collect();
     let start = Instant::now();
     for _ in 0..steps {
         env.step(&actions)?;
@@ -152,7 +198,8 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
         .to_path_buf();
     // The vector env first, from a thread not yet pinned, as the trainer drives it; pinned
     // (the trainer's setting) and not, in alternating rounds.
-    let mut vec_runs = vec![Vec::new(); 4];
+    // The same rounds measure the engines stepped on their own, the ceiling.
+    let mut vec_runs = vec![Vec::new(); 6];
     for _ in 0..VECTOR_ROUNDS {
         for (k, (envs, pin)) in [(1, true), (2, true), (1, false), (2, false)]
             .into_iter()
@@ -160,8 +207,11 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
         {
             vec_runs[k].push(vector(envs, VECTOR_STEPS, pin)?);
         }
+        vec_runs[4].push(independent(1, VECTOR_STEPS)?);
+        vec_runs[5].push(independent(2, VECTOR_STEPS)?);
     }
-    let [vec1, vec2, vec1_free, vec2_free] = [0, 1, 2, 3].map(|k| median(vec_runs[k].clone()));
+    let [vec1, vec2, vec1_free, vec2_free, solo1, solo2] =
+        [0, 1, 2, 3, 4, 5].map(|k| median(vec_runs[k].clone()));
     let cpu = vizdoom::process::allowed_cpus()[0];
     // [side][workload] -> one value per round; sides: rust pinned, python, python pinned,
     // rust unpinned.
@@ -236,6 +286,12 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
         vec2 / vec1,
         vec2_free / vec1_free
     );
+    println!(
+        "{:<16} {solo1:>12.0} {solo2:>12.0} {:>8.2}   (x1, x2, x2 / x1; vector env x2 at {:.0}% of it)",
+        "engines alone",
+        solo2 / solo1,
+        100.0 * vec2 / solo2
+    );
     json.insert("rounds".into(), ROUNDS.into());
     json.insert("vector_rounds".into(), VECTOR_ROUNDS.into());
     json.insert("vector_steps".into(), VECTOR_STEPS.into());
@@ -248,13 +304,20 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
         "unpinned_vec2_over_vec1".into(),
         (vec2_free / vec1_free).into(),
     );
+    json.insert("independent1_steps_per_s".into(), solo1.into());
+    json.insert("independent2_steps_per_s".into(), solo2.into());
+    json.insert(
+        "independent2_over_independent1".into(),
+        (solo2 / solo1).into(),
+    );
+    json.insert("vec2_over_independent2".into(), (vec2 / solo2).into());
     json.insert(
         "vec2_pinned_over_unpinned".into(),
         (vec2 / vec2_free).into(),
     );
     json.insert(
         "workloads".into(),
-        "medians over alternating rounds; rust: Game::pin_to_cpu (engine and stepping thread on one CPU) and unpinned, vec env pinned per env (the trainer's setting) and, beside it, unpinned; python: the PyPI package as it comes, and pinned with os.sched_setaffinity; ratio_<workload>: each side in its faster placement, ratio_<workload>_both_pinned / _both_unpinned: like for like; basic: 160x120 GRAY8; cig: map01, 7 bots, 320x240 RGB24; privileged: basic with depth+labels+automap; vec: basic GRAY8 frame skip 4".into(),
+        "medians over alternating rounds; rust: Game::pin_to_cpu (engine and stepping thread on one CPU) and unpinned, vec env pinned per env (the trainer's setting) and, beside it, unpinned; python: the PyPI package as it comes, and pinned with os.sched_setaffinity; ratio_<workload>: each side in its faster placement, ratio_<workload>_both_pinned / _both_unpinned: like for like; basic: 160x120 GRAY8; cig: map01, 7 bots, 320x240 RGB24; privileged: basic with depth+labels+automap; vec: basic GRAY8 frame skip 4; independent<n>: the vec workload on n engines, each stepped by its own thread pinned with it to its own CPU, no vector env (what the machine gives n engines)".into(),
     );
     let out = root.join("target/bench");
     std::fs::create_dir_all(&out)?;
