@@ -381,6 +381,53 @@ fn a_death_waited_out_before_respawning_is_counted() {
     );
 }
 
+/// `play --respawn-delay` sets a local game's wait: the same first-tic telefrag as above,
+/// waited out in about a second instead of ten.
+#[test]
+fn a_local_game_waits_the_respawn_delay_asked_for() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path(), 4);
+    let trace = dir.path().join("trace.csv");
+    let map = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../maps/test/test02.wad");
+    let (code, out, err) = run_bin(
+        "d2ah-bot",
+        &[
+            "play",
+            "--model",
+            model.to_str().unwrap(),
+            "--map",
+            map.to_str().unwrap(),
+            "--bots",
+            "7",
+            "--timelimit",
+            "0.5",
+            "--seed",
+            "4",
+            "--respawn-delay",
+            "1",
+            "--trace",
+            trace.to_str().unwrap(),
+        ],
+        Duration::from_secs(120),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    let text = std::fs::read_to_string(&trace).unwrap();
+    let first: u32 = text
+        .lines()
+        .nth(1)
+        .unwrap()
+        .split(',')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    // 1 s is 35 tics; the respawn itself takes a few more.
+    assert!(
+        (35..100).contains(&first),
+        "the first decision came at tic {first}, after a 1-second wait"
+    );
+}
+
 /// Every policy shipped in `models/` loads through the bot's own path (tract, contract and
 /// card checks), decides on a blank view with finite outputs, and says how it was trained.
 #[test]

@@ -12,6 +12,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use vizdoom::multiplayer::HostSettings;
 use vizdoom::multiplayer::JoinSettings;
 use vizdoom::Runtime;
 
@@ -87,6 +88,10 @@ struct PlayArgs {
     /// Local deathmatch length in game minutes.
     #[arg(long, default_value_t = 2.0)]
     timelimit: f64,
+    /// Seconds a dead player waits before the forced respawn in a local deathmatch (the
+    /// competition's 10 by default; the trainer's games use 0).
+    #[arg(long, default_value_t = HostSettings::default().respawn_delay_s)]
+    respawn_delay: u32,
     #[command(flatten)]
     timing: TimingArgs,
     /// Tics per decision (the model card's by default).
@@ -254,6 +259,7 @@ fn run_play(args: PlayArgs) -> Result<()> {
             map: MapRef::parse(&args.map, &runtime)?,
             bots: args.bots,
             timelimit_minutes: args.timelimit,
+            respawn_delay_s: args.respawn_delay,
         },
     };
     let sampling = if args.sample {

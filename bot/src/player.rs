@@ -30,6 +30,7 @@ pub enum Arena {
         map: MapRef,
         bots: usize,
         timelimit_minutes: f64,
+        respawn_delay_s: u32,
     },
     /// Play `episodes` episodes of a single-player scenario (`.cfg`).
     Scenario { config: PathBuf, episodes: usize },
@@ -133,12 +134,14 @@ fn start(config: &PlayConfig, brain: &Brain) -> Result<Game> {
             map,
             bots,
             timelimit_minutes,
+            respawn_delay_s,
         } => {
             use_map(&mut game, map)?;
             let host = HostSettings {
                 players: 1,
                 spectator: false,
                 timelimit_minutes: *timelimit_minutes,
+                respawn_delay_s: *respawn_delay_s,
                 port: crate::local_port(),
                 ..Default::default()
             };
