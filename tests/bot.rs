@@ -40,6 +40,31 @@ fn play_basic(model: &std::path::Path, extra: &[&str]) -> (Option<i32>, String, 
     run_bin("d2ah-bot", &args, Duration::from_secs(60))
 }
 
+/// `d2ah-bot play` of a local deathmatch on test02 against 7 built-in bots, seed 4 (a bot
+/// joining after us telefrags us on the first tic), `minutes` long, plus `extra`.
+fn play_test02(
+    model: &std::path::Path,
+    minutes: &str,
+    extra: &[&str],
+) -> (Option<i32>, String, String) {
+    let map = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../maps/test/test02.wad");
+    let mut args = vec![
+        "play",
+        "--model",
+        model.to_str().unwrap(),
+        "--map",
+        map.to_str().unwrap(),
+        "--bots",
+        "7",
+        "--timelimit",
+        minutes,
+        "--seed",
+        "4",
+    ];
+    args.extend_from_slice(extra);
+    run_bin("d2ah-bot", &args, Duration::from_secs(120))
+}
+
 #[test]
 fn play_joins_a_host_on_loopback_and_finishes_a_one_minute_match() {
     let dir = tempfile::tempdir().unwrap();
@@ -336,28 +361,15 @@ fn a_death_waited_out_before_respawning_is_counted() {
     let model = random_model(dir.path(), 4);
     let trace = dir.path().join("trace.csv");
     let score = dir.path().join("score.json");
-    let map = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../maps/test/test02.wad");
-    // On this map and seed a bot joining after us telefrags us on the first tic.
-    let (code, out, err) = run_bin(
-        "d2ah-bot",
+    let (code, out, err) = play_test02(
+        &model,
+        "1",
         &[
-            "play",
-            "--model",
-            model.to_str().unwrap(),
-            "--map",
-            map.to_str().unwrap(),
-            "--bots",
-            "7",
-            "--timelimit",
-            "1",
-            "--seed",
-            "4",
             "--trace",
             trace.to_str().unwrap(),
             "--json",
             score.to_str().unwrap(),
         ],
-        Duration::from_secs(120),
     );
     assert_eq!(code, Some(0), "{out} {err}");
     // Each wait for a respawn is a stretch of tics without a decision (the first one, when
@@ -388,27 +400,10 @@ fn a_local_game_waits_the_respawn_delay_asked_for() {
     let dir = tempfile::tempdir().unwrap();
     let model = random_model(dir.path(), 4);
     let trace = dir.path().join("trace.csv");
-    let map = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../maps/test/test02.wad");
-    let (code, out, err) = run_bin(
-        "d2ah-bot",
-        &[
-            "play",
-            "--model",
-            model.to_str().unwrap(),
-            "--map",
-            map.to_str().unwrap(),
-            "--bots",
-            "7",
-            "--timelimit",
-            "0.5",
-            "--seed",
-            "4",
-            "--respawn-delay",
-            "1",
-            "--trace",
-            trace.to_str().unwrap(),
-        ],
-        Duration::from_secs(120),
+    let (code, out, err) = play_test02(
+        &model,
+        "0.5",
+        &["--respawn-delay", "1", "--trace", trace.to_str().unwrap()],
     );
     assert_eq!(code, Some(0), "{out} {err}");
     let text = std::fs::read_to_string(&trace).unwrap();
