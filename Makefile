@@ -28,9 +28,13 @@ test: setup
 	$(CARGO) test --workspace --release
 	@$(MAKE) --no-print-directory no-engines-left
 
-# Fails when any engine process outlived the tests.
+# Fails when an engine started from this checkout (ours, or the PyPI package's in .deps)
+# outlived the tests. Engines of other checkouts, say a training run beside a CI clone, are
+# not the tests' doing.
 no-engines-left:
-	@if pgrep -x vizdoom >/dev/null; then echo "engine processes left behind:"; pgrep -a -x vizdoom; exit 1; fi
+	@left=$$(for p in $$(pgrep -x vizdoom); do case "$$(readlink /proc/$$p/exe)" in \
+	  "$(CURDIR)"/*) echo $$p;; esac; done); \
+	if [ -n "$$left" ]; then echo "engine processes left behind:"; ps -o pid=,args= -p $$left; exit 1; fi
 
 clean-engines:
 	-pkill -9 -x vizdoom
