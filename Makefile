@@ -4,7 +4,7 @@ CARGO ?= cargo
 export CARGO_TERM_COLOR ?= never
 
 .PHONY: setup setup-engine setup-python build run test lint fmt bench bench-engine \
-        bench-trainer setup-bench bench-bot maps eval ablation train-deathmatch train-deathmatch-dagger train-deathmatch-ppo no-engines-left clean-engines
+        bench-trainer setup-bench bench-bot maps eval ablation train-deathmatch train-deathmatch-dagger train-deathmatch-default train-deathmatch-ppo no-engines-left clean-engines
 
 setup: setup-engine setup-python
 
@@ -115,8 +115,9 @@ train-deathmatch: build
 	target/release/d2ah-train export --checkpoint $(DM_DIR)/round2.safetensors \
 	  --out $(DM_DIR)/d2ah_deathmatch.onnx
 
-# The shipped default's recipe (models/d2ah_deathmatch.onnx): a DAgger round from an
-# exported model (DAGGER_FROM, the enemy-column model by default). It drives 90% of 80,000
+# The DAgger model's recipe (models/d2ah_deathmatch_dagger.onnx, where the shipped default
+# starts from): a DAgger round from an exported model (DAGGER_FROM, the enemy-column model
+# by default). It drives 90% of 80,000
 # new steps on maps/train while the demonstrator labels them all, then two epochs of
 # pre-training go on from its own weights (imported from the .onnx) on that recording.
 # Export: DM_DIR/dagger/d2ah_deathmatch.onnx.
@@ -129,6 +130,17 @@ train-deathmatch-dagger: build
 	  --out $(DM_DIR)/dagger/round.safetensors
 	target/release/d2ah-train export --checkpoint $(DM_DIR)/dagger/round.safetensors \
 	  --out $(DM_DIR)/dagger/d2ah_deathmatch.onnx
+
+# The shipped default's recipe (models/d2ah_deathmatch.onnx): D2AH-PPO on maps/train
+# against 7 built-in bots from the DAgger model; resumes when rerun. The shipped run trained
+# 500k frames, was resumed with --frames 1300000 and stopped by Ctrl-C after 1,028,608
+# (update 4018). Export: DM_DIR/default/model.onnx.
+DEFAULT_FRAMES ?= 1028608
+train-deathmatch-default: build
+	target/release/d2ah-train --threads 2 d2ah --maps maps/train --bots 7 --timelimit 3 --envs 2 \
+	  --rollout 32 --frames $(DEFAULT_FRAMES) --lr 3e-5 --ent-coef 0.003 --target-kl 0.02 \
+	  --aux-coef 2 --seed 11 --init-from models/d2ah_deathmatch_dagger.onnx --checkpoint-every 5 \
+	  --run-dir $(DM_DIR)/default $$([ -f $(DM_DIR)/default/config.json ] && echo --resume)
 
 # D2AH-PPO on maps/train against 7 built-in bots with a bot-skill curriculum, from the
 # pre-trained weights; resumes when rerun. Export: DM_DIR/d2ah/model.onnx.
