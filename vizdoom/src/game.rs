@@ -525,6 +525,10 @@ impl Game {
         args.push_str(&engine);
         self.raw.set_string(string::GAME_ARGS, &args)?;
 
+        // Each engine makes `./_vizdoom/` as it starts, and exits when another engine (of any
+        // process) made it first: "Failed to create ./_vizdoom/ directory: File exists".
+        // Made here, an existing one is fine; a failure is left for the engine to report.
+        let _ = std::fs::create_dir_all("_vizdoom");
         let _serial = INIT_LOCK.lock().unwrap_or_else(|e| e.into_inner());
         self.watchdog.arm(self.timeouts.init, None);
         let result = self.raw.init();
