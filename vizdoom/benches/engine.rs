@@ -130,16 +130,16 @@ fn vector(envs: usize, steps: usize, pin_cpus: bool) -> Result<f64> {
     Ok((steps * envs) as f64 / start.elapsed().as_secs_f64())
 }
 
-/// One pass of the Python workloads; `pinned` first pins the interpreter (and so the
-/// engine it starts) to one CPU, as our binding's `pin_to_cpu` does.
-fn python_results(root: &Path, pinned: bool) -> std::result::Result<serde_json::Value, String> {
+/// One Python run of `workload`; `pinned` first pins the interpreter (and so the engine it
+/// starts) to one CPU, as our binding's `pin_to_cpu` does.
+fn python_run(root: &Path, workload: &str, pinned: bool) -> std::result::Result<f64, String> {
     let python = root.join(".deps/venv-py/bin/python");
     if !python.exists() {
         return Err(format!("{} missing: run `make setup`", python.display()));
     }
     let script = root.join("vizdoom/benches/engine_py.py");
     let mut command = std::process::Command::new(&python);
-    command.arg(&script).arg(STEPS.to_string());
+    command.arg(&script).arg(STEPS.to_string()).arg(workload);
     if pinned {
         command.arg("--pin");
     }
@@ -158,32 +158,39 @@ fn python_results(root: &Path, pinned: bool) -> std::result::Result<serde_json::
         .rev()
         .find(|l| l.starts_with('{'))
         .ok_or("no JSON from python")?;
-    serde_json::from_str(line).map_err(|e| e.to_string())
+    let value: serde_json::Value = serde_json::from_str(line).map_err(|e| e.to_string())?;
+    value[workload]
+        .as_f64()
+        .ok_or(format!("python result {workload} missing"))
 }
 
 const WORKLOADS: [&str; 4] = ["basic_fs1", "basic_fs4", "cig_bots_fs1", "privileged_fs1"];
-/// Rust and Python passes alternate, so drift in the machine's speed hits both sides.
-const ROUNDS: usize = 3;
+/// Rounds of each workload. Within a round the four runs of a workload (Rust and Python,
+/// pinned and not) come one right after the other, in an order that flips every round, and
+/// the ratios are taken within the round: this machine's speed drifts by up to 2x within
+/// a minute (one Python workload ran 3,300 then 6,200 steps/s in back-to-back runs), which
+/// a ratio of two sides measured a minute apart turns into noise.
+const ROUNDS: usize = 7;
 /// The vector env's runs are short and its x1/x2 ratio swings with them (1.40 and 1.97 in
 /// two 2000-step runs in a row on a quiet machine), so it gets more rounds of more steps.
 const VECTOR_ROUNDS: usize = 5;
 const VECTOR_STEPS: usize = 2 * STEPS;
 
-/// One pass of the Rust workloads, each game pinned to `cpu` (`Game::pin_to_cpu`) or, with
+/// One Rust run of `workload`, its game pinned to `cpu` (`Game::pin_to_cpu`) or, with
 /// `None`, left where the scheduler puts it.
-fn rust_pass(cpu: Option<usize>) -> Result<Vec<f64>> {
-    let pinned = |mut game: Game| -> Result<Game> {
-        if let Some(cpu) = cpu {
-            game.pin_to_cpu(cpu)?;
-        }
-        Ok(game)
+fn rust_run(workload: &str, cpu: Option<usize>) -> Result<f64> {
+    let (game, frame_skip, steps) = match workload {
+        "basic_fs1" => (basic(ScreenFormat::Gray8, false)?, 1, STEPS),
+        "basic_fs4" => (basic(ScreenFormat::Gray8, false)?, 4, STEPS),
+        "cig_bots_fs1" => (cig_bots()?, 1, STEPS / 4),
+        "privileged_fs1" => (basic(ScreenFormat::Gray8, true)?, 1, STEPS),
+        other => unreachable!("no workload {other}"),
     };
-    Ok(vec![
-        run(pinned(basic(ScreenFormat::Gray8, false)?)?, 1, STEPS)?,
-        run(pinned(basic(ScreenFormat::Gray8, false)?)?, 4, STEPS)?,
-        run(pinned(cig_bots()?)?, 1, STEPS / 4)?,
-        run(pinned(basic(ScreenFormat::Gray8, true)?)?, 1, STEPS)?,
-    ])
+    let mut game = game;
+    if let Some(cpu) = cpu {
+        game.pin_to_cpu(cpu)?;
+    }
+    run(game, frame_skip, steps)
 }
 
 fn median(mut values: Vec<f64>) -> f64 {
@@ -200,6 +207,8 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
     // (the trainer's setting) and not, in alternating rounds.
     // The same rounds measure the engines stepped on their own, the ceiling.
     let mut vec_runs = vec![Vec::new(); 6];
+    // Per round: x2 / x1 pinned, unpinned, engines alone, and vector x2 / engines alone x2.
+    let mut vec_ratios = vec![Vec::new(); 4];
     for _ in 0..VECTOR_ROUNDS {
         for (k, (envs, pin)) in [(1, true), (2, true), (1, false), (2, false)]
             .into_iter()
@@ -209,28 +218,46 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
         }
         vec_runs[4].push(independent(1, VECTOR_STEPS)?);
         vec_runs[5].push(independent(2, VECTOR_STEPS)?);
+        let last = |k: usize| *vec_runs[k].last().expect("this round's run");
+        vec_ratios[0].push(last(1) / last(0));
+        vec_ratios[1].push(last(3) / last(2));
+        vec_ratios[2].push(last(5) / last(4));
+        vec_ratios[3].push(last(1) / last(5));
     }
     let [vec1, vec2, vec1_free, vec2_free, solo1, solo2] =
         [0, 1, 2, 3, 4, 5].map(|k| median(vec_runs[k].clone()));
+    let [vec_x2_x1, vec_free_x2_x1, solo_x2_x1, vec_share] =
+        [0, 1, 2, 3].map(|k| median(vec_ratios[k].clone()));
     let cpu = vizdoom::process::allowed_cpus()[0];
-    // [side][workload] -> one value per round; sides: rust pinned, python, python pinned,
-    // rust unpinned.
-    let mut passes = vec![vec![Vec::new(); WORKLOADS.len()]; 4];
+    // [workload][side] -> one value per round; sides: rust pinned, rust unpinned, python,
+    // python pinned. [workload][kind] -> one ratio per round; kinds: best, both pinned,
+    // both unpinned.
+    let mut runs = vec![vec![Vec::new(); 4]; WORKLOADS.len()];
+    let mut ratios = vec![vec![Vec::new(); 3]; WORKLOADS.len()];
     for round in 0..ROUNDS {
-        let python = python_results(&root, false)?;
-        let python_pinned = python_results(&root, true)?;
-        let rust = rust_pass(Some(cpu))?;
-        let rust_free = rust_pass(None)?;
         for (w, name) in WORKLOADS.iter().enumerate() {
-            let of = |v: &serde_json::Value| {
-                v[name]
-                    .as_f64()
-                    .ok_or(format!("python result {name} missing"))
+            let mut side = [0.0; 4];
+            let order = if round % 2 == 0 {
+                [0, 1, 2, 3]
+            } else {
+                [3, 2, 1, 0]
             };
-            passes[0][w].push(rust[w]);
-            passes[1][w].push(of(&python)?);
-            passes[2][w].push(of(&python_pinned)?);
-            passes[3][w].push(rust_free[w]);
+            for k in order {
+                side[k] = match k {
+                    0 => rust_run(name, Some(cpu))?,
+                    1 => rust_run(name, None)?,
+                    2 => python_run(&root, name, false)?,
+                    _ => python_run(&root, name, true)?,
+                };
+                runs[w][k].push(side[k]);
+            }
+            let [rust, rust_free, py, py_pinned] = side;
+            // Each side in its faster placement: pinning wins when the engine's tic is
+            // short (basic), leaving the engine its own core when the tic is long (cig
+            // with bots).
+            ratios[w][0].push(rust.max(rust_free) / py.max(py_pinned));
+            ratios[w][1].push(rust / py_pinned);
+            ratios[w][2].push(rust_free / py);
         }
         eprintln!("round {} of {ROUNDS} done", round + 1);
     }
@@ -241,13 +268,8 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
         "step/s", "rust pin", "rust free", "py pin", "py free", "best", "pinned", "free"
     );
     for (w, name) in WORKLOADS.iter().enumerate() {
-        let [rust, py, py_pinned, rust_free] =
-            [0, 1, 2, 3].map(|side| median(passes[side][w].clone()));
-        // Each side in its faster placement: pinning wins when the engine's tic is short
-        // (basic), leaving the engine its own core when the tic is long (cig with bots).
-        let best = rust.max(rust_free) / py.max(py_pinned);
-        let both_pinned = rust / py_pinned;
-        let both_free = rust_free / py;
+        let [rust, rust_free, py, py_pinned] = [0, 1, 2, 3].map(|k| median(runs[w][k].clone()));
+        let [best, both_pinned, both_free] = [0, 1, 2].map(|k| median(ratios[w][k].clone()));
         println!(
             "{name:<16} {rust:>11.0} {rust_free:>11.0} {py_pinned:>11.0} {py:>11.0} \
              {best:>8.2} {both_pinned:>8.2} {both_free:>8.2}"
@@ -265,6 +287,7 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
         json.insert(format!("ratio_{name}"), best.into());
         json.insert(format!("ratio_{name}_both_pinned"), both_pinned.into());
         json.insert(format!("ratio_{name}_both_unpinned"), both_free.into());
+        json.insert(format!("ratio_{name}_rounds"), ratios[w][0].clone().into());
     }
     println!(
         "{:<16} {:>12} {:>12} {:>8}",
@@ -282,42 +305,35 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
     );
     println!(
         "{:<16} {:>12.2} {:>12.2}",
-        "x2 / x1",
-        vec2 / vec1,
-        vec2_free / vec1_free
+        "x2 / x1", vec_x2_x1, vec_free_x2_x1
     );
     println!(
         "{:<16} {solo1:>12.0} {solo2:>12.0} {:>8.2}   (x1, x2, x2 / x1; vector env x2 at {:.0}% of it)",
         "engines alone",
-        solo2 / solo1,
-        100.0 * vec2 / solo2
+        solo_x2_x1,
+        100.0 * vec_share
     );
     json.insert("rounds".into(), ROUNDS.into());
     json.insert("vector_rounds".into(), VECTOR_ROUNDS.into());
     json.insert("vector_steps".into(), VECTOR_STEPS.into());
     json.insert("vec1_steps_per_s".into(), vec1.into());
     json.insert("vec2_steps_per_s".into(), vec2.into());
-    json.insert("vec2_over_vec1".into(), (vec2 / vec1).into());
+    json.insert("vec2_over_vec1".into(), vec_x2_x1.into());
+    json.insert("vec2_over_vec1_rounds".into(), vec_ratios[0].clone().into());
     json.insert("unpinned_vec1_steps_per_s".into(), vec1_free.into());
     json.insert("unpinned_vec2_steps_per_s".into(), vec2_free.into());
-    json.insert(
-        "unpinned_vec2_over_vec1".into(),
-        (vec2_free / vec1_free).into(),
-    );
+    json.insert("unpinned_vec2_over_vec1".into(), vec_free_x2_x1.into());
     json.insert("independent1_steps_per_s".into(), solo1.into());
     json.insert("independent2_steps_per_s".into(), solo2.into());
-    json.insert(
-        "independent2_over_independent1".into(),
-        (solo2 / solo1).into(),
-    );
-    json.insert("vec2_over_independent2".into(), (vec2 / solo2).into());
+    json.insert("independent2_over_independent1".into(), solo_x2_x1.into());
+    json.insert("vec2_over_independent2".into(), vec_share.into());
     json.insert(
         "vec2_pinned_over_unpinned".into(),
         (vec2 / vec2_free).into(),
     );
     json.insert(
         "workloads".into(),
-        "medians over alternating rounds; rust: Game::pin_to_cpu (engine and stepping thread on one CPU) and unpinned, vec env pinned per env (the trainer's setting) and, beside it, unpinned; python: the PyPI package as it comes, and pinned with os.sched_setaffinity; ratio_<workload>: each side in its faster placement, ratio_<workload>_both_pinned / _both_unpinned: like for like; basic: 160x120 GRAY8; cig: map01, 7 bots, 320x240 RGB24; privileged: basic with depth+labels+automap; vec: basic GRAY8 frame skip 4; independent<n>: the vec workload on n engines, each stepped by its own thread pinned with it to its own CPU, no vector env (what the machine gives n engines)".into(),
+        "steps/s: medians over rounds; ratios: medians of the ratios taken within each round, where the runs compared come one right after the other (ratio_<workload>_rounds, vec2_over_vec1_rounds: each round's); rust: Game::pin_to_cpu (engine and stepping thread on one CPU) and unpinned, vec env pinned per env (the trainer's setting) and, beside it, unpinned; python: the PyPI package as it comes, and pinned with os.sched_setaffinity; ratio_<workload>: each side in its faster placement, ratio_<workload>_both_pinned / _both_unpinned: like for like; basic: 160x120 GRAY8; cig: map01, 7 bots, 320x240 RGB24; privileged: basic with depth+labels+automap; vec: basic GRAY8 frame skip 4; independent<n>: the vec workload on n engines, each stepped by its own thread pinned with it to its own CPU, no vector env (what the machine gives n engines)".into(),
     );
     let out = root.join("target/bench");
     std::fs::create_dir_all(&out)?;

@@ -1,8 +1,10 @@
 """The Rust engine benchmark's workloads through the PyPI `vizdoom` package.
 
-Prints one JSON object: workload name -> steps per second. Run by benches/engine.rs
-with the project's venv; the workloads mirror that file's exactly. `--pin` runs the
-interpreter and its engines on one CPU, as the Rust side does.
+Usage: engine_py.py STEPS WORKLOAD [--pin]. Prints one JSON object, workload name ->
+steps per second. Run by benches/engine.rs with the project's venv, one workload at a
+time so that each Python run sits right beside the Rust run it is compared with; the
+workloads mirror that file's exactly. `--pin` runs the interpreter and its engines on one
+CPU, as the Rust side does.
 """
 import json
 import os
@@ -11,7 +13,8 @@ import time
 
 import vizdoom as vzd
 
-STEPS = int(sys.argv[1]) if len(sys.argv) > 1 else 4000
+STEPS = int(sys.argv[1])
+WORKLOAD = sys.argv[2]
 if "--pin" in sys.argv:
     # The engine process inherits the interpreter's mask.
     os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
@@ -70,10 +73,10 @@ def run(game, frame_skip, steps):
     return steps / elapsed
 
 
-results = {
-    "basic_fs1": run(basic(vzd.ScreenFormat.GRAY8, 1), 1, STEPS),
-    "basic_fs4": run(basic(vzd.ScreenFormat.GRAY8, 4), 4, STEPS),
-    "cig_bots_fs1": run(cig_bots(), 1, STEPS // 4),
-    "privileged_fs1": run(basic(vzd.ScreenFormat.GRAY8, 1, privileged=True), 1, STEPS),
+WORKLOADS = {
+    "basic_fs1": lambda: run(basic(vzd.ScreenFormat.GRAY8, 1), 1, STEPS),
+    "basic_fs4": lambda: run(basic(vzd.ScreenFormat.GRAY8, 4), 4, STEPS),
+    "cig_bots_fs1": lambda: run(cig_bots(), 1, STEPS // 4),
+    "privileged_fs1": lambda: run(basic(vzd.ScreenFormat.GRAY8, 1, privileged=True), 1, STEPS),
 }
-print(json.dumps(results))
+print(json.dumps({WORKLOAD: WORKLOADS[WORKLOAD]()}))
