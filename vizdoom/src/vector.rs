@@ -12,20 +12,23 @@ use std::time::{Duration, Instant};
 /// the 2-core VM this was measured on, close to half a basic step at frame skip 4. Polling
 /// took 2 basic engines from about 2,100 to about 2,550 env steps/s there (medians of 4 and
 /// 8 runs of 8,000 steps; single runs swing by a third) and left PPO's frames/s as it was.
-/// A caller busy for longer (a policy update) finds its envs asleep.
+/// A caller busy for longer (a policy update) finds its envs asleep. The caller waits for
+/// the envs' replies the same way: with 2 pinned basic envs on this VM that took the
+/// vector env from 73-79% of what its engines alone give to 88% (`make bench-engine`,
+/// three runs before, one after).
 const COMMAND_POLL: Duration = Duration::from_millis(3);
 
-/// `commands.recv()`, polling first for up to [`COMMAND_POLL`].
-fn next_command(commands: &Receiver<Command>) -> std::result::Result<Command, RecvError> {
+/// `receiver.recv()`, polling first for up to [`COMMAND_POLL`].
+fn recv_polling<M>(receiver: &Receiver<M>) -> std::result::Result<M, RecvError> {
     let start = Instant::now();
     while start.elapsed() < COMMAND_POLL {
-        match commands.try_recv() {
-            Ok(command) => return Ok(command),
+        match receiver.try_recv() {
+            Ok(message) => return Ok(message),
             Err(TryRecvError::Disconnected) => return Err(RecvError),
             Err(TryRecvError::Empty) => std::thread::yield_now(),
         }
     }
-    commands.recv()
+    receiver.recv()
 }
 
 /// Builds (and starts) the engine for env `index`'s `episode`-th game (counting from 0);
@@ -198,7 +201,7 @@ impl<T> EnvLoop<T> {
 
     fn run(mut self, commands: Receiver<Command>, replies: Sender<Reply<T>>) {
         self.pin();
-        while let Ok(Command::Step(action, mut obs)) = next_command(&commands) {
+        while let Ok(Command::Step(action, mut obs)) = recv_polling(&commands) {
             let outcome = self.step(&action, &mut obs);
             let failed = outcome.is_err();
             let engine_pid = self.game.engine_pid();
@@ -313,9 +316,7 @@ impl<T: Send + 'static> VecEnv<T> {
         let mut steps = Vec::with_capacity(self.workers.len());
         let mut first_error = None;
         for (index, worker) in self.workers.iter().enumerate() {
-            let reply = worker
-                .replies
-                .recv()
+            let reply = recv_polling(&worker.replies)
                 .map_err(|_| crate::Error::EngineExited("env worker thread is gone".into()))?;
             self.spare.push(reply.obs);
             self.engine_pids[index] = reply.engine_pid;
