@@ -117,10 +117,9 @@ train-deathmatch: build
 
 # The DAgger model's recipe (models/d2ah_deathmatch_dagger.onnx, where the shipped default
 # starts from): a DAgger round from an exported model (DAGGER_FROM, the enemy-column model
-# by default). It drives 90% of 80,000
-# new steps on maps/train while the demonstrator labels them all, then two epochs of
-# pre-training go on from its own weights (imported from the .onnx) on that recording.
-# Export: DM_DIR/dagger/d2ah_deathmatch.onnx.
+# by default). It drives 90% of 80,000 new steps on maps/train while the demonstrator
+# labels them all, then two epochs of pre-training go on from its own weights (imported
+# from the .onnx) on that recording. Export: DM_DIR/dagger/d2ah_deathmatch.onnx.
 DAGGER_FROM ?= models/d2ah_deathmatch_columns.onnx
 train-deathmatch-dagger: build
 	test -f $(DM_DIR)/dagger/demos/demos.safetensors || $(DM_DEMOS) --samples 80000 --seed 47 \

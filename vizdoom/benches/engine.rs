@@ -61,6 +61,9 @@ fn run(mut game: Game, frame_skip: u32, steps: usize) -> Result<f64> {
     Ok(steps as f64 / start.elapsed().as_secs_f64())
 }
 
+/// Tics per step in the vector workloads, the trainer's frame skip.
+const VECTOR_FRAME_SKIP: u32 = 4;
+
 /// Env `i`'s button values in the vector workloads (basic: move left, move right, attack).
 fn vector_action(i: usize) -> Vec<f64> {
     vec![(i % 2) as f64, 0.0, 1.0]
@@ -87,7 +90,7 @@ fn independent(n: usize, steps: usize) -> Result<f64> {
                 let mut game = ready?;
                 let action = vector_action(i);
                 for _ in 0..steps {
-                    game.make_action(&action, 4)?;
+                    game.make_action(&action, VECTOR_FRAME_SKIP)?;
                     if game.is_episode_finished()? {
                         game.new_episode()?;
                     }
@@ -115,7 +118,7 @@ fn vector(envs: usize, steps: usize, pin_cpus: bool) -> Result<f64> {
     });
     let config = VecEnvConfig {
         envs,
-        frame_skip: 4,
+        frame_skip: VECTOR_FRAME_SKIP,
         obs_len: 1,
         restart_attempts: 1,
         pin_cpus,
