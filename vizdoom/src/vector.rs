@@ -14,8 +14,8 @@ use std::time::{Duration, Instant};
 /// 8 runs of 8,000 steps; single runs swing by a third) and left PPO's frames/s as it was.
 /// A caller busy for longer (a policy update) finds its envs asleep. The caller waits for
 /// the envs' replies the same way: with 2 pinned basic envs on this VM that took the
-/// vector env from 73-79% of what its engines alone give to 88% (`make bench-engine`,
-/// three runs before, one after).
+/// vector env from 75-83% of what its engines alone give to 87-88% (`make bench-engine`,
+/// four runs before, two after).
 const COMMAND_POLL: Duration = Duration::from_millis(3);
 
 /// `receiver.recv()`, polling first for up to [`COMMAND_POLL`].
