@@ -52,7 +52,19 @@ fn killing_one_peer_gives_the_other_a_timeout_and_leaves_no_engine() {
     std::thread::sleep(Duration::from_millis(500));
     let client_pid = client.pid();
     let client_engines = engines_of(client_pid);
-    assert_eq!(client_engines.len(), 1, "the client runs one engine");
+    if client_engines.len() != 1 {
+        // Say why: a client whose engine died has exited with the error (a CI run once found
+        // no engine here, and this one passes alone).
+        let exited = client.child.try_wait().unwrap();
+        let mut err = String::new();
+        if exited.is_some() {
+            use std::io::Read;
+            let _ = client.child.stderr.take().unwrap().read_to_string(&mut err);
+        }
+        panic!(
+            "the client runs one engine, found {client_engines:?}; client exit {exited:?}: {err}"
+        );
+    }
     let host_pid = host.pid();
     let host_engines = engines_of(host_pid);
     assert_eq!(host_engines.len(), 1, "the host runs one engine");
