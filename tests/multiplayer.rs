@@ -55,14 +55,16 @@ fn killing_one_peer_gives_the_other_a_timeout_and_leaves_no_engine() {
     if client_engines.len() != 1 {
         // Say why: a client whose engine died has exited with the error (a CI run once found
         // no engine here, and this one passes alone).
+        // The peer prints its error on stdout.
         let exited = client.child.try_wait().unwrap();
-        let mut err = String::new();
+        let (mut out, mut err) = (String::new(), String::new());
         if exited.is_some() {
             use std::io::Read;
+            let _ = client.child.stdout.take().unwrap().read_to_string(&mut out);
             let _ = client.child.stderr.take().unwrap().read_to_string(&mut err);
         }
         panic!(
-            "the client runs one engine, found {client_engines:?}; client exit {exited:?}: {err}"
+            "the client runs one engine, found {client_engines:?}; client exit {exited:?}: {out} {err}"
         );
     }
     let host_pid = host.pid();
