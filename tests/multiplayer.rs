@@ -53,9 +53,8 @@ fn killing_one_peer_gives_the_other_a_timeout_and_leaves_no_engine() {
     let client_pid = client.pid();
     let client_engines = engines_of(client_pid);
     if client_engines.len() != 1 {
-        // Say why: a client whose engine died has exited with the error (a CI run once found
-        // no engine here, and this one passes alone).
-        // The peer prints its error on stdout.
+        // Say why: a client whose engine died has exited, its error on stdout (a CI run once
+        // found no engine here, and this test passes alone).
         let exited = client.child.try_wait().unwrap();
         let (mut out, mut err) = (String::new(), String::new());
         if exited.is_some() {

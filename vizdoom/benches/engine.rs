@@ -182,14 +182,13 @@ const VECTOR_STEPS: usize = 2 * STEPS;
 /// One Rust run of `workload`, its game pinned to `cpu` (`Game::pin_to_cpu`) or, with
 /// `None`, left where the scheduler puts it.
 fn rust_run(workload: &str, cpu: Option<usize>) -> Result<f64> {
-    let (game, frame_skip, steps) = match workload {
+    let (mut game, frame_skip, steps) = match workload {
         "basic_fs1" => (basic(ScreenFormat::Gray8, false)?, 1, STEPS),
         "basic_fs4" => (basic(ScreenFormat::Gray8, false)?, 4, STEPS),
         "cig_bots_fs1" => (cig_bots()?, 1, STEPS / 4),
         "privileged_fs1" => (basic(ScreenFormat::Gray8, true)?, 1, STEPS),
         other => unreachable!("no workload {other}"),
     };
-    let mut game = game;
     if let Some(cpu) = cpu {
         game.pin_to_cpu(cpu)?;
     }
@@ -210,8 +209,9 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
     // (the trainer's setting) and not, in alternating rounds.
     // The same rounds measure the engines stepped on their own, the ceiling.
     let mut vec_runs = vec![Vec::new(); 6];
-    // Per round: x2 / x1 pinned, unpinned, engines alone, and vector x2 / engines alone x2.
-    let mut vec_ratios = vec![Vec::new(); 4];
+    // Per round: x2 / x1 pinned, unpinned, engines alone; vector x2 / engines alone x2;
+    // pinned / unpinned at x1 and x2.
+    let mut vec_ratios = vec![Vec::new(); 6];
     for _ in 0..VECTOR_ROUNDS {
         for (k, (envs, pin)) in [(1, true), (2, true), (1, false), (2, false)]
             .into_iter()
@@ -226,11 +226,13 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
         vec_ratios[1].push(last(3) / last(2));
         vec_ratios[2].push(last(5) / last(4));
         vec_ratios[3].push(last(1) / last(5));
+        vec_ratios[4].push(last(0) / last(2));
+        vec_ratios[5].push(last(1) / last(3));
     }
     let [vec1, vec2, vec1_free, vec2_free, solo1, solo2] =
         [0, 1, 2, 3, 4, 5].map(|k| median(vec_runs[k].clone()));
-    let [vec_x2_x1, vec_free_x2_x1, solo_x2_x1, vec_share] =
-        [0, 1, 2, 3].map(|k| median(vec_ratios[k].clone()));
+    let [vec_x2_x1, vec_free_x2_x1, solo_x2_x1, vec_share, vec1_pin_gain, vec2_pin_gain] =
+        [0, 1, 2, 3, 4, 5].map(|k| median(vec_ratios[k].clone()));
     let cpu = vizdoom::process::allowed_cpus()[0];
     // [workload][side] -> one value per round; sides: rust pinned, rust unpinned, python,
     // python pinned. [workload][kind] -> one ratio per round; kinds: best, both pinned,
@@ -298,13 +300,11 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
     );
     println!(
         "{:<16} {vec1:>12.0} {vec1_free:>12.0} {:>8.2}",
-        "x1",
-        vec1 / vec1_free
+        "x1", vec1_pin_gain
     );
     println!(
         "{:<16} {vec2:>12.0} {vec2_free:>12.0} {:>8.2}",
-        "x2",
-        vec2 / vec2_free
+        "x2", vec2_pin_gain
     );
     println!(
         "{:<16} {:>12.2} {:>12.2}",
@@ -330,10 +330,7 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
     json.insert("independent2_steps_per_s".into(), solo2.into());
     json.insert("independent2_over_independent1".into(), solo_x2_x1.into());
     json.insert("vec2_over_independent2".into(), vec_share.into());
-    json.insert(
-        "vec2_pinned_over_unpinned".into(),
-        (vec2 / vec2_free).into(),
-    );
+    json.insert("vec2_pinned_over_unpinned".into(), vec2_pin_gain.into());
     json.insert(
         "workloads".into(),
         "steps/s: medians over rounds; ratios: medians of the ratios taken within each round, where the runs compared come one right after the other (ratio_<workload>_rounds, vec2_over_vec1_rounds: each round's); rust: Game::pin_to_cpu (engine and stepping thread on one CPU) and unpinned, vec env pinned per env (the trainer's setting) and, beside it, unpinned; python: the PyPI package as it comes, and pinned with os.sched_setaffinity; ratio_<workload>: each side in its faster placement, ratio_<workload>_both_pinned / _both_unpinned: like for like; basic: 160x120 GRAY8; cig: map01, 7 bots, 320x240 RGB24; privileged: basic with depth+labels+automap; vec: basic GRAY8 frame skip 4; independent<n>: the vec workload on n engines, each stepped by its own thread pinned with it to its own CPU, no vector env (what the machine gives n engines)".into(),

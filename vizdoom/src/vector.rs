@@ -16,12 +16,12 @@ use std::time::{Duration, Instant};
 /// the envs' replies the same way: with 2 pinned basic envs on this VM that took the
 /// vector env from 75-83% of what its engines alone give to 87-88% (`make bench-engine`,
 /// four runs before, two after).
-const COMMAND_POLL: Duration = Duration::from_millis(3);
+const MESSAGE_POLL: Duration = Duration::from_millis(3);
 
-/// `receiver.recv()`, polling first for up to [`COMMAND_POLL`].
+/// `receiver.recv()`, polling first for up to [`MESSAGE_POLL`].
 fn recv_polling<M>(receiver: &Receiver<M>) -> std::result::Result<M, RecvError> {
     let start = Instant::now();
-    while start.elapsed() < COMMAND_POLL {
+    while start.elapsed() < MESSAGE_POLL {
         match receiver.try_recv() {
             Ok(message) => return Ok(message),
             Err(TryRecvError::Disconnected) => return Err(RecvError),
