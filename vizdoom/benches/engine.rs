@@ -1,5 +1,6 @@
 //! `make bench-engine`: steps per second of this binding against the PyPI `vizdoom`
-//! package on the same workloads in the same run, and of the vector env with 1 and 2
+//! package and against ViZDoom's own C++ library (`engine_cpp.cpp`, the ceiling of any
+//! binding) on the same workloads in the same run, and of the vector env with 1 and 2
 //! engines. Prints a table and writes `target/bench/engine.json`.
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -140,18 +141,77 @@ fn python_run(root: &Path, workload: &str, pinned: bool) -> std::result::Result<
     if !python.exists() {
         return Err(format!("{} missing: run `make setup`", python.display()));
     }
-    let script = root.join("vizdoom/benches/engine_py.py");
     let mut command = std::process::Command::new(&python);
-    command.arg(&script).arg(STEPS.to_string()).arg(workload);
+    command
+        .arg(root.join("vizdoom/benches/engine_py.py"))
+        .arg(STEPS.to_string())
+        .arg(workload);
+    baseline_run(command, workload, pinned, "python")
+}
+
+/// Compiles `engine_cpp.cpp` against the ViZDoom tree `make setup` built (the one
+/// vizdoom-sys links, `VIZDOOM_SRC_DIR` overriding it as there) into `out`.
+fn build_cpp(root: &Path, out: &Path) -> std::result::Result<PathBuf, String> {
+    let src = std::env::var_os("VIZDOOM_SRC_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root.join(".deps/vizdoom-1.3.2"));
+    let lib = src.join("build/bin");
+    let program = out.join("engine_cpp");
+    let compiler = std::env::var("CXX").unwrap_or_else(|_| "c++".into());
+    let mut command = std::process::Command::new(&compiler);
+    command
+        .args(["-O2", "-std=c++14", "-o"])
+        .arg(&program)
+        .arg(root.join("vizdoom/benches/engine_cpp.cpp"))
+        .arg("-I")
+        .arg(src.join("include"))
+        // The shared build of the library vizdoom-sys links statically: it names its own
+        // boost libraries.
+        .arg(format!("-L{}", lib.display()))
+        .arg(format!("-Wl,-rpath,{}", lib.display()))
+        .arg("-lvizdoom");
+    let done = command
+        .output()
+        .map_err(|e| format!("running {compiler}: {e}"))?;
+    if !done.status.success() {
+        return Err(format!(
+            "compiling the C++ baseline failed: {}",
+            String::from_utf8_lossy(&done.stderr)
+        ));
+    }
+    Ok(program)
+}
+
+/// One run of `workload` on the C++ library (`build_cpp`'s program); `pinned` as for
+/// Python.
+fn cpp_run(
+    program: &Path,
+    runtime: &Path,
+    workload: &str,
+    pinned: bool,
+) -> std::result::Result<f64, String> {
+    let mut command = std::process::Command::new(program);
+    command.arg(runtime).arg(STEPS.to_string()).arg(workload);
+    baseline_run(command, workload, pinned, "C++")
+}
+
+/// Runs a baseline's `command` (with `--pin` when `pinned`) and reads `workload`'s steps
+/// per second from the JSON object it prints last.
+fn baseline_run(
+    mut command: std::process::Command,
+    workload: &str,
+    pinned: bool,
+    side: &str,
+) -> std::result::Result<f64, String> {
     if pinned {
         command.arg("--pin");
     }
     let out = command
         .output()
-        .map_err(|e| format!("running {}: {e}", script.display()))?;
+        .map_err(|e| format!("running the {side} benchmark: {e}"))?;
     if !out.status.success() {
         return Err(format!(
-            "python benchmark failed: {}",
+            "{side} benchmark failed: {}",
             String::from_utf8_lossy(&out.stderr)
         ));
     }
@@ -160,16 +220,16 @@ fn python_run(root: &Path, workload: &str, pinned: bool) -> std::result::Result<
         .lines()
         .rev()
         .find(|l| l.starts_with('{'))
-        .ok_or("no JSON from python")?;
+        .ok_or(format!("no JSON from the {side} benchmark"))?;
     let value: serde_json::Value = serde_json::from_str(line).map_err(|e| e.to_string())?;
     value[workload]
         .as_f64()
-        .ok_or(format!("python result {workload} missing"))
+        .ok_or(format!("{side} result {workload} missing"))
 }
 
 const WORKLOADS: [&str; 4] = ["basic_fs1", "basic_fs4", "cig_bots_fs1", "privileged_fs1"];
-/// Rounds of each workload. Within a round the four runs of a workload (Rust and Python,
-/// pinned and not) come one right after the other, in an order that flips every round, and
+/// Rounds of each workload. Within a round the six runs of a workload (Rust, Python and
+/// C++, pinned and not) come one right after the other, in an order that flips every round, and
 /// the ratios are taken within the round: this machine's speed drifts by up to 2x within
 /// a minute (one Python workload ran 3,300 then 6,200 steps/s in back-to-back runs), which
 /// a ratio of two sides measured a minute apart turns into noise.
@@ -234,50 +294,75 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
     let [vec_x2_x1, vec_free_x2_x1, solo_x2_x1, vec_share, vec1_pin_gain, vec2_pin_gain] =
         [0, 1, 2, 3, 4, 5].map(|k| median(vec_ratios[k].clone()));
     let cpu = vizdoom::process::allowed_cpus()[0];
+    let out = root.join("target/bench");
+    std::fs::create_dir_all(&out)?;
+    let cpp = build_cpp(&root, &out)?;
+    let runtime = vizdoom::Runtime::locate()?;
     // [workload][side] -> one value per round; sides: rust pinned, rust unpinned, python,
-    // python pinned. [workload][kind] -> one ratio per round; kinds: best, both pinned,
-    // both unpinned.
-    let mut runs = vec![vec![Vec::new(); 4]; WORKLOADS.len()];
-    let mut ratios = vec![vec![Vec::new(); 3]; WORKLOADS.len()];
+    // python pinned, C++ pinned, C++ unpinned. [workload][kind] -> one ratio per round;
+    // kinds: Rust / Python best, both pinned, both unpinned; Rust / C++ best; C++ / Python
+    // best.
+    let mut runs = vec![vec![Vec::new(); 6]; WORKLOADS.len()];
+    let mut ratios = vec![vec![Vec::new(); 5]; WORKLOADS.len()];
     for round in 0..ROUNDS {
         for (w, name) in WORKLOADS.iter().enumerate() {
-            let mut side = [0.0; 4];
+            let mut side = [0.0; 6];
             let order = if round % 2 == 0 {
-                [0, 1, 2, 3]
+                [0, 1, 2, 3, 4, 5]
             } else {
-                [3, 2, 1, 0]
+                [5, 4, 3, 2, 1, 0]
             };
             for k in order {
                 side[k] = match k {
                     0 => rust_run(name, Some(cpu))?,
                     1 => rust_run(name, None)?,
                     2 => python_run(&root, name, false)?,
-                    _ => python_run(&root, name, true)?,
+                    3 => python_run(&root, name, true)?,
+                    4 => cpp_run(&cpp, runtime.dir(), name, true)?,
+                    _ => cpp_run(&cpp, runtime.dir(), name, false)?,
                 };
                 runs[w][k].push(side[k]);
             }
-            let [rust, rust_free, py, py_pinned] = side;
+            let [rust, rust_free, py, py_pinned, cpp_pinned, cpp_free] = side;
             // Each side in its faster placement: pinning wins when the engine's tic is
             // short (basic), leaving the engine its own core when the tic is long (cig
             // with bots).
-            ratios[w][0].push(rust.max(rust_free) / py.max(py_pinned));
+            let (rust_best, py_best) = (rust.max(rust_free), py.max(py_pinned));
+            let cpp_best = cpp_pinned.max(cpp_free);
+            ratios[w][0].push(rust_best / py_best);
             ratios[w][1].push(rust / py_pinned);
             ratios[w][2].push(rust_free / py);
+            ratios[w][3].push(rust_best / cpp_best);
+            ratios[w][4].push(cpp_best / py_best);
         }
         eprintln!("round {} of {ROUNDS} done", round + 1);
     }
 
     let mut json = serde_json::Map::new();
     println!(
-        "{:<16} {:>11} {:>11} {:>11} {:>11} {:>8} {:>8} {:>8}",
-        "step/s", "rust pin", "rust free", "py pin", "py free", "best", "pinned", "free"
+        "{:<15} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>7} {:>7} {:>7} {:>8} {:>7}",
+        "step/s",
+        "rust pin",
+        "rust free",
+        "py pin",
+        "py free",
+        "c++ pin",
+        "c++ free",
+        "rust/py",
+        "pinned",
+        "free",
+        "rust/c++",
+        "c++/py"
     );
     for (w, name) in WORKLOADS.iter().enumerate() {
-        let [rust, rust_free, py, py_pinned] = [0, 1, 2, 3].map(|k| median(runs[w][k].clone()));
-        let [best, both_pinned, both_free] = [0, 1, 2].map(|k| median(ratios[w][k].clone()));
+        let [rust, rust_free, py, py_pinned, cpp_pinned, cpp_free] =
+            [0, 1, 2, 3, 4, 5].map(|k| median(runs[w][k].clone()));
+        let [best, both_pinned, both_free, over_cpp, cpp_over_py] =
+            [0, 1, 2, 3, 4].map(|k| median(ratios[w][k].clone()));
         println!(
-            "{name:<16} {rust:>11.0} {rust_free:>11.0} {py_pinned:>11.0} {py:>11.0} \
-             {best:>8.2} {both_pinned:>8.2} {both_free:>8.2}"
+            "{name:<15} {rust:>9.0} {rust_free:>9.0} {py_pinned:>9.0} {py:>9.0} \
+             {cpp_pinned:>9.0} {cpp_free:>9.0} {best:>7.2} {both_pinned:>7.2} {both_free:>7.2} \
+             {over_cpp:>8.2} {cpp_over_py:>7.2}"
         );
         json.insert(format!("rust_{name}_steps_per_s"), rust.into());
         json.insert(
@@ -289,10 +374,18 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             format!("python_pinned_{name}_steps_per_s"),
             py_pinned.into(),
         );
+        json.insert(format!("cpp_{name}_steps_per_s"), cpp_pinned.into());
+        json.insert(format!("cpp_unpinned_{name}_steps_per_s"), cpp_free.into());
         json.insert(format!("ratio_{name}"), best.into());
         json.insert(format!("ratio_{name}_both_pinned"), both_pinned.into());
         json.insert(format!("ratio_{name}_both_unpinned"), both_free.into());
         json.insert(format!("ratio_{name}_rounds"), ratios[w][0].clone().into());
+        json.insert(format!("rust_over_cpp_{name}"), over_cpp.into());
+        json.insert(format!("cpp_over_python_{name}"), cpp_over_py.into());
+        json.insert(
+            format!("cpp_over_python_{name}_rounds"),
+            ratios[w][4].clone().into(),
+        );
     }
     println!(
         "{:<16} {:>12} {:>12} {:>8}",
@@ -333,10 +426,8 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
     json.insert("vec2_pinned_over_unpinned".into(), vec2_pin_gain.into());
     json.insert(
         "workloads".into(),
-        "steps/s: medians over rounds; ratios: medians of the ratios taken within each round, where the runs compared come one right after the other (ratio_<workload>_rounds, vec2_over_vec1_rounds: each round's); rust: Game::pin_to_cpu (engine and stepping thread on one CPU) and unpinned, vec env pinned per env (the trainer's setting) and, beside it, unpinned; python: the PyPI package as it comes, and pinned with os.sched_setaffinity; ratio_<workload>: each side in its faster placement, ratio_<workload>_both_pinned / _both_unpinned: like for like; basic: 160x120 GRAY8; cig: map01, 7 bots, 320x240 RGB24; privileged: basic with depth+labels+automap; vec: basic GRAY8 frame skip 4; independent<n>: the vec workload on n engines, each stepped by its own thread pinned with it to its own CPU, no vector env (what the machine gives n engines)".into(),
+        "steps/s: medians over rounds; ratios: medians of the ratios taken within each round, where the runs compared come one right after the other (ratio_<workload>_rounds, vec2_over_vec1_rounds: each round's); rust: Game::pin_to_cpu (engine and stepping thread on one CPU) and unpinned, vec env pinned per env (the trainer's setting) and, beside it, unpinned; python: the PyPI package as it comes, and pinned with os.sched_setaffinity; cpp: the same loops on ViZDoom's C++ library (benches/engine_cpp.cpp, linked to the libvizdoom this binding links), as it comes and pinned with sched_setaffinity, the ceiling of any binding; rust_over_cpp_<workload>, cpp_over_python_<workload>: each side in its faster placement; ratio_<workload>: each side in its faster placement, ratio_<workload>_both_pinned / _both_unpinned: like for like; basic: 160x120 GRAY8; cig: map01, 7 bots, 320x240 RGB24; privileged: basic with depth+labels+automap; vec: basic GRAY8 frame skip 4; independent<n>: the vec workload on n engines, each stepped by its own thread pinned with it to its own CPU, no vector env (what the machine gives n engines)".into(),
     );
-    let out = root.join("target/bench");
-    std::fs::create_dir_all(&out)?;
     std::fs::write(
         out.join("engine.json"),
         serde_json::to_string_pretty(&json)?,
