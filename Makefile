@@ -157,7 +157,7 @@ maps: setup
 # against 7 built-in bots, EVAL_SEEDS repeats per map (the spread the results report);
 # results under models/results/.
 EVAL_MODEL ?= models/d2ah_deathmatch.onnx
-EVAL_SEEDS ?= --seed 1 --seed 2 --seed 3
+EVAL_SEEDS ?= --seed 1 --seed 2 --seed 3 --seed 4 --seed 5 --seed 6
 eval: build
 	mkdir -p models/results
 	target/release/d2ah-bot match --model $(EVAL_MODEL) --map maps/test/test01.wad --map maps/test/test02.wad \
