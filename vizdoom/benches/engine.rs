@@ -170,16 +170,27 @@ fn build_cpp(root: &Path, out: &Path) -> std::result::Result<PathBuf, String> {
         .arg(format!("-L{}", lib.display()))
         .arg(format!("-Wl,-rpath,{}", lib.display()))
         .arg("-lvizdoom");
-    let done = command
-        .output()
-        .map_err(|e| format!("running {compiler}: {e}"))?;
-    if !done.status.success() {
+    succeeded(
+        command,
+        &format!("compiling the C++ baseline with {compiler}"),
+    )?;
+    Ok(program)
+}
+
+/// Runs `command` to its end: its output, or an error naming `what` and, when it failed,
+/// what it printed on stderr.
+fn succeeded(
+    mut command: std::process::Command,
+    what: &str,
+) -> std::result::Result<std::process::Output, String> {
+    let out = command.output().map_err(|e| format!("{what}: {e}"))?;
+    if !out.status.success() {
         return Err(format!(
-            "compiling the C++ baseline failed: {}",
-            String::from_utf8_lossy(&done.stderr)
+            "{what} failed: {}",
+            String::from_utf8_lossy(&out.stderr)
         ));
     }
-    Ok(program)
+    Ok(out)
 }
 
 /// One run of `workload` on the C++ library (`build_cpp`'s program); `pinned` as for
@@ -206,15 +217,7 @@ fn baseline_run(
     if pinned {
         command.arg("--pin");
     }
-    let out = command
-        .output()
-        .map_err(|e| format!("running the {side} benchmark: {e}"))?;
-    if !out.status.success() {
-        return Err(format!(
-            "{side} benchmark failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        ));
-    }
+    let out = succeeded(command, &format!("the {side} benchmark"))?;
     let text = String::from_utf8_lossy(&out.stdout);
     let line = text
         .lines()
@@ -229,8 +232,8 @@ fn baseline_run(
 
 const WORKLOADS: [&str; 4] = ["basic_fs1", "basic_fs4", "cig_bots_fs1", "privileged_fs1"];
 /// Rounds of each workload. Within a round the six runs of a workload (Rust, Python and
-/// C++, pinned and not) come one right after the other, in an order that flips every round, and
-/// the ratios are taken within the round: this machine's speed drifts by up to 2x within
+/// C++, pinned and not) come one right after the other, in an order that flips every
+/// round, and the ratios are taken within the round: this machine's speed drifts by up to 2x within
 /// a minute (one Python workload ran 3,300 then 6,200 steps/s in back-to-back runs), which
 /// a ratio of two sides measured a minute apart turns into noise.
 const ROUNDS: usize = 7;
