@@ -308,6 +308,33 @@ impl ActionSpace {
             .sum()
     }
 
+    /// For each sub-space, each choice's counterpart in a left-right mirrored world: a
+    /// choice named `left...` and the one named `right...` after it swap, every other
+    /// choice stays. What a demonstration teaches about a view, mirrored, teaches about the
+    /// mirror image of that view.
+    pub fn mirror_choices(&self) -> Vec<Vec<usize>> {
+        let swapped = |name: &str| {
+            if let Some(rest) = name.strip_prefix("left") {
+                format!("right{rest}")
+            } else if let Some(rest) = name.strip_prefix("right") {
+                format!("left{rest}")
+            } else {
+                name.to_string()
+            }
+        };
+        self.sub_spaces
+            .iter()
+            .map(|s| {
+                (0..s.choices.len())
+                    .map(|c| {
+                        let mirror = swapped(&s.choices[c].name);
+                        s.choices.iter().position(|o| o.name == mirror).unwrap_or(c)
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
     /// `A`: the number of logits one worker outputs.
     pub fn total(&self) -> usize {
         self.sub_spaces.iter().map(|s| s.choices.len()).sum()
@@ -559,6 +586,42 @@ pub fn masked_sample(logits: &[f32], mask: &[bool], uniform: f32) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_mirror_swaps_left_and_right_and_keeps_the_rest() {
+        let space = ActionSpace::deathmatch();
+        let mirror = space.mirror_choices();
+        for (s, sub) in space.sub_spaces.iter().enumerate() {
+            let names: Vec<&str> = mirror[s]
+                .iter()
+                .map(|&c| sub.choices[c].name.as_str())
+                .collect();
+            let expected: Vec<&str> = match sub.name.as_str() {
+                STRAFE => vec![NONE, "right", "left"],
+                TURN => vec![NONE, "right_fast", "right_slow", "left_slow", "left_fast"],
+                _ => sub.choices.iter().map(|c| c.name.as_str()).collect(),
+            };
+            assert_eq!(names, expected, "sub-space {}", sub.name);
+            // Mirroring twice is the identity.
+            for c in 0..sub.choices.len() {
+                assert_eq!(mirror[s][mirror[s][c]], c);
+            }
+        }
+        // A left turn mirrored turns as far the other way.
+        let turn = space
+            .sub_spaces
+            .iter()
+            .position(|s| s.name == TURN)
+            .unwrap();
+        let degrees = |c: usize| {
+            let mut joint = vec![0; space.sub_spaces.len()];
+            joint[turn] = c;
+            space.turn_degrees(&space.decode(&joint).unwrap())
+        };
+        for (c, &m) in mirror[turn].iter().enumerate() {
+            assert_eq!(degrees(m), -degrees(c));
+        }
+    }
 
     #[test]
     fn deathmatch_space_has_the_documented_layout() {

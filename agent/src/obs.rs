@@ -157,6 +157,14 @@ pub fn screen_to_input(
     Ok(())
 }
 
+/// Appends the left-right mirror image of a CHW screen (rows of [`SCREEN_WIDTH`] values,
+/// bytes or floats) to `out`.
+pub fn extend_mirrored<T: Copy>(out: &mut Vec<T>, screen: &[T]) {
+    for row in screen.chunks_exact(SCREEN_WIDTH) {
+        out.extend(row.iter().rev());
+    }
+}
+
 fn check_len(what: &'static str, expected: usize, actual: usize) -> Result<()> {
     if expected == actual {
         Ok(())
@@ -310,6 +318,28 @@ pub fn hud_features(values: &[f64]) -> Result<[f32; HUD_DIM]> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_mirrored_screen_reverses_every_row_of_every_plane() {
+        let screen: Vec<u16> = (0..SCREEN_LEN as u16).collect();
+        let mut mirrored = Vec::new();
+        extend_mirrored(&mut mirrored, &screen);
+        assert_eq!(mirrored.len(), SCREEN_LEN);
+        let at = |plane: usize, y: usize, x: usize| (plane * SCREEN_HEIGHT + y) * SCREEN_WIDTH + x;
+        for (plane, y, x) in [
+            (0, 0, 0),
+            (1, 10, 3),
+            (2, SCREEN_HEIGHT - 1, SCREEN_WIDTH - 1),
+        ] {
+            assert_eq!(
+                mirrored[at(plane, y, x)],
+                screen[at(plane, y, SCREEN_WIDTH - 1 - x)]
+            );
+        }
+        let mut twice = Vec::new();
+        extend_mirrored(&mut twice, &mirrored);
+        assert_eq!(twice, screen);
+    }
 
     fn close(a: f32, b: f32) -> bool {
         (a - b).abs() < 1e-5

@@ -218,6 +218,13 @@ pub fn aim_column(column_scores: &[f32], above: f32) -> Option<usize> {
         .map(|(column, _)| column)
 }
 
+/// Aux targets (or logits) for the mirror image of the view they describe: the flags
+/// (enemy in view, wall ahead) hold as they are, the enemy columns swap sides.
+pub fn mirror_aux(aux: &[f32]) -> Vec<f32> {
+    let (flags, columns) = aux.split_at(AUX_COUNT.min(aux.len()));
+    flags.iter().chain(columns.iter().rev()).copied().collect()
+}
+
 /// The class `aux_logits`' column softmax is trained to: 0 for no enemy in view, `1 + c`
 /// for the [`aim_column`] `c` of 0/1 column targets.
 pub fn aim_class(column_targets: &[f32]) -> u32 {
@@ -715,5 +722,23 @@ mod tests {
         assert_eq!(aim_class(&[0.0; ENEMY_COLUMNS]), 0);
         let empty = aux_targets(&FrameInfo::default(), true);
         assert!(empty.iter().all(|&t| t == 0.0));
+    }
+
+    #[test]
+    fn mirrored_targets_are_the_targets_of_the_mirrored_view() {
+        let frame = |sign: f32| FrameInfo {
+            enemies: vec![enemy_at(sign * -0.3, 0.3), enemy_at(sign * 0.1, 0.1)],
+            resources: vec![],
+            obstacle_ahead: true,
+        };
+        let (view, mirrored) = (
+            aux_targets(&frame(1.0), true),
+            aux_targets(&frame(-1.0), true),
+        );
+        assert_ne!(view, mirrored);
+        assert_eq!(mirror_aux(&view), mirrored);
+        assert_eq!(mirror_aux(&mirror_aux(&view)), view);
+        // Without columns there is nothing to swap.
+        assert_eq!(mirror_aux(&[1.0, 0.0]), [1.0, 0.0]);
     }
 }

@@ -23,9 +23,9 @@ use candle_core::{DType, Device, Tensor, D};
 use d2ah_agent::actions::{masked_sample, ActionSpace};
 use d2ah_agent::contract::{aux_width, AUX_COUNT, HUD_DIM, WORKER_COUNT};
 use d2ah_agent::masks::{action_mask, MaskInfo, MASKED_LOGIT};
-use d2ah_agent::obs::SCREEN_LEN;
+use d2ah_agent::obs::{extend_mirrored, SCREEN_LEN};
 use d2ah_agent::options::{label_option, Worker};
-use d2ah_agent::perception::{aim_class, aim_column, aux_targets, FrameInfo, Sighting};
+use d2ah_agent::perception::{aim_class, aim_column, aux_targets, mirror_aux, FrameInfo, Sighting};
 use d2ah_agent::rng::SplitMix64;
 use d2ah_agent::scripted::scripted_action;
 use d2ah_bot::brain::{Brain, Sampling};
@@ -241,37 +241,53 @@ impl Demos {
     }
 
     /// The policy inputs and targets of `rows`, the Attacker's weighing `attacker_weight` in
-    /// the losses; with `recolour_rng` each screen is recoloured (`extend_recoloured`).
+    /// the losses, with the augmentations `augment` asks for.
     fn batch(
         &self,
         rows: &[usize],
         attacker_weight: f32,
-        mut recolour_rng: Option<&mut SplitMix64>,
+        augment: &mut Augment,
     ) -> Result<DemoBatch> {
         let b = rows.len();
         let dev = &Device::Cpu;
         let mut screen = Vec::with_capacity(b * SCREEN_LEN);
+        let mut flipped = Vec::with_capacity(SCREEN_LEN);
+        let (mut aux, mut bias, mut joint) = (
+            Vec::with_capacity(b * self.aux_width),
+            Vec::with_capacity(b * self.total),
+            Vec::with_capacity(b * self.sub_spaces),
+        );
         for &r in rows {
-            let bytes = &self.screen[r * SCREEN_LEN..(r + 1) * SCREEN_LEN];
-            match recolour_rng.as_deref_mut() {
+            let mut bytes = &self.screen[r * SCREEN_LEN..(r + 1) * SCREEN_LEN];
+            let mut targets = self.aux[r * self.aux_width..(r + 1) * self.aux_width].to_vec();
+            let mut picks = self.joint[r * self.sub_spaces..(r + 1) * self.sub_spaces].to_vec();
+            let mut allowed = self.allowed[r * self.total..(r + 1) * self.total].to_vec();
+            if let Some((rng, mirror)) = augment.mirror.as_mut() {
+                if rng.unit() < 0.5 {
+                    flipped.clear();
+                    extend_mirrored(&mut flipped, bytes);
+                    bytes = &flipped;
+                    targets = mirror_aux(&targets);
+                    mirror_labels(&mut picks, &mut allowed, mirror);
+                }
+            }
+            match augment.recolour.as_mut() {
                 Some(rng) => extend_recoloured(&mut screen, bytes, rng),
                 None => extend_screen(&mut screen, bytes),
             }
+            aux.extend(targets);
+            joint.extend(picks);
+            bias.extend(
+                allowed
+                    .iter()
+                    .map(|&a| if a == 1 { 0.0 } else { MASKED_LOGIT }),
+            );
         }
         let pick = |data: &[f32], width: usize| -> Vec<f32> {
             rows.iter()
                 .flat_map(|&r| data[r * width..(r + 1) * width].iter().copied())
                 .collect()
         };
-        let bias: Vec<f32> = rows
-            .iter()
-            .flat_map(|&r| self.allowed[r * self.total..(r + 1) * self.total].iter())
-            .map(|&a| if a == 1 { 0.0 } else { MASKED_LOGIT })
-            .collect();
-        let joint: Vec<u32> = rows
-            .iter()
-            .flat_map(|&r| self.joint[r * self.sub_spaces..(r + 1) * self.sub_spaces].to_vec())
-            .collect();
         let option: Vec<u32> = rows.iter().map(|&r| self.option[r]).collect();
         let weight: Vec<f32> = option
             .iter()
@@ -290,27 +306,47 @@ impl Demos {
             option: Tensor::from_vec(option, (b, 1), dev)?,
             joint: Tensor::from_vec(joint, (b, self.sub_spaces), dev)?,
             bias: Tensor::from_vec(bias, (b, self.total), dev)?,
-            aux: Tensor::from_vec(pick(&self.aux, self.aux_width), (b, self.aux_width), dev)?,
-            aim: self.aim_classes(rows)?,
+            aim: self.aim_classes(&aux)?,
+            aux: Tensor::from_vec(aux, (b, self.aux_width), dev)?,
         })
     }
 
-    /// The aim class of each of `rows` (`[B, 1]`), for recordings with enemy columns.
-    fn aim_classes(&self, rows: &[usize]) -> Result<Option<Tensor>> {
+    /// The aim class of each row of a batch's aux targets (`[B, 1]`), for recordings with
+    /// enemy columns.
+    fn aim_classes(&self, aux: &[f32]) -> Result<Option<Tensor>> {
         if self.aux_width != aux_width(true) {
             return Ok(None);
         }
-        let w = self.aux_width;
-        let classes: Vec<u32> = rows
-            .iter()
-            .map(|&r| aim_class(&self.aux[r * w + AUX_COUNT..(r + 1) * w]))
+        let classes: Vec<u32> = aux
+            .chunks_exact(self.aux_width)
+            .map(|row| aim_class(&row[AUX_COUNT..]))
             .collect();
-        Ok(Some(Tensor::from_vec(
-            classes,
-            (rows.len(), 1),
-            &Device::Cpu,
-        )?))
+        let b = classes.len();
+        Ok(Some(Tensor::from_vec(classes, (b, 1), &Device::Cpu)?))
     }
+}
+
+/// A sample's action labels for its mirror image: each sub-space's pick and allowed
+/// choices moved to their counterparts in `mirror` (`ActionSpace::mirror_choices`).
+fn mirror_labels(picks: &mut [u32], allowed: &mut [u8], mirror: &[Vec<usize>]) {
+    let unmirrored = allowed.to_vec();
+    let mut at = 0;
+    for (pick, choices) in picks.iter_mut().zip(mirror) {
+        *pick = choices[*pick as usize] as u32;
+        for (c, &m) in choices.iter().enumerate() {
+            allowed[at + m] = unmirrored[at + c];
+        }
+        at += choices.len();
+    }
+}
+
+/// The training-time augmentations of [`Demos::batch`], each with its own random stream.
+#[derive(Default)]
+struct Augment {
+    /// Recolour each screen (`extend_recoloured`).
+    recolour: Option<SplitMix64>,
+    /// Mirror each sample with even odds, by `ActionSpace::mirror_choices`.
+    mirror: Option<(SplitMix64, Vec<Vec<usize>>)>,
 }
 
 struct DemoBatch {
@@ -526,6 +562,13 @@ pub struct PretrainConfig {
     #[serde(default)]
     #[arg(long)]
     pub recolour: bool,
+    /// Train on each sample's mirror image half of the time: the screen flipped left to
+    /// right, the enemy columns and the demonstrator's left and right choices swapped
+    /// (`ActionSpace::mirror_choices`), so every view the recording holds is also seen as
+    /// it would be the other way round. Held-out samples are never mirrored.
+    #[serde(default)]
+    #[arg(long)]
+    pub mirror: bool,
 }
 
 fn unit_weight() -> f32 {
@@ -653,7 +696,17 @@ pub fn pretrain(
     )?;
     let offsets = space.offsets();
     let mut rng = SplitMix64::new(config.seed ^ 0x9e7a);
-    let mut recolour_rng = SplitMix64::for_name(config.seed, "recolour");
+    let mut augment = Augment {
+        recolour: config
+            .recolour
+            .then(|| SplitMix64::for_name(config.seed, "recolour")),
+        mirror: config.mirror.then(|| {
+            (
+                SplitMix64::for_name(config.seed, "mirror"),
+                space.mirror_choices(),
+            )
+        }),
+    };
     let mut report = PretrainReport {
         config: config.clone(),
         train_samples: train.len(),
@@ -672,11 +725,7 @@ pub fn pretrain(
             if stop.load(Ordering::SeqCst) {
                 break;
             }
-            let batch = demos.batch(
-                rows,
-                config.attacker_weight,
-                config.recolour.then_some(&mut recolour_rng),
-            )?;
+            let batch = demos.batch(rows, config.attacker_weight, &mut augment)?;
             let losses = batch_losses(&policy, &batch, &offsets, space.total(), config)?;
             let loss = losses.total()?;
             loss_sum += loss.to_scalar::<f32>()?;
@@ -805,7 +854,7 @@ fn evaluate(
     let (mut aim_right, mut aim_count) = (0usize, 0usize);
     for rows in heldout.chunks(config.batch) {
         // Unweighted: the held-out NLL stays the plain mean, comparable across runs.
-        let batch = demos.batch(rows, 1.0, None)?;
+        let batch = demos.batch(rows, 1.0, &mut Augment::default())?;
         let losses = batch_losses(policy, &batch, offsets, total, config)?;
         nll += f64::from(losses.controller.to_scalar::<f32>()?) * rows.len() as f64;
         let predicted = losses.option_logits.argmax(D::Minus1)?.to_vec1::<u32>()?;
@@ -900,6 +949,42 @@ mod tests {
             depth,
             pixels: 40,
         }
+    }
+
+    #[test]
+    fn mirrored_labels_turn_and_strafe_the_other_way_under_the_mirrored_masks() {
+        let space = ActionSpace::deathmatch();
+        let mirror = space.mirror_choices();
+        let index = |sub: &str, choice: &str| {
+            let s = space.sub_spaces.iter().position(|s| s.name == sub).unwrap();
+            let c = space.sub_spaces[s]
+                .choices
+                .iter()
+                .position(|c| c.name == choice);
+            (s, c.unwrap())
+        };
+        let offsets = space.offsets();
+        let (turn, left_fast) = index("turn", "left_fast");
+        let (_, right_fast) = index("turn", "right_fast");
+        let (strafe, left) = index("strafe", "left");
+        let (_, right) = index("strafe", "right");
+        let (attack, fire) = index("attack", "fire");
+        let mut picks = vec![0u32; space.sub_spaces.len()];
+        picks[turn] = left_fast as u32;
+        picks[strafe] = right as u32;
+        picks[attack] = fire as u32;
+        // Everything allowed but turning right fast.
+        let mut allowed = vec![1u8; space.total()];
+        allowed[offsets[turn] + right_fast] = 0;
+        let (before_picks, before_allowed) = (picks.clone(), allowed.clone());
+        mirror_labels(&mut picks, &mut allowed, &mirror);
+        assert_eq!(picks[turn], right_fast as u32);
+        assert_eq!(picks[strafe], left as u32);
+        assert_eq!(picks[attack], fire as u32);
+        assert_eq!(allowed[offsets[turn] + left_fast], 0);
+        assert_eq!(allowed.iter().filter(|&&a| a == 0).count(), 1);
+        mirror_labels(&mut picks, &mut allowed, &mirror);
+        assert_eq!((picks, allowed), (before_picks, before_allowed));
     }
 
     #[test]
