@@ -4,7 +4,7 @@ CARGO ?= cargo
 export CARGO_TERM_COLOR ?= never
 
 .PHONY: setup setup-engine setup-python build run test lint fmt bench bench-engine \
-        bench-trainer setup-bench bench-bot maps eval ablation train-deathmatch train-deathmatch-dagger train-deathmatch-default train-deathmatch-ppo no-engines-left clean-engines
+        bench-trainer setup-bench bench-bot maps eval ablation train-deathmatch train-deathmatch-dagger train-deathmatch-default train-deathmatch-mirror train-deathmatch-ppo no-engines-left clean-engines
 
 setup: setup-engine setup-python
 
@@ -130,16 +130,32 @@ train-deathmatch-dagger: build
 	target/release/d2ah-train export --checkpoint $(DM_DIR)/dagger/round.safetensors \
 	  --out $(DM_DIR)/dagger/d2ah_deathmatch.onnx
 
-# The shipped default's recipe (models/d2ah_deathmatch.onnx): D2AH-PPO on maps/train
-# against 7 built-in bots from the DAgger model; resumes when rerun. The shipped run trained
-# 500k frames, was resumed with --frames 1300000 and stopped by Ctrl-C after 1,028,608
-# (update 4018). Export: DM_DIR/default/model.onnx.
+# The D2AH-PPO model's recipe (models/d2ah_deathmatch_ppo1m.onnx, the shipped default of
+# sessions 12-14): D2AH-PPO on maps/train against 7 built-in bots from the DAgger model;
+# resumes when rerun. The shipped run trained 500k frames, was resumed with --frames 1300000
+# and stopped by Ctrl-C after 1,028,608 (update 4018). Export: DM_DIR/default/model.onnx.
 DEFAULT_FRAMES ?= 1028608
 train-deathmatch-default: build
 	target/release/d2ah-train --threads 2 d2ah --maps maps/train --bots 7 --timelimit 3 --envs 2 \
 	  --rollout 32 --frames $(DEFAULT_FRAMES) --lr 3e-5 --ent-coef 0.003 --target-kl 0.02 \
 	  --aux-coef 2 --seed 11 --init-from models/d2ah_deathmatch_dagger.onnx --checkpoint-every 5 \
 	  --run-dir $(DM_DIR)/default $$([ -f $(DM_DIR)/default/config.json ] && echo --resume)
+
+# The shipped default's recipe since session 15 (models/d2ah_deathmatch.onnx): a mirrored
+# DAgger round from the D2AH-PPO model. That model drives 90% of 80k new demonstration steps
+# on maps/train, then 2 epochs of pre-training from its own weights, half the samples
+# mirrored (pretrain --mirror). The shipped round ran its pretrain with --threads 1 beside
+# another; the sums' order, and so the last digits, may differ. Export:
+# DM_DIR/mirror/d2ah_deathmatch.onnx.
+MIRROR_FROM ?= models/d2ah_deathmatch_ppo1m.onnx
+train-deathmatch-mirror: build
+	test -f $(DM_DIR)/mirror/demos/demos.safetensors || $(DM_DEMOS) --samples 80000 --seed 91 \
+	  --student $(MIRROR_FROM) --student-share 0.9 --out $(DM_DIR)/mirror/demos
+	test -f $(DM_DIR)/mirror/round.safetensors || $(DM_PRETRAIN) --demos $(DM_DIR)/mirror/demos \
+	  --init-from $(MIRROR_FROM) --epochs 2 --lr 1.5e-4 --aux-coef 2 --seed 7 --mirror \
+	  --out $(DM_DIR)/mirror/round.safetensors
+	target/release/d2ah-train export --checkpoint $(DM_DIR)/mirror/round.safetensors \
+	  --out $(DM_DIR)/mirror/d2ah_deathmatch.onnx
 
 # D2AH-PPO on maps/train against 7 built-in bots with a bot-skill curriculum, from the
 # pre-trained weights; resumes when rerun. Export: DM_DIR/d2ah/model.onnx.
