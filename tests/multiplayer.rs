@@ -33,8 +33,18 @@ fn host_and_client_in_two_processes_finish_a_match_and_agree_on_frags() {
     assert!(h.contains_key("Host") && h.contains_key("Client"));
 }
 
-#[test]
-fn killing_one_peer_gives_the_other_a_timeout_and_leaves_no_engine() {
+/// A host and a client that joined it and plays, with the client's engine.
+struct Playing {
+    host: Peer,
+    client: Peer,
+    client_engines: Vec<i32>,
+}
+
+/// Starts a host (3 s step timeout) and a client, and waits until the client plays. `Err`
+/// says why not when the client's game ended by itself before the test could kill it:
+/// a CI run under load once found its engine gone, the client having exited cleanly with
+/// its final frags (`{"Host":1,"Victim":0}`).
+fn host_and_playing_client() -> Result<Playing, String> {
     let port = free_port().to_string();
     let host = Peer::spawn(PEER, &["host", &port, "1", "5", "3"]);
     std::thread::sleep(Duration::from_millis(300));
@@ -50,22 +60,49 @@ fn killing_one_peer_gives_the_other_a_timeout_and_leaves_no_engine() {
     }
     assert!(line.starts_with("ready"), "client said {line:?}");
     std::thread::sleep(Duration::from_millis(500));
-    let client_pid = client.pid();
-    let client_engines = engines_of(client_pid);
-    if client_engines.len() != 1 {
-        // Say why: a client whose engine died has exited, its error on stdout (a CI run once
-        // found no engine here, and this test passes alone).
-        let exited = client.child.try_wait().unwrap();
-        let (mut out, mut err) = (String::new(), String::new());
-        if exited.is_some() {
-            use std::io::Read;
-            let _ = client.child.stdout.take().unwrap().read_to_string(&mut out);
-            let _ = client.child.stderr.take().unwrap().read_to_string(&mut err);
-        }
-        panic!(
-            "the client runs one engine, found {client_engines:?}; client exit {exited:?}: {out} {err}"
-        );
+    let client_engines = engines_of(client.pid());
+    if client_engines.len() == 1 {
+        return Ok(Playing {
+            host,
+            client,
+            client_engines,
+        });
     }
+    let exited = client.child.try_wait().unwrap();
+    let (mut out, mut err) = (String::new(), String::new());
+    if exited.is_some() {
+        use std::io::Read;
+        let _ = client.child.stdout.take().unwrap().read_to_string(&mut out);
+        let _ = client.child.stderr.take().unwrap().read_to_string(&mut err);
+    }
+    let why = format!(
+        "the client runs one engine, found {client_engines:?}; client exit {exited:?}: {out} {err}"
+    );
+    // Only a client that finished its game by itself is worth another try; anything else
+    // is a failure of what the test is about.
+    assert!(exited.is_some_and(|s| s.success()), "{why}");
+    let mut host = host;
+    let _ = host.child.kill();
+    let _ = host.child.wait();
+    Err(why)
+}
+
+#[test]
+fn killing_one_peer_gives_the_other_a_timeout_and_leaves_no_engine() {
+    let mut tries = Vec::new();
+    let Playing {
+        host,
+        mut client,
+        client_engines,
+    } = loop {
+        match host_and_playing_client() {
+            Ok(playing) => break playing,
+            Err(why) if tries.len() < 2 => tries.push(why),
+            Err(why) => {
+                panic!("three tries, the client's game ended early each time: {tries:?} {why}")
+            }
+        }
+    };
     let host_pid = host.pid();
     let host_engines = engines_of(host_pid);
     assert_eq!(host_engines.len(), 1, "the host runs one engine");
