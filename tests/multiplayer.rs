@@ -46,7 +46,7 @@ struct Playing {
 /// its final frags (`{"Host":1,"Victim":0}`).
 fn host_and_playing_client() -> Result<Playing, String> {
     let port = free_port().to_string();
-    let host = Peer::spawn(PEER, &["host", &port, "1", "5", "3"]);
+    let mut host = Peer::spawn(PEER, &["host", &port, "1", "5", "3"]);
     std::thread::sleep(Duration::from_millis(300));
     // The victim's own step timeout is long: under load it must not give up before it is
     // killed; the host's 3 s one is what the test is about.
@@ -81,7 +81,6 @@ fn host_and_playing_client() -> Result<Playing, String> {
     // Only a client that finished its game by itself is worth another try; anything else
     // is a failure of what the test is about.
     assert!(exited.is_some_and(|s| s.success()), "{why}");
-    let mut host = host;
     let _ = host.child.kill();
     let _ = host.child.wait();
     Err(why)

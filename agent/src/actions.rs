@@ -325,9 +325,11 @@ impl ActionSpace {
         self.sub_spaces
             .iter()
             .map(|s| {
-                (0..s.choices.len())
-                    .map(|c| {
-                        let mirror = swapped(&s.choices[c].name);
+                s.choices
+                    .iter()
+                    .enumerate()
+                    .map(|(c, choice)| {
+                        let mirror = swapped(&choice.name);
                         s.choices.iter().position(|o| o.name == mirror).unwrap_or(c)
                     })
                     .collect()

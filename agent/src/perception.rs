@@ -218,11 +218,12 @@ pub fn aim_column(column_scores: &[f32], above: f32) -> Option<usize> {
         .map(|(column, _)| column)
 }
 
-/// Aux targets (or logits) for the mirror image of the view they describe: the flags
-/// (enemy in view, wall ahead) hold as they are, the enemy columns swap sides.
-pub fn mirror_aux(aux: &[f32]) -> Vec<f32> {
-    let (flags, columns) = aux.split_at(AUX_COUNT.min(aux.len()));
-    flags.iter().chain(columns.iter().rev()).copied().collect()
+/// Turns aux targets (or logits) into those of the mirror image of the view they describe,
+/// in place: the flags (enemy in view, wall ahead) hold as they are, the enemy columns swap
+/// sides.
+pub fn mirror_aux(aux: &mut [f32]) {
+    let flags = AUX_COUNT.min(aux.len());
+    aux[flags..].reverse();
 }
 
 /// The class `aux_logits`' column softmax is trained to: 0 for no enemy in view, `1 + c`
@@ -736,9 +737,14 @@ mod tests {
             aux_targets(&frame(-1.0), true),
         );
         assert_ne!(view, mirrored);
-        assert_eq!(mirror_aux(&view), mirrored);
-        assert_eq!(mirror_aux(&mirror_aux(&view)), view);
+        let mut aux = view.clone();
+        mirror_aux(&mut aux);
+        assert_eq!(aux, mirrored);
+        mirror_aux(&mut aux);
+        assert_eq!(aux, view);
         // Without columns there is nothing to swap.
-        assert_eq!(mirror_aux(&[1.0, 0.0]), [1.0, 0.0]);
+        let mut flags = [1.0, 0.0];
+        mirror_aux(&mut flags);
+        assert_eq!(flags, [1.0, 0.0]);
     }
 }

@@ -252,37 +252,38 @@ impl Demos {
         let dev = &Device::Cpu;
         let mut screen = Vec::with_capacity(b * SCREEN_LEN);
         let mut flipped = Vec::with_capacity(SCREEN_LEN);
-        let (mut aux, mut bias, mut joint) = (
-            Vec::with_capacity(b * self.aux_width),
-            Vec::with_capacity(b * self.total),
-            Vec::with_capacity(b * self.sub_spaces),
+        let (w, s, t) = (self.aux_width, self.sub_spaces, self.total);
+        let (mut aux, mut joint, mut allowed) = (
+            Vec::with_capacity(b * w),
+            Vec::with_capacity(b * s),
+            Vec::with_capacity(b * t),
         );
         for &r in rows {
+            aux.extend_from_slice(&self.aux[r * w..(r + 1) * w]);
+            joint.extend_from_slice(&self.joint[r * s..(r + 1) * s]);
+            allowed.extend_from_slice(&self.allowed[r * t..(r + 1) * t]);
             let mut bytes = &self.screen[r * SCREEN_LEN..(r + 1) * SCREEN_LEN];
-            let mut targets = self.aux[r * self.aux_width..(r + 1) * self.aux_width].to_vec();
-            let mut picks = self.joint[r * self.sub_spaces..(r + 1) * self.sub_spaces].to_vec();
-            let mut allowed = self.allowed[r * self.total..(r + 1) * self.total].to_vec();
             if let Some((rng, mirror)) = augment.mirror.as_mut() {
                 if rng.unit() < 0.5 {
                     flipped.clear();
                     extend_mirrored(&mut flipped, bytes);
                     bytes = &flipped;
-                    targets = mirror_aux(&targets);
-                    mirror_labels(&mut picks, &mut allowed, mirror);
+                    // This row's labels, just appended, mirrored where they lie.
+                    let at = aux.len() - w;
+                    mirror_aux(&mut aux[at..]);
+                    let (at_joint, at_allowed) = (joint.len() - s, allowed.len() - t);
+                    mirror_labels(&mut joint[at_joint..], &mut allowed[at_allowed..], mirror);
                 }
             }
             match augment.recolour.as_mut() {
                 Some(rng) => extend_recoloured(&mut screen, bytes, rng),
                 None => extend_screen(&mut screen, bytes),
             }
-            aux.extend(targets);
-            joint.extend(picks);
-            bias.extend(
-                allowed
-                    .iter()
-                    .map(|&a| if a == 1 { 0.0 } else { MASKED_LOGIT }),
-            );
         }
+        let bias: Vec<f32> = allowed
+            .iter()
+            .map(|&a| if a == 1 { 0.0 } else { MASKED_LOGIT })
+            .collect();
         let pick = |data: &[f32], width: usize| -> Vec<f32> {
             rows.iter()
                 .flat_map(|&r| data[r * width..(r + 1) * width].iter().copied())
