@@ -174,6 +174,36 @@ pub struct FrameInfo {
     pub enemies: Vec<Sighting>,
     pub resources: Vec<Sighting>,
     pub obstacle_ahead: bool,
+    /// Where the view stays open farthest at eye level: the demonstrator's way on when
+    /// nothing else calls. `None` where no depth is known (the bot's pixel view).
+    pub open_way: Option<OpenWay>,
+}
+
+/// Bands the eye-level strip is cut into across the view to find the open way: 8 of 11.25
+/// degrees, so that the middle two are the strip ahead that [`FrameInfo::obstacle_ahead`]
+/// reads.
+pub const WAY_BANDS: usize = 8;
+
+/// The deepest of the [`WAY_BANDS`] bands of the eye-level strip, against the strip ahead.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OpenWay {
+    /// Bearing of the deepest band's centre, as [`Sighting::bearing`] (negative: left).
+    pub bearing: f32,
+    /// That band's lower median depth.
+    pub depth: u8,
+    /// The strip ahead's (the middle quarter of the columns).
+    pub ahead: u8,
+}
+
+/// Ahead farther than this (about 300 map units) leaves the way as it is.
+pub const OPEN_AHEAD_DEPTH: u8 = 40;
+
+impl OpenWay {
+    /// Whether the way is worth turning to: the strip ahead ends within
+    /// [`OPEN_AHEAD_DEPTH`] and the way goes on at least twice as far.
+    pub fn beckons(&self) -> bool {
+        self.ahead < OPEN_AHEAD_DEPTH && u16::from(self.depth) >= 2 * u16::from(self.ahead).max(1)
+    }
 }
 
 impl FrameInfo {
@@ -338,16 +368,42 @@ impl Frame<'_> {
     /// Lower median depth of the strip just below the crosshair: the middle quarter of the
     /// columns, the eighth of the rows under the centre line (lower still, the floor is near).
     fn strip_depth(&self) -> Option<u8> {
+        let w = self.width;
+        self.eye_level_depth(w * 3 / 8, (w * 5 / 8).max(w * 3 / 8 + 1))
+    }
+
+    /// Lower median depth of columns `x0..x1` of the rows [`Frame::strip_depth`] reads.
+    fn eye_level_depth(&self, x0: usize, x1: usize) -> Option<u8> {
         let (w, h) = (self.width, self.height);
-        let (x0, x1) = (w * 3 / 8, (w * 5 / 8).max(w * 3 / 8 + 1));
         let (y0, y1) = (h / 2, h / 2 + (h / 8).max(1));
         let mut histogram = [0usize; 256];
         for y in y0..y1.min(h) {
-            for &d in &self.depth[y * w + x0..y * w + x1.min(w)] {
+            for &d in &self.depth[y * w + x0.min(w)..y * w + x1.min(w)] {
                 histogram[d as usize] += 1;
             }
         }
         lower_median(&histogram)
+    }
+
+    /// The deepest band and the strip ahead ([`OpenWay`]); the band nearer the centre wins a
+    /// tie, so a corridor straight on is kept.
+    fn open_way(&self) -> Option<OpenWay> {
+        let ahead = self.strip_depth()?;
+        let w = self.width;
+        let band_centre = |band: usize| (band as f32 + 0.5) / WAY_BANDS as f32 - 0.5;
+        (0..WAY_BANDS)
+            .filter_map(|band| {
+                let x0 = w * band / WAY_BANDS;
+                let x1 = (w * (band + 1) / WAY_BANDS).max(x0 + 1);
+                self.eye_level_depth(x0, x1)
+                    .map(|depth| (band_centre(band), depth))
+            })
+            .max_by(|a, b| a.1.cmp(&b.1).then(b.0.abs().total_cmp(&a.0.abs())))
+            .map(|(bearing, depth)| OpenWay {
+                bearing,
+                depth,
+                ahead,
+            })
     }
 }
 
@@ -386,8 +442,10 @@ pub fn perceive(frame: &Frame) -> Result<FrameInfo> {
     frame.check()?;
     let centre = (frame.width as f32 / 2.0, frame.height as f32 / 2.0);
     let diagonal = (frame.width as f32).hypot(frame.height as f32);
+    let open_way = frame.open_way();
     let mut info = FrameInfo {
-        obstacle_ahead: frame.strip_depth().is_some_and(|d| d < OBSTACLE_DEPTH),
+        obstacle_ahead: open_way.is_some_and(|way| way.ahead < OBSTACLE_DEPTH),
+        open_way,
         ..FrameInfo::default()
     };
     for object in frame.objects {
@@ -597,6 +655,30 @@ mod tests {
     }
 
     #[test]
+    fn the_open_way_is_the_deepest_band_at_eye_level() {
+        // At 8x6 each band is one column of row 3.
+        let mut s = scene();
+        s.depth[3 * W..4 * W].copy_from_slice(&[10, 10, 30, 8, 8, 20, 60, 10]);
+        let way = perceive(&frame(&s)).unwrap().open_way.unwrap();
+        assert_eq!((way.depth, way.ahead), (60, 8));
+        assert!((way.bearing - 0.3125).abs() < 1e-6, "{way:?}");
+        assert!(way.beckons());
+        // A tie goes to the band nearer the centre; an open strip ahead needs no turn.
+        s.depth[3 * W..4 * W].copy_from_slice(&[90, 10, 30, 60, 90, 20, 60, 10]);
+        let way = perceive(&frame(&s)).unwrap().open_way.unwrap();
+        assert_eq!((way.depth, way.ahead), (90, 60));
+        assert!((way.bearing - 0.0625).abs() < 1e-6, "{way:?}");
+        assert!(!way.beckons());
+        // Not twice as far: not worth the turn.
+        let way = OpenWay {
+            bearing: -0.4,
+            depth: 30,
+            ahead: 16,
+        };
+        assert!(!way.beckons());
+    }
+
+    #[test]
     fn detection_map_weights_crucial_pixels_by_nearness() {
         let s = scene();
         let mut map = vec![-1.0; SCREEN_HEIGHT * SCREEN_WIDTH];
@@ -695,8 +777,8 @@ mod tests {
     fn aux_targets_mark_flags_then_each_enemy_column() {
         let frame = FrameInfo {
             enemies: vec![enemy_at(-0.3, 0.3), enemy_at(0.02, 0.02)],
-            resources: vec![],
             obstacle_ahead: true,
+            ..FrameInfo::default()
         };
         assert_eq!(aux_targets(&frame, false), [1.0, 1.0]);
         let with = aux_targets(&frame, true);
@@ -729,8 +811,8 @@ mod tests {
     fn mirrored_targets_are_the_targets_of_the_mirrored_view() {
         let frame = |sign: f32| FrameInfo {
             enemies: vec![enemy_at(sign * -0.3, 0.3), enemy_at(sign * 0.1, 0.1)],
-            resources: vec![],
             obstacle_ahead: true,
+            ..FrameInfo::default()
         };
         let (view, mirrored) = (
             aux_targets(&frame(1.0), true),

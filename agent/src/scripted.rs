@@ -10,7 +10,7 @@ use crate::actions::{
 use crate::masks::{action_mask, on_target, turn_toward, MaskInfo, FIELD_OF_VIEW_DEGREES};
 use crate::obs::Hud;
 use crate::options::{resource_needed, Worker};
-use crate::perception::{FrameInfo, ObjectClass, Sighting};
+use crate::perception::{FrameInfo, ObjectClass, OpenWay, Sighting};
 
 /// An enemy nearer than this (depth of 255) is close enough: stop walking at it.
 pub const CLOSE_ENEMY_DEPTH: u8 = 12;
@@ -56,18 +56,24 @@ pub fn scripted_action(
                 wanted.push((MOVE, FORWARD.into()));
                 // Straight ahead but blocked: turn off, as the masks require.
                 if frame.obstacle_ahead && !wanted.iter().any(|(name, _)| *name == TURN) {
-                    wanted.push((TURN, fast_turn(roll).into()));
+                    wanted.push((TURN, turn_off(frame, roll).into()));
                 }
             }
         }
         None => {
-            // Wander: forward, turning away from walls; USE opens the doors met on the way.
+            // Roam: forward along the way that stays open farthest, turning off walls; USE
+            // opens the doors met on the way.
             if frame.obstacle_ahead {
-                wanted.push((TURN, fast_turn(roll).into()));
+                wanted.push((TURN, turn_off(frame, roll).into()));
                 wanted.push((TOOL, USE.into()));
             } else {
                 wanted.push((MOVE, FORWARD.into()));
-                if roll < 0.1 {
+                let beckoning = frame.open_way.filter(OpenWay::beckons);
+                if let Some(turn) =
+                    beckoning.and_then(|way| turn_toward(way.bearing * FIELD_OF_VIEW_DEGREES))
+                {
+                    wanted.push((TURN, turn.into()));
+                } else if roll < 0.1 {
                     wanted.push((TURN, "left_slow".into()));
                 } else if roll > 0.9 {
                     wanted.push((TURN, "right_slow".into()));
@@ -99,8 +105,15 @@ pub fn scripted_action(
         .collect()
 }
 
-fn fast_turn(roll: f32) -> &'static str {
-    if roll < 0.5 {
+/// The fast turn off a wall ahead: toward the side where the view stays open farther, so
+/// that it keeps one way from step to step (a coin each step rocks it in place); a coin
+/// where nothing is deeper than the wall ahead.
+fn turn_off(frame: &FrameInfo, roll: f32) -> &'static str {
+    let left = frame
+        .open_way
+        .filter(|way| way.depth > way.ahead)
+        .map_or(roll < 0.5, |way| way.bearing < 0.0);
+    if left {
         "left_fast"
     } else {
         "right_fast"
@@ -227,6 +240,43 @@ mod tests {
             &scripted_action(&space, Worker::EnemiesNavigator, &open, &hud(), 0.5),
         );
         assert!(names.contains(&"move=forward".to_string()), "{names:?}");
+    }
+
+    #[test]
+    fn navigator_roams_along_the_open_way() {
+        let space = ActionSpace::deathmatch();
+        let way = |bearing, depth, ahead| OpenWay {
+            bearing,
+            depth,
+            ahead,
+        };
+        let roam = |frame: &FrameInfo, roll| {
+            named(
+                &space,
+                &scripted_action(&space, Worker::EnemiesNavigator, frame, &hud(), roll),
+            )
+        };
+        // A wall 20 ahead and a way on at 27 degrees to the left: walk and turn to it.
+        let mut frame = FrameInfo {
+            open_way: Some(way(-0.3, 90, 20)),
+            ..FrameInfo::default()
+        };
+        for expected in ["move=forward", "turn=left_fast"] {
+            assert!(roam(&frame, 0.5).contains(&expected.to_string()));
+        }
+        // Open far enough ahead: on as before, the odd slow turn only.
+        frame.open_way = Some(way(-0.3, 200, 60));
+        assert!(roam(&frame, 0.5).contains(&"turn=none".to_string()));
+        // Blocked: off to the open side, whatever the coin says.
+        frame.obstacle_ahead = true;
+        frame.open_way = Some(way(0.2, 90, 3));
+        for roll in [0.05, 0.95] {
+            assert!(roam(&frame, roll).contains(&"turn=right_fast".to_string()));
+        }
+        // Nothing deeper than the wall: the coin.
+        frame.open_way = Some(way(-0.0625, 3, 3));
+        assert!(roam(&frame, 0.95).contains(&"turn=right_fast".to_string()));
+        assert!(roam(&frame, 0.05).contains(&"turn=left_fast".to_string()));
     }
 
     #[test]

@@ -65,6 +65,7 @@ pub fn pixel_view(aux_logits: &[f32], enemy_threshold: f32) -> PixelView {
             enemies,
             resources: vec![unseen_sighting(ObjectClass::Ammo, 0.0)],
             obstacle_ahead: said(AuxHead::ObstacleAhead),
+            open_way: None,
         },
         enemy_bearing,
     }

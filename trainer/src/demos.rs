@@ -992,13 +992,12 @@ mod tests {
     fn the_demonstrator_can_see_with_the_students_heads_part_by_part() {
         let labelled = FrameInfo {
             enemies: vec![enemy(0.3, 40), enemy(-0.05, 20)],
-            resources: vec![],
-            obstacle_ahead: false,
+            ..FrameInfo::default()
         };
         let seen = FrameInfo {
             enemies: vec![enemy(0.125, 0)],
-            resources: vec![],
             obstacle_ahead: true,
+            ..FrameInfo::default()
         };
         let both = perceived_with(
             labelled.clone(),
