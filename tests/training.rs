@@ -362,7 +362,8 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         summary["student_steps"].as_u64().unwrap() >= 300,
         "the student drove every step: {summary}"
     );
-    // The probe: the demonstrator drives, seeing enemies and walls through the student.
+    // The probe: the demonstrator drives, seeing enemies and walls through the student,
+    // roaming along the open way.
     let probe = dir.path().join("probe");
     let handicap = [
         "--student",
@@ -371,10 +372,16 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         "0",
         "--student-perception",
         "enemies,obstacle",
+        "--roam",
     ];
     record_demos(&map, "100", &probe, &handicap);
     let summary = read_json(&probe.join("demos.json"));
     assert_eq!(summary["student_steps"], 0, "{summary}");
+    assert_eq!(summary["config"]["roam"], true, "{summary}");
+    assert_eq!(
+        read_json(&dagger.join("demos.json"))["config"]["roam"],
+        false
+    );
     assert_eq!(
         summary["config"]["student_perception"],
         serde_json::json!(["enemies", "obstacle"])

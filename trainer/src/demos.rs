@@ -66,6 +66,11 @@ pub struct DemoConfig {
     /// recorded choices are then the handicapped demonstrator's).
     #[serde(default)]
     pub student_perception: Vec<Percept>,
+    /// The demonstrator's Navigator roams along the open way and every worker turns off a
+    /// wall toward the open side ([`FrameInfo::open_way`]); without it they wander and
+    /// turn off by a coin, as in every recording before session 16 (the shipped recipes).
+    #[serde(default)]
+    pub roam: bool,
 }
 
 /// A part of what the demonstrator perceives.
@@ -439,10 +444,13 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
             };
             // The targets are the labels' whatever the demonstrator was made to see.
             let targets = aux_targets(&labelled, true);
-            let frame = match &decision {
+            let mut frame = match &decision {
                 Some(d) => perceived_with(labelled, &d.seen, &config.student_perception),
                 None => labelled,
             };
+            if !config.roam {
+                frame.open_way = None;
+            }
             let worker = label_option(&frame, &extra.hud);
             let allowed = action_mask(&space, worker, &MaskInfo::privileged(&frame, extra.hud));
             let expert = scripted_action(&space, worker, &frame, &extra.hud, rng.unit());

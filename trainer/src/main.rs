@@ -366,6 +366,11 @@ enum Command {
         /// measure.
         #[arg(long, value_delimiter = ',', requires = "student")]
         student_perception: Vec<demos::Percept>,
+        /// The demonstrator's Navigator roams along the way the depth buffer shows open
+        /// farthest, and walls are turned off toward the open side (without: it wanders,
+        /// and a coin picks the side, as in the shipped models' recordings).
+        #[arg(long)]
+        roam: bool,
     },
     /// Pre-train the controller on demonstrations by negative log-likelihood (Eq 2),
     /// reporting held-out accuracy; the result is a checkpoint for `d2ah --init-from`.
@@ -608,6 +613,7 @@ fn main() -> Result<()> {
             student,
             student_share,
             student_perception,
+            roam,
         } => {
             let config = demos::DemoConfig {
                 maps: expand_maps(&maps)?,
@@ -621,6 +627,7 @@ fn main() -> Result<()> {
                 student,
                 student_share,
                 student_perception,
+                roam,
             };
             let summary = demos::record(&config, &out, stop_on_ctrl_c()?)?;
             let counts: Vec<String> = summary
