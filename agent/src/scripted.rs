@@ -19,6 +19,17 @@ pub const CLOSE_ENEMY_DEPTH: u8 = 12;
 /// then the rocket launcher and BFG (their splash kills the shooter up close), then the fist.
 pub const WEAPON_PREFERENCE: [usize; 7] = [6, 4, 3, 2, 5, 7, 1];
 
+/// How the demonstrator goes where nothing in view calls it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Route {
+    /// Straight on with the odd random slow turn, and off a wall by a coin each step: every
+    /// recording of the shipped models.
+    Wander,
+    /// Along the way that stays open farthest ([`FrameInfo::open_way`]), and off a wall
+    /// toward the open side.
+    Roam,
+}
+
 /// The demonstrator's joint action for `worker`: one choice index per sub-space, always one
 /// the rule-based masks allow. `roll` in [0, 1) varies strafing and wandering.
 pub fn scripted_action(
@@ -27,7 +38,9 @@ pub fn scripted_action(
     frame: &FrameInfo,
     hud: &Hud,
     roll: f32,
+    route: Route,
 ) -> Vec<usize> {
+    let open_way = frame.open_way.filter(|_| route == Route::Roam);
     let mut wanted: Vec<(&str, String)> = Vec::new();
     let target = match worker {
         Worker::Attacker => frame.target_enemy().copied(),
@@ -56,7 +69,7 @@ pub fn scripted_action(
                 wanted.push((MOVE, FORWARD.into()));
                 // Straight ahead but blocked: turn off, as the masks require.
                 if frame.obstacle_ahead && !wanted.iter().any(|(name, _)| *name == TURN) {
-                    wanted.push((TURN, turn_off(frame, roll).into()));
+                    wanted.push((TURN, turn_off(open_way, roll).into()));
                 }
             }
         }
@@ -64,11 +77,11 @@ pub fn scripted_action(
             // Roam: forward along the way that stays open farthest, turning off walls; USE
             // opens the doors met on the way.
             if frame.obstacle_ahead {
-                wanted.push((TURN, turn_off(frame, roll).into()));
+                wanted.push((TURN, turn_off(open_way, roll).into()));
                 wanted.push((TOOL, USE.into()));
             } else {
                 wanted.push((MOVE, FORWARD.into()));
-                let beckoning = frame.open_way.filter(OpenWay::beckons);
+                let beckoning = open_way.filter(OpenWay::beckons);
                 if let Some(turn) =
                     beckoning.and_then(|way| turn_toward(way.bearing * FIELD_OF_VIEW_DEGREES))
                 {
@@ -108,9 +121,8 @@ pub fn scripted_action(
 /// The fast turn off a wall ahead: toward the side where the view stays open farther, so
 /// that it keeps one way from step to step (a coin each step rocks it in place); a coin
 /// where nothing is deeper than the wall ahead.
-fn turn_off(frame: &FrameInfo, roll: f32) -> &'static str {
-    let left = frame
-        .open_way
+fn turn_off(open_way: Option<OpenWay>, roll: f32) -> &'static str {
+    let left = open_way
         .filter(|way| way.depth > way.ahead)
         .map_or(roll < 0.5, |way| way.bearing < 0.0);
     if left {
@@ -175,7 +187,7 @@ mod tests {
         let mut frame = FrameInfo::default();
         // 0.3 of the width to the right: 27 degrees, a fast turn, no shot yet.
         frame.enemies.push(seen(ObjectClass::Enemy, 0.3, 40));
-        let joint = scripted_action(&space, Worker::Attacker, &frame, &hud(), 0.2);
+        let joint = scripted_action(&space, Worker::Attacker, &frame, &hud(), 0.2, Route::Wander);
         let names = named(&space, &joint);
         assert!(names.contains(&"turn=right_fast".to_string()), "{names:?}");
         assert!(names.contains(&"attack=none".to_string()), "{names:?}");
@@ -187,7 +199,7 @@ mod tests {
         frame.enemies[0] = seen(ObjectClass::Enemy, -0.02, 5);
         let names = named(
             &space,
-            &scripted_action(&space, Worker::Attacker, &frame, &hud(), 0.7),
+            &scripted_action(&space, Worker::Attacker, &frame, &hud(), 0.7, Route::Wander),
         );
         for expected in ["turn=none", "attack=fire", "strafe=right", "move=none"] {
             assert!(names.contains(&expected.to_string()), "{names:?}");
@@ -196,7 +208,7 @@ mod tests {
         frame.enemies[0] = seen(ObjectClass::Enemy, -0.06, 30);
         let names = named(
             &space,
-            &scripted_action(&space, Worker::Attacker, &frame, &hud(), 0.7),
+            &scripted_action(&space, Worker::Attacker, &frame, &hud(), 0.7, Route::Wander),
         );
         assert!(names.contains(&"turn=left_slow".to_string()), "{names:?}");
     }
@@ -210,7 +222,14 @@ mod tests {
         frame.resources.push(seen(ObjectClass::Weapon, -0.3, 20));
         let names = named(
             &space,
-            &scripted_action(&space, Worker::ResourcesCollector, &frame, &hud(), 0.5),
+            &scripted_action(
+                &space,
+                Worker::ResourcesCollector,
+                &frame,
+                &hud(),
+                0.5,
+                Route::Wander,
+            ),
         );
         assert!(names.contains(&"turn=left_fast".to_string()), "{names:?}");
         assert!(names.contains(&"move=forward".to_string()), "{names:?}");
@@ -229,7 +248,14 @@ mod tests {
         };
         let names = named(
             &space,
-            &scripted_action(&space, Worker::EnemiesNavigator, &frame, &hud(), 0.9),
+            &scripted_action(
+                &space,
+                Worker::EnemiesNavigator,
+                &frame,
+                &hud(),
+                0.9,
+                Route::Wander,
+            ),
         );
         for expected in ["move=none", "turn=right_fast", "tool=use"] {
             assert!(names.contains(&expected.to_string()), "{names:?}");
@@ -237,7 +263,14 @@ mod tests {
         let open = FrameInfo::default();
         let names = named(
             &space,
-            &scripted_action(&space, Worker::EnemiesNavigator, &open, &hud(), 0.5),
+            &scripted_action(
+                &space,
+                Worker::EnemiesNavigator,
+                &open,
+                &hud(),
+                0.5,
+                Route::Wander,
+            ),
         );
         assert!(names.contains(&"move=forward".to_string()), "{names:?}");
     }
@@ -250,12 +283,13 @@ mod tests {
             depth,
             ahead,
         };
-        let roam = |frame: &FrameInfo, roll| {
+        let navigate = |frame: &FrameInfo, roll, route| {
             named(
                 &space,
-                &scripted_action(&space, Worker::EnemiesNavigator, frame, &hud(), roll),
+                &scripted_action(&space, Worker::EnemiesNavigator, frame, &hud(), roll, route),
             )
         };
+        let roam = |frame: &FrameInfo, roll| navigate(frame, roll, Route::Roam);
         // A wall 20 ahead and a way on at 27 degrees to the left: walk and turn to it.
         let mut frame = FrameInfo {
             open_way: Some(way(-0.3, 90, 20)),
@@ -273,6 +307,9 @@ mod tests {
         for roll in [0.05, 0.95] {
             assert!(roam(&frame, roll).contains(&"turn=right_fast".to_string()));
         }
+        // Wandering, the same wall is turned off by the coin, the open side unread.
+        let wander = navigate(&frame, 0.05, Route::Wander);
+        assert!(wander.contains(&"turn=left_fast".to_string()), "{wander:?}");
         // Nothing deeper than the wall: the coin.
         frame.open_way = Some(way(-0.0625, 3, 3));
         assert!(roam(&frame, 0.95).contains(&"turn=right_fast".to_string()));
@@ -284,6 +321,11 @@ mod tests {
         let space = ActionSpace::deathmatch();
         let mut frame = FrameInfo {
             obstacle_ahead: true,
+            open_way: Some(OpenWay {
+                bearing: 0.3,
+                depth: 90,
+                ahead: 3,
+            }),
             ..FrameInfo::default()
         };
         frame.enemies.push(seen(ObjectClass::Enemy, 0.0, 40));
@@ -291,10 +333,15 @@ mod tests {
         empty.ammo = [0, 0, 0, 0];
         for worker in Worker::ALL {
             for roll in [0.05, 0.5, 0.95] {
-                let joint = scripted_action(&space, worker, &frame, &empty, roll);
-                let allowed = action_mask(&space, worker, &MaskInfo::privileged(&frame, empty));
-                for (start, &pick) in space.offsets().iter().zip(&joint) {
-                    assert!(allowed[start + pick], "{worker:?} {roll}: {joint:?}");
+                for route in [Route::Wander, Route::Roam] {
+                    let joint = scripted_action(&space, worker, &frame, &empty, roll, route);
+                    let allowed = action_mask(&space, worker, &MaskInfo::privileged(&frame, empty));
+                    for (start, &pick) in space.offsets().iter().zip(&joint) {
+                        assert!(
+                            allowed[start + pick],
+                            "{worker:?} {roll} {route:?}: {joint:?}"
+                        );
+                    }
                 }
             }
         }

@@ -27,7 +27,7 @@ use d2ah_agent::obs::{extend_mirrored, SCREEN_LEN};
 use d2ah_agent::options::{label_option, Worker};
 use d2ah_agent::perception::{aim_class, aim_column, aux_targets, mirror_aux, FrameInfo, Sighting};
 use d2ah_agent::rng::SplitMix64;
-use d2ah_agent::scripted::scripted_action;
+use d2ah_agent::scripted::{scripted_action, Route};
 use d2ah_bot::brain::{Brain, Sampling};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
@@ -66,9 +66,8 @@ pub struct DemoConfig {
     /// recorded choices are then the handicapped demonstrator's).
     #[serde(default)]
     pub student_perception: Vec<Percept>,
-    /// The demonstrator's Navigator roams along the open way and every worker turns off a
-    /// wall toward the open side ([`FrameInfo::open_way`]); without it they wander and
-    /// turn off by a coin, as in every recording before session 16 (the shipped recipes).
+    /// The demonstrator's [`Route`]: [`Route::Roam`] when set, else [`Route::Wander`], as in
+    /// every recording before session 16 (the shipped recipes).
     #[serde(default)]
     pub roam: bool,
 }
@@ -408,6 +407,11 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
     let mut env = vector_env(&card, &arena, config.envs, true, false, config.seed as u32)?;
     let layout = ObsLayout { privileged: true };
     let mut rng = SplitMix64::new(config.seed ^ 0xd3e0);
+    let route = if config.roam {
+        Route::Roam
+    } else {
+        Route::Wander
+    };
     let mut demos = Demos {
         screen: Vec::with_capacity(config.samples * SCREEN_LEN),
         hud: Vec::new(),
@@ -444,16 +448,13 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
             };
             // The targets are the labels' whatever the demonstrator was made to see.
             let targets = aux_targets(&labelled, true);
-            let mut frame = match &decision {
+            let frame = match &decision {
                 Some(d) => perceived_with(labelled, &d.seen, &config.student_perception),
                 None => labelled,
             };
-            if !config.roam {
-                frame.open_way = None;
-            }
             let worker = label_option(&frame, &extra.hud);
             let allowed = action_mask(&space, worker, &MaskInfo::privileged(&frame, extra.hud));
-            let expert = scripted_action(&space, worker, &frame, &extra.hud, rng.unit());
+            let expert = scripted_action(&space, worker, &frame, &extra.hud, rng.unit(), route);
             let student = decision.and_then(|d| {
                 let drives = rng.unit() < config.student_share;
                 student_steps += u64::from(drives);

@@ -11,9 +11,9 @@ use d2ah_agent::actions::ActionSpace;
 use d2ah_agent::contract::{MASK_HEIGHT, MASK_WIDTH, SCREEN_HEIGHT, SCREEN_WIDTH};
 use d2ah_agent::obs::SCREEN_LEN;
 use d2ah_agent::options::label_option;
-use d2ah_agent::perception::{nearest_source, FrameInfo};
+use d2ah_agent::perception::nearest_source;
 use d2ah_agent::rng::SplitMix64;
-use d2ah_agent::scripted::scripted_action;
+use d2ah_agent::scripted::{scripted_action, Route};
 use image::{Rgb, RgbImage};
 use std::path::PathBuf;
 
@@ -80,14 +80,12 @@ pub fn write_saliency(config: &SaliencyConfig) -> Result<Vec<PathBuf>> {
             written.push(path);
         }
         let extra = env.extras()[0].clone();
-        // The wandering demonstrator (no open way), which chose every committed picture's
-        // frames, so that models are pictured on the same frames.
-        let frame = FrameInfo {
-            open_way: None,
-            ..extra.frame.unwrap_or_default()
-        };
+        let frame = extra.frame.unwrap_or_default();
         let worker = label_option(&frame, &extra.hud);
-        let joint = scripted_action(&space, worker, &frame, &extra.hud, rng.unit());
+        // The wandering demonstrator chose every committed picture's frames, so that models
+        // are pictured on the same frames.
+        let route = Route::Wander;
+        let joint = scripted_action(&space, worker, &frame, &extra.hud, rng.unit(), route);
         env.step(&[space.decode(&joint)?])?;
         step += 1;
     }
