@@ -308,6 +308,19 @@ impl ActionSpace {
             .sum()
     }
 
+    /// Sets the delta turn button of `buttons` (a [`ActionSpace::decode`] output) to
+    /// `degrees_per_tic`; `false`, leaving them as they are, for a space without one.
+    pub fn set_turn(&self, buttons: &mut [f64], degrees_per_tic: f64) -> bool {
+        let at = self
+            .buttons()
+            .iter()
+            .position(|b| *b == Button::TurnLeftRightDelta);
+        if let Some(at) = at {
+            buttons[at] = degrees_per_tic;
+        }
+        at.is_some()
+    }
+
     /// For each sub-space, each choice's counterpart in a left-right mirrored world: a
     /// choice named `left...` and the one named `right...` after it swap, every other
     /// choice stays. What a demonstration teaches about a view, mirrored, teaches about the
@@ -673,6 +686,10 @@ mod tests {
         expected[10] = 1.0; // SELECT_WEAPON3
         assert_eq!(action, expected);
         assert_eq!(space.turn_degrees(&action), -TURN_SLOW_DEGREES);
+        let mut finer = action.clone();
+        assert!(space.set_turn(&mut finer, -0.4));
+        assert_eq!(space.turn_degrees(&finer), -0.4);
+        assert_eq!(finer[5], 1.0, "the other buttons stay");
         assert_eq!(space.decode(&[0; 6]).unwrap(), vec![0.0; 15]);
         assert!(matches!(
             space.decode(&[0; 5]),
@@ -791,7 +808,10 @@ mod tests {
             space.buttons(),
             [Button::MoveLeft, Button::MoveRight, Button::Attack]
         );
-        assert_eq!(space.decode(&[1, 1]).unwrap(), [1.0, 0.0, 1.0]);
+        let mut buttons = space.decode(&[1, 1]).unwrap();
+        assert_eq!(buttons, [1.0, 0.0, 1.0]);
+        assert!(!space.set_turn(&mut buttons, 2.0), "no turn button to set");
+        assert_eq!(buttons, [1.0, 0.0, 1.0]);
     }
 
     #[test]

@@ -90,6 +90,16 @@ pub fn turn_toward(degrees: f32) -> Option<&'static str> {
     }
 }
 
+/// The turn, in degrees per tic, that brings a target `degrees` off the crosshair onto it
+/// in one step of `frame_skip` tics, where [`turn_toward`] turns slowly or not at all
+/// (within [`FAST_TURN_ABOVE_DEGREES`]). The slow turn's fixed 6 degrees a step overshoots
+/// a target 4 degrees off by 2 and leaves one 2.9 degrees off where it is, each as wide as
+/// a player seen from 450 map units. `None` farther off, where the fast turn stands.
+pub fn fine_aim_per_tic(degrees: f32, frame_skip: u32) -> Option<f64> {
+    (degrees.abs() <= FAST_TURN_ABOVE_DEGREES)
+        .then(|| f64::from(degrees) / f64::from(frame_skip.max(1)))
+}
+
 /// Depth-buffer value of a rocket's blast radius (128 map units; the scale of
 /// [`crate::perception::OBSTACLE_DEPTH`]): a target nearer than this hurts the shooter too.
 pub const BLAST_DEPTH: u8 = 18;
@@ -424,6 +434,28 @@ mod tests {
         assert_eq!(turn_toward(-20.0), Some("left_fast"));
         assert_eq!(turn_toward(2.9), None);
         assert!(on_target(0.05) && !on_target(0.06));
+    }
+
+    #[test]
+    fn the_fine_aim_centres_a_near_target_in_one_step() {
+        // 4 degrees right at frame skip 4: 1 a tic, where the slow turn would take 6.
+        assert_eq!(fine_aim_per_tic(4.0, 4), Some(1.0));
+        assert_eq!(
+            fine_aim_per_tic(-2.0, 4),
+            Some(-0.5),
+            "within the no-turn band too"
+        );
+        assert_eq!(fine_aim_per_tic(-18.0, 2), Some(-9.0));
+        assert_eq!(
+            fine_aim_per_tic(18.5, 4),
+            None,
+            "farther off, the fast turn"
+        );
+        assert_eq!(
+            fine_aim_per_tic(3.0, 0),
+            Some(3.0),
+            "a zero frame skip is one tic"
+        );
     }
 
     #[test]

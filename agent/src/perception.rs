@@ -248,6 +248,23 @@ pub fn aim_column(column_scores: &[f32], above: f32) -> Option<usize> {
         .map(|(column, _)| column)
 }
 
+/// Where the enemy aimed at is, finer than a column: the centres of the [`aim_column`] and
+/// its two neighbours, weighted by their share of the column softmax (`column_logits` are
+/// its logits). An enemy on the line between two columns lights both about equally, one
+/// in the middle of a column lights its neighbours about equally, so the weights place it
+/// within the column; the column centre alone is up to 3.75 degrees off, more than a
+/// player's half-width seen from 250 map units.
+pub fn aim_bearing(column_logits: &[f32], above: f32) -> Option<f32> {
+    let column = aim_column(column_logits, above)?;
+    let near = column.saturating_sub(1)..(column + 2).min(column_logits.len());
+    let top = column_logits[column];
+    let (sum, weighted) = near.fold((0.0, 0.0), |(sum, weighted), c| {
+        let weight = (column_logits[c] - top).exp();
+        (sum + weight, weighted + weight * column_bearing(c))
+    });
+    Some(weighted / sum)
+}
+
 /// Turns aux targets (or logits) into those of the mirror image of the view they describe,
 /// in place: the flags (enemy in view, wall ahead) hold as they are, the enemy columns swap
 /// sides.
@@ -805,6 +822,35 @@ mod tests {
         assert_eq!(aim_class(&[0.0; ENEMY_COLUMNS]), 0);
         let empty = aux_targets(&FrameInfo::default(), true);
         assert!(empty.iter().all(|&t| t == 0.0));
+    }
+
+    #[test]
+    fn the_aim_bearing_lies_between_columns_as_their_scores_split() {
+        let mut logits = vec![-6.0; ENEMY_COLUMNS];
+        assert_eq!(aim_bearing(&logits, 0.0), None);
+        // One column alone: its centre.
+        logits[6] = 4.0;
+        let alone = aim_bearing(&logits, 0.0).unwrap();
+        assert!((alone - column_bearing(6)).abs() < 1e-3, "{alone}");
+        // Two as sure: the line between them, the crosshair for 5 and 6.
+        logits[5] = 4.0;
+        assert!(aim_bearing(&logits, 0.0).unwrap().abs() < 1e-4);
+        // Leaning to one: within its column, on the other's side of its centre.
+        logits[5] = 3.0;
+        let leaning = aim_bearing(&logits, 0.0).unwrap();
+        assert!(leaning > 0.0 && leaning < column_bearing(6), "{leaning}");
+        assert_eq!(enemy_column(leaning), 6);
+        // Columns beyond the neighbours (another enemy) pull nothing.
+        logits[5] = -6.0;
+        logits[9] = 3.9;
+        let far = aim_bearing(&logits, 0.0).unwrap();
+        assert!((far - column_bearing(6)).abs() < 1e-3, "{far}");
+        // At the screen's edge the neighbour on one side is all there is.
+        let mut edge = vec![-6.0; ENEMY_COLUMNS];
+        edge[0] = 2.0;
+        edge[1] = 2.0;
+        let between = aim_bearing(&edge, 0.0).unwrap();
+        assert!((between - (column_bearing(0) + column_bearing(1)) / 2.0).abs() < 1e-4);
     }
 
     #[test]

@@ -6,10 +6,12 @@ use crate::Result;
 use d2ah_agent::actions::TURN;
 use d2ah_agent::actions::{masked_argmax, masked_sample};
 use d2ah_agent::contract::{AuxHead, AUX_COUNT, SCREEN_HEIGHT, SCREEN_WIDTH};
-use d2ah_agent::masks::{action_mask, MaskInfo, Side, FIELD_OF_VIEW_DEGREES};
+use d2ah_agent::masks::{action_mask, fine_aim_per_tic, MaskInfo, Side, FIELD_OF_VIEW_DEGREES};
 use d2ah_agent::obs::Hud;
 use d2ah_agent::options::{Situation, Termination, Worker};
-use d2ah_agent::perception::{aim_column, column_bearing, FrameInfo, ObjectClass, Sighting};
+use d2ah_agent::perception::{
+    aim_bearing, aim_column, column_bearing, FrameInfo, ObjectClass, Sighting,
+};
 use d2ah_agent::rng::SplitMix64;
 
 /// How choices are drawn from the policy's distributions.
@@ -19,6 +21,18 @@ pub enum Sampling {
     Greedy,
     /// A draw from the masked distribution, seeded.
     Stochastic { seed: u64 },
+}
+
+/// How the bot aims at an enemy the columns place.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Aim {
+    /// Between columns as their scores split ([`aim_bearing`]), and, once near, turning by
+    /// what brings the enemy onto the crosshair in one step ([`fine_aim_per_tic`]).
+    #[default]
+    Fine,
+    /// At the aim column's centre, with the turn choices' fixed speeds: the bot before
+    /// session 17, whose slow turn swings 6 degrees across an enemy near the crosshair.
+    Coarse,
 }
 
 /// What the bot decided this step.
@@ -50,10 +64,14 @@ pub struct PixelView {
 
 /// Reads the aux heads' logits (flags, then enemy columns if the model has them): an enemy
 /// is in view when the enemy-visible flag or an enemy column is above `enemy_threshold`
-/// (0: likelier than not, or than none for a column).
-pub fn pixel_view(aux_logits: &[f32], enemy_threshold: f32) -> PixelView {
+/// (0: likelier than not, or than none for a column); `aim` says where in its column.
+pub fn pixel_view(aux_logits: &[f32], enemy_threshold: f32, aim: Aim) -> PixelView {
     let said = |head: AuxHead| aux_logits[head as usize] > 0.0;
-    let enemy_bearing = aim_column(&aux_logits[AUX_COUNT..], enemy_threshold).map(column_bearing);
+    let columns = &aux_logits[AUX_COUNT..];
+    let enemy_bearing = match aim {
+        Aim::Fine => aim_bearing(columns, enemy_threshold),
+        Aim::Coarse => aim_column(columns, enemy_threshold).map(column_bearing),
+    };
     let enemy_flag = aux_logits[AuxHead::EnemyVisible as usize] > enemy_threshold;
     let enemies = match enemy_bearing {
         Some(bearing) => vec![enemy_at(bearing)],
@@ -110,6 +128,25 @@ pub struct Brain {
     frame_skip: u32,
     /// See [`pixel_view`]; the model card's unless set.
     enemy_threshold: f32,
+    aim: Aim,
+    /// Decisions in a row on which the heads saw an enemy (the held aim keeps the count).
+    sightings: u32,
+}
+
+/// Fresh sightings in a row before the bot fires: what the heads take for an enemy in a
+/// lamp or a wall's pattern mostly lasts a frame, and on the held-out maps 69% of the
+/// shipped bot's shots were at no enemy at all (`demos --student`'s fire count), which
+/// leaves it with an empty gun a third of its life.
+pub const FIRE_AFTER_SIGHTINGS: u32 = 2;
+
+/// The count of sightings in a row after a decision that `detected` an enemy or not, while
+/// the held aim is `holding` one: a hold neither adds to it nor ends it.
+fn count_sightings(before: u32, detected: bool, holding: bool) -> u32 {
+    match (detected, holding) {
+        (true, _) => before.saturating_add(1),
+        (false, true) => before,
+        (false, false) => 0,
+    }
 }
 
 /// Decisions between the two views the stall watch compares: about a second of play, in
@@ -296,7 +333,14 @@ impl Brain {
             stall: StallWatch::default(),
             frame_skip,
             enemy_threshold,
+            aim: Aim::default(),
+            sightings: 0,
         }
+    }
+
+    /// Aims as `aim` says instead of [`Aim::Fine`].
+    pub fn set_aim(&mut self, aim: Aim) {
+        self.aim = aim;
     }
 
     /// Plays at `tics` per decision instead of the model card's frame skip.
@@ -331,7 +375,7 @@ impl Brain {
         let PixelView {
             mut frame,
             enemy_bearing,
-        } = pixel_view(&out.aux_logits, self.enemy_threshold);
+        } = pixel_view(&out.aux_logits, self.enemy_threshold, self.aim);
         // A view that came back is an obstacle ahead, whatever the heads say, and
         // holds no live enemy: what they take for one there is a lamp or a pattern on the
         // wall (a real one moves, or shoots back), and aiming at it would hold the bot still.
@@ -342,7 +386,9 @@ impl Brain {
             self.track = AimTrack::default();
         }
         let seen = enemy_bearing.filter(|_| !stalled);
+        let detected = frame.enemy_visible();
         let enemy_bearing = self.track.update(seen);
+        self.sightings = count_sightings(self.sightings, detected, enemy_bearing.is_some());
         if let (None, Some(held)) = (seen, enemy_bearing) {
             frame.enemies = vec![enemy_at(held)];
         }
@@ -377,7 +423,7 @@ impl Brain {
         let total = self.space.total();
         let logits = &out.action_logits[worker.index() * total..(worker.index() + 1) * total];
         let info = MaskInfo {
-            enemy_visible: frame.enemy_visible(),
+            enemy_visible: frame.enemy_visible() && self.sightings >= FIRE_AFTER_SIGHTINGS,
             obstacle_ahead: frame.obstacle_ahead,
             blast_near: frame.obstacle_ahead
                 || aux_probabilities[AuxHead::ObstacleAhead as usize] > BLAST_NEAR_OBSTACLE,
@@ -403,7 +449,14 @@ impl Brain {
             .map(|&(start, end)| self.pick(&logits[start..end], &allowed[start..end]))
             .collect();
         self.turning_away = self.turn_side(&joint).filter(|_| frame.obstacle_ahead);
-        let buttons = self.space.decode(&joint)?;
+        let mut buttons = self.space.decode(&joint)?;
+        // Rule 5 has already chosen the turn's way; near the enemy its speed is the aim's.
+        let fine_turn = enemy_bearing
+            .filter(|_| self.masks && self.aim == Aim::Fine && worker == Worker::Attacker)
+            .and_then(|bearing| fine_aim_per_tic(bearing * FIELD_OF_VIEW_DEGREES, self.frame_skip));
+        if let Some(per_tic) = fine_turn {
+            self.space.set_turn(&mut buttons, per_tic);
+        }
         // Turning right by d degrees moves what is ahead d degrees to the left.
         let turned = self.space.turn_degrees(&buttons) * f64::from(self.frame_skip);
         self.track.turned(turned as f32);
@@ -431,6 +484,7 @@ impl Brain {
         self.turning_away = None;
         self.track = AimTrack::default();
         self.stall = StallWatch::default();
+        self.sightings = 0;
     }
 }
 
@@ -544,16 +598,33 @@ mod tests {
     }
 
     #[test]
+    fn the_bot_fires_only_at_an_enemy_seen_twice_in_a_row() {
+        let run = |steps: &[(bool, bool)]| {
+            steps.iter().fold(0, |count, &(detected, holding)| {
+                count_sightings(count, detected, holding)
+            })
+        };
+        // A phantom of one frame, then held: never enough to fire.
+        assert!(run(&[(true, true), (false, true), (false, true)]) < FIRE_AFTER_SIGHTINGS);
+        // Seen twice: fire, and keep firing through a flicker the aim holds.
+        assert!(run(&[(true, true), (true, true)]) >= FIRE_AFTER_SIGHTINGS);
+        assert!(run(&[(true, true), (true, true), (false, true)]) >= FIRE_AFTER_SIGHTINGS);
+        // Gone from the heads and the hold: start again.
+        assert_eq!(run(&[(true, true), (true, true), (false, false)]), 0);
+        assert_eq!(count_sightings(u32::MAX, true, true), u32::MAX);
+    }
+
+    #[test]
     fn pixel_view_reads_flags_and_aims_at_the_lit_column_nearest_the_crosshair() {
         // Flags alone (a model from before the enemy columns): no bearing to aim by.
-        let old = pixel_view(&[2.0, -1.0], 0.0);
+        let old = pixel_view(&[2.0, -1.0], 0.0, Aim::Fine);
         assert!(old.frame.enemy_visible());
         assert!(!old.frame.obstacle_ahead);
         assert_eq!(old.enemy_bearing, None);
 
         let mut logits = vec![-4.0; AUX_COUNT + ENEMY_COLUMNS];
         logits[AuxHead::ObstacleAhead as usize] = 1.0;
-        let none = pixel_view(&logits, 0.0);
+        let none = pixel_view(&logits, 0.0, Aim::Coarse);
         assert!(!none.frame.enemy_visible() && none.frame.obstacle_ahead);
         assert_eq!(none.enemy_bearing, None);
 
@@ -561,34 +632,43 @@ mod tests {
         // an enemy in view even when the flag says no.
         logits[AUX_COUNT + 1] = 3.0;
         logits[AUX_COUNT + 8] = 0.2;
-        let view = pixel_view(&logits, 0.0);
+        let view = pixel_view(&logits, 0.0, Aim::Coarse);
         assert_eq!(view.enemy_bearing, Some(column_bearing(1)));
         assert!(view.frame.enemy_visible());
         assert_eq!(
             view.frame.target_enemy().unwrap().bearing,
             column_bearing(1)
         );
+        // The fine aim reads between columns: 5 and 6 as sure put the enemy on the
+        // crosshair, where the coarse one takes the nearer centre, 3.75 degrees off.
+        logits[AUX_COUNT + 1] = -4.0;
+        logits[AUX_COUNT + 5] = 2.0;
+        logits[AUX_COUNT + 6] = 2.0;
+        let fine = pixel_view(&logits, 0.0, Aim::Fine).enemy_bearing.unwrap();
+        assert!(fine.abs() < 1e-3, "{fine}");
+        let coarse = pixel_view(&logits, 0.0, Aim::Coarse).enemy_bearing.unwrap();
+        assert_eq!(coarse.abs(), column_bearing(6));
     }
 
     #[test]
     fn a_lower_enemy_threshold_sees_the_doubtful_enemies_too() {
         let mut logits = vec![-4.0; AUX_COUNT + ENEMY_COLUMNS];
         logits[AUX_COUNT + 3] = -1.0;
-        assert!(!pixel_view(&logits, 0.0).frame.enemy_visible());
-        let view = pixel_view(&logits, -1.5);
+        assert!(!pixel_view(&logits, 0.0, Aim::Coarse).frame.enemy_visible());
+        let view = pixel_view(&logits, -1.5, Aim::Coarse);
         assert_eq!(view.enemy_bearing, Some(column_bearing(3)));
         // Of two doubtful columns the likelier is aimed at, as above the default.
         logits[AUX_COUNT + 9] = -0.5;
         assert_eq!(
-            pixel_view(&logits, -1.5).enemy_bearing,
+            pixel_view(&logits, -1.5, Aim::Coarse).enemy_bearing,
             Some(column_bearing(9))
         );
         // The flag alone, below 0 but above the threshold, is an enemy ahead.
         let flags = [-1.0, -3.0];
-        assert!(!pixel_view(&flags, 0.0).frame.enemy_visible());
-        assert!(pixel_view(&flags, -1.5).frame.enemy_visible());
+        assert!(!pixel_view(&flags, 0.0, Aim::Coarse).frame.enemy_visible());
+        assert!(pixel_view(&flags, -1.5, Aim::Coarse).frame.enemy_visible());
         // A higher threshold ignores what is only slightly likelier than not.
         logits[AUX_COUNT + 9] = 0.5;
-        assert!(!pixel_view(&logits, 1.0).frame.enemy_visible());
+        assert!(!pixel_view(&logits, 1.0, Aim::Coarse).frame.enemy_visible());
     }
 }

@@ -2,7 +2,7 @@
 #![forbid(unsafe_code)]
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
-use d2ah_bot::brain::Sampling;
+use d2ah_bot::brain::{Aim, Sampling};
 use d2ah_bot::harness::{self, Entrant, MatchPlan};
 use d2ah_bot::host::{host, HostConfig};
 use d2ah_bot::player::{play, Arena, PlayConfig};
@@ -110,6 +110,10 @@ struct PlayArgs {
     /// card's by default); lower sees more enemies and more phantoms.
     #[arg(long, allow_hyphen_values = true)]
     enemy_threshold: Option<f32>,
+    /// Aim at the enemy columns' centres with the turn choices' fixed speeds, as the bot
+    /// before session 17, instead of between columns and onto the enemy.
+    #[arg(long)]
+    coarse_aim: bool,
     /// Seconds to wait for the host.
     #[arg(long, default_value_t = 30)]
     join_timeout: u64,
@@ -204,6 +208,10 @@ struct MatchArgs {
     /// Name of our bot (numbered when there are several).
     #[arg(long, default_value = "D2AH")]
     name: String,
+    /// An argument passed on to every one of our bots' `play`, repeatable: e.g.
+    /// `--play-arg=--coarse-aim`, or `--play-arg=--enemy-threshold=1`.
+    #[arg(long, allow_hyphen_values = true)]
+    play_arg: Vec<String>,
 }
 
 #[derive(Args)]
@@ -282,6 +290,11 @@ fn run_play(args: PlayArgs) -> Result<()> {
         join_timeout_s: args.join_timeout,
         step_timeout_s: args.step_timeout,
         masks: !args.no_masks,
+        aim: if args.coarse_aim {
+            Aim::Coarse
+        } else {
+            Aim::Fine
+        },
         trace: args.trace,
     };
     let score = play(&config)?;
@@ -396,7 +409,7 @@ fn run_match(args: MatchArgs) -> Result<()> {
         join_timeout_s: args.join_timeout,
         base_port: args.port,
         out_dir,
-        bot_args: Vec::new(),
+        bot_args: args.play_arg.clone(),
     };
     let interrupted = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&interrupted);

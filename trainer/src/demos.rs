@@ -22,19 +22,20 @@ use anyhow::{ensure, Context, Result};
 use candle_core::{DType, Device, Tensor, D};
 use d2ah_agent::actions::{masked_sample, ActionSpace};
 use d2ah_agent::contract::{aux_width, AUX_COUNT, HUD_DIM, WORKER_COUNT};
-use d2ah_agent::masks::{action_mask, MaskInfo, MASKED_LOGIT};
+use d2ah_agent::masks::{action_mask, MaskInfo, FIELD_OF_VIEW_DEGREES, MASKED_LOGIT};
 use d2ah_agent::obs::{extend_mirrored, SCREEN_LEN};
 use d2ah_agent::options::{label_option, Worker};
 use d2ah_agent::perception::{aim_class, aim_column, aux_targets, mirror_aux, FrameInfo, Sighting};
 use d2ah_agent::rng::SplitMix64;
 use d2ah_agent::scripted::{scripted_action, Route};
-use d2ah_bot::brain::{Brain, Sampling};
+use d2ah_bot::brain::{Aim, Brain, Sampling};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use vizdoom::Button;
 
 /// The dataset file inside a demos directory.
 pub const DEMOS_FILE: &str = "demos.safetensors";
@@ -70,6 +71,9 @@ pub struct DemoConfig {
     /// every recording before session 16 (the shipped recipes).
     #[serde(default)]
     pub roam: bool,
+    /// The student aims as the bot before session 17 ([`Aim::Coarse`]).
+    #[serde(default)]
+    pub coarse_aim: bool,
 }
 
 /// A part of what the demonstrator perceives.
@@ -115,6 +119,57 @@ pub struct DemoSummary {
     /// Steps on which the student's choices were executed (DAgger).
     #[serde(default)]
     pub student_steps: u64,
+    /// How far the student's aim was off: over the steps on which it aimed and the labels
+    /// saw an enemy, the distance in degrees from its bearing to the nearest labelled
+    /// enemy's.
+    #[serde(default)]
+    pub student_aim: AimError,
+    /// The steps on which the student fired, and of those the ones on which the labels saw
+    /// no enemy: ammunition spent on what its heads took for one.
+    #[serde(default)]
+    pub student_fire: FireCount,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct FireCount {
+    pub steps: u64,
+    pub at_no_enemy: u64,
+}
+
+/// Degrees between an aimed bearing and the nearest enemy the labels saw.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct AimError {
+    pub steps: u64,
+    pub mean_degrees: f64,
+    pub median_degrees: f64,
+    /// Share of the steps within 2 degrees: a player's half-width seen from 450 map units.
+    pub within_2_degrees: f64,
+}
+
+impl AimError {
+    /// Over each aim's distance in degrees.
+    fn of(offs: &mut [f32]) -> AimError {
+        if offs.is_empty() {
+            return AimError::default();
+        }
+        offs.sort_by(f32::total_cmp);
+        let steps = offs.len();
+        let sum: f64 = offs.iter().map(|&o| f64::from(o)).sum();
+        AimError {
+            steps: steps as u64,
+            mean_degrees: sum / steps as f64,
+            median_degrees: f64::from(offs[steps / 2]),
+            within_2_degrees: offs.iter().filter(|&&o| o <= 2.0).count() as f64 / steps as f64,
+        }
+    }
+}
+
+/// How far an aim at bearing `aimed` is off the nearest of `enemies`, in degrees.
+fn aim_off(aimed: f32, enemies: &[Sighting]) -> Option<f32> {
+    enemies
+        .iter()
+        .map(|e| ((aimed - e.bearing) * FIELD_OF_VIEW_DEGREES).abs())
+        .min_by(f32::total_cmp)
 }
 
 /// Demonstrations in memory: screens quantised to bytes, one row per step.
@@ -399,7 +454,11 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                     "student {}: its action space is not the deathmatch space",
                     path.display()
                 );
-                Ok(Brain::new(policy, Sampling::Greedy, true))
+                let mut brain = Brain::new(policy, Sampling::Greedy, true);
+                if config.coarse_aim {
+                    brain.set_aim(Aim::Coarse);
+                }
+                Ok(brain)
             })
             .collect::<Result<Vec<_>>>()?,
         None => Vec::new(),
@@ -427,6 +486,9 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
     let mut frames = 0u64;
     let mut episode_frags = Vec::new();
     let mut student_steps = 0u64;
+    let mut aim_offs = Vec::new();
+    let mut student_fire = FireCount::default();
+    let attack_at = space.buttons().iter().position(|b| *b == Button::Attack);
     let bar = ProgressBar::new(config.samples as u64);
     bar.set_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} demonstration steps  {msg}").unwrap(),
@@ -448,6 +510,15 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
             };
             // The targets are the labels' whatever the demonstrator was made to see.
             let targets = aux_targets(&labelled, true);
+            if let Some(aimed) = decision.as_ref().and_then(|d| d.seen.target_enemy()) {
+                aim_offs.extend(aim_off(aimed.bearing, &labelled.enemies));
+            }
+            if let (Some(d), Some(at)) = (&decision, attack_at) {
+                if d.buttons[at] > 0.0 {
+                    student_fire.steps += 1;
+                    student_fire.at_no_enemy += u64::from(labelled.enemies.is_empty());
+                }
+            }
             let frame = match &decision {
                 Some(d) => perceived_with(labelled, &d.seen, &config.student_perception),
                 None => labelled,
@@ -455,27 +526,32 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
             let worker = label_option(&frame, &extra.hud);
             let allowed = action_mask(&space, worker, &MaskInfo::privileged(&frame, extra.hud));
             let expert = scripted_action(&space, worker, &frame, &extra.hud, rng.unit(), route);
+            // The student drives with its own buttons, which aim finer than its choices.
             let student = decision.and_then(|d| {
                 let drives = rng.unit() < config.student_share;
                 student_steps += u64::from(drives);
-                drives.then_some(d.joint)
+                drives.then_some(d.buttons)
             });
-            let executed: Vec<usize> = student.unwrap_or_else(|| {
-                expert
-                    .iter()
-                    .zip(&offsets)
-                    .zip(&space.sub_spaces)
-                    .map(|((&pick, &start), sub)| {
-                        if rng.unit() < config.explore {
-                            let end = start + sub.choices.len();
-                            let uniform = vec![0f32; sub.choices.len()];
-                            masked_sample(&uniform, &allowed[start..end], rng.unit())
-                        } else {
-                            pick
-                        }
-                    })
-                    .collect()
-            });
+            let buttons = match student {
+                Some(buttons) => buttons,
+                None => {
+                    let executed: Vec<usize> = expert
+                        .iter()
+                        .zip(&offsets)
+                        .zip(&space.sub_spaces)
+                        .map(|((&pick, &start), sub)| {
+                            if rng.unit() < config.explore {
+                                let end = start + sub.choices.len();
+                                let uniform = vec![0f32; sub.choices.len()];
+                                masked_sample(&uniform, &allowed[start..end], rng.unit())
+                            } else {
+                                pick
+                            }
+                        })
+                        .collect();
+                    space.decode(&executed)?
+                }
+            };
             if demos.len() < config.samples {
                 demos.screen.extend(
                     obs[base..base + SCREEN_LEN]
@@ -489,7 +565,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                 demos.aux.extend(targets);
                 counts[worker.index()] += 1;
             }
-            actions.push(space.decode(&executed)?);
+            actions.push(buttons);
         }
         let steps = env.step(&actions)?;
         for (i, (step, extra)) in steps.iter().zip(&extras).enumerate() {
@@ -529,6 +605,8 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         episodes: episode_frags.len() as u64,
         episode_frags,
         student_steps,
+        student_aim: AimError::of(&mut aim_offs),
+        student_fire,
     };
     d2ah_bot::write_json(&out_dir.join(SUMMARY_FILE), &summary)?;
     Ok(summary)
@@ -995,6 +1073,24 @@ mod tests {
         assert_eq!(allowed.iter().filter(|&&a| a == 0).count(), 1);
         mirror_labels(&mut picks, &mut allowed, &mirror);
         assert_eq!((picks, allowed), (before_picks, before_allowed));
+    }
+
+    #[test]
+    fn the_aim_error_is_to_the_nearest_labelled_enemy() {
+        let enemies = [enemy(0.3, 40), enemy(-0.05, 20)];
+        // 0.0 is 4.5 degrees from the enemy at -0.05, 27 from the other.
+        assert!((aim_off(0.0, &enemies).unwrap() - 4.5).abs() < 1e-4);
+        assert_eq!(aim_off(0.0, &[]), None, "no enemy, no error");
+        let mut offs = vec![4.5, 0.5, 1.0, 30.0];
+        let error = AimError::of(&mut offs);
+        assert_eq!(error.steps, 4);
+        assert_eq!(error.mean_degrees, 9.0);
+        assert_eq!(
+            error.median_degrees, 4.5,
+            "the upper median of an even count"
+        );
+        assert_eq!(error.within_2_degrees, 0.5);
+        assert_eq!(AimError::of(&mut []), AimError::default());
     }
 
     #[test]

@@ -371,6 +371,10 @@ enum Command {
         /// and a coin picks the side, as in the shipped models' recordings).
         #[arg(long)]
         roam: bool,
+        /// The student aims at its enemy columns' centres with the fixed turn speeds, as
+        /// the bot before session 17 (`play --coarse-aim`).
+        #[arg(long, requires = "student")]
+        coarse_aim: bool,
     },
     /// Pre-train the controller on demonstrations by negative log-likelihood (Eq 2),
     /// reporting held-out accuracy; the result is a checkpoint for `d2ah --init-from`.
@@ -531,6 +535,7 @@ fn main() -> Result<()> {
                 join_timeout_s: 30,
                 step_timeout_s: 10,
                 masks: true,
+                aim: d2ah_bot::brain::Aim::default(),
                 trace: None,
             };
             let score = d2ah_bot::player::play(&play)?;
@@ -614,6 +619,7 @@ fn main() -> Result<()> {
             student_share,
             student_perception,
             roam,
+            coarse_aim,
         } => {
             let config = demos::DemoConfig {
                 maps: expand_maps(&maps)?,
@@ -628,6 +634,7 @@ fn main() -> Result<()> {
                 student_share,
                 student_perception,
                 roam,
+                coarse_aim,
             };
             let summary = demos::record(&config, &out, stop_on_ctrl_c()?)?;
             let counts: Vec<String> = summary
@@ -637,10 +644,15 @@ fn main() -> Result<()> {
                 .map(|(w, c)| format!("{} {c}", demos::option_name(w)))
                 .collect();
             println!(
-                "recorded {} steps ({} frames, {} driven by the student) in {}: {}; frags per episode {:?}",
+                "recorded {} steps ({} frames, {} driven by the student, its aim {:.2} degrees off at the median, {:.0}% within 2, over {} steps; it fired on {} steps, {} with no enemy in view) in {}: {}; frags per episode {:?}",
                 summary.samples,
                 summary.frames,
                 summary.student_steps,
+                summary.student_aim.median_degrees,
+                100.0 * summary.student_aim.within_2_degrees,
+                summary.student_aim.steps,
+                summary.student_fire.steps,
+                summary.student_fire.at_no_enemy,
                 out.display(),
                 counts.join(", "),
                 summary.episode_frags

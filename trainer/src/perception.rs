@@ -7,7 +7,7 @@ use std::path::Path;
 use anyhow::{ensure, Result};
 use d2ah_agent::contract::{AuxHead, AUX_COUNT, HUD_DIM};
 use d2ah_agent::perception::{aim_column, enemy_column};
-use d2ah_bot::brain::pixel_view;
+use d2ah_bot::brain::{pixel_view, Aim};
 use d2ah_bot::policy::Policy;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
@@ -96,7 +96,7 @@ pub fn measure(
         );
         let hud = &recording.hud[row * HUD_DIM..(row + 1) * HUD_DIM];
         let out = policy.run(&screen, hud)?;
-        let view = pixel_view(&out.aux_logits, enemy_threshold);
+        let view = pixel_view(&out.aux_logits, enemy_threshold, Aim::Coarse);
         let targets = &recording.aux[row * width..(row + 1) * width];
         report.enemy.add(
             targets[AuxHead::EnemyVisible as usize] > 0.5,
