@@ -231,6 +231,9 @@ fn bad_models_and_unreachable_hosts_are_one_line_errors() {
         let path = path.to_str().unwrap();
         assert!(err.contains(path), "the error names the file: {err}");
     }
+    // Firing after no sighting at all would fire at nothing: refused by name.
+    let (code, _, err) = play_basic(&model, &["--fire-after", "0"]);
+    one_line_error(code, &err, "--fire-after");
 
     let port = free_port();
     let bot = Peer::spawn(

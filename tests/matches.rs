@@ -42,7 +42,15 @@ fn a_one_minute_match_of_two_bots_and_two_builtin_bots_reports_four_rows() {
         &model,
         "2",
         "1",
-        &["--copies", "2", "--csv", csv.to_str().unwrap()],
+        // The play-time options reach both copies: a player refusing them would forfeit.
+        &[
+            "--copies",
+            "2",
+            "--csv",
+            csv.to_str().unwrap(),
+            "--play-arg=--fine-aim",
+            "--play-arg=--fire-after=2",
+        ],
         &dir.path().join("report.json"),
         Duration::from_secs(240),
     );

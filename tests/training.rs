@@ -353,6 +353,9 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         student.to_str().unwrap(),
         "--student-share",
         "1",
+        "--student-fine-aim",
+        "--student-fire-after",
+        "2",
     ];
     record_demos(&map, "300", &dagger, &student);
     let summary = read_json(&dagger.join("demos.json"));
@@ -362,6 +365,17 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         summary["student_steps"].as_u64().unwrap() >= 300,
         "the student drove every step: {summary}"
     );
+    assert_eq!(summary["config"]["student_fine_aim"], true, "{summary}");
+    assert_eq!(summary["config"]["student_fire_after"], 2, "{summary}");
+    // The student's shots and aims are counted against the labels.
+    let fire = &summary["student_fire"];
+    assert!(fire["at_no_enemy"].as_u64().unwrap() <= fire["steps"].as_u64().unwrap());
+    let aim = &summary["student_aim"];
+    assert!(
+        (0.0..=1.0).contains(&aim["within_2_degrees"].as_f64().unwrap()),
+        "{summary}"
+    );
+    assert!(aim["median_degrees"].as_f64().unwrap() >= 0.0, "{summary}");
     // The probe: the demonstrator drives, seeing enemies and walls through the student,
     // roaming along the open way.
     let probe = dir.path().join("probe");

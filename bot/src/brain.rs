@@ -26,13 +26,14 @@ pub enum Sampling {
 /// How the bot aims at an enemy the columns place.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Aim {
-    /// Between columns as their scores split ([`aim_bearing`]), and, once near, turning by
-    /// what brings the enemy onto the crosshair in one step ([`fine_aim_per_tic`]).
+    /// At the aim column's centre, with the turn choices' fixed speeds; its slow turn
+    /// swings 6 degrees across an enemy near the crosshair.
     #[default]
-    Fine,
-    /// At the aim column's centre, with the turn choices' fixed speeds: the bot before
-    /// session 17, whose slow turn swings 6 degrees across an enemy near the crosshair.
     Coarse,
+    /// Between columns as their scores split ([`aim_bearing`]), and, once near, turning by
+    /// what brings the enemy onto the crosshair in one step ([`fine_aim_per_tic`]). It
+    /// halves the aim's error but did not add frags (`models/README.md`, session 17).
+    Fine,
 }
 
 /// What the bot decided this step.
@@ -131,13 +132,9 @@ pub struct Brain {
     aim: Aim,
     /// Decisions in a row on which the heads saw an enemy (the held aim keeps the count).
     sightings: u32,
+    /// Sightings in a row before it may fire; see [`Brain::set_fire_after`].
+    fire_after: u32,
 }
-
-/// Fresh sightings in a row before the bot fires: what the heads take for an enemy in a
-/// lamp or a wall's pattern mostly lasts a frame, and on the held-out maps 69% of the
-/// shipped bot's shots were at no enemy at all (`demos --student`'s fire count), which
-/// leaves it with an empty gun a third of its life.
-pub const FIRE_AFTER_SIGHTINGS: u32 = 2;
 
 /// The count of sightings in a row after a decision that `detected` an enemy or not, while
 /// the held aim is `holding` one: a hold neither adds to it nor ends it.
@@ -335,12 +332,22 @@ impl Brain {
             enemy_threshold,
             aim: Aim::default(),
             sightings: 0,
+            fire_after: 1,
         }
     }
 
-    /// Aims as `aim` says instead of [`Aim::Fine`].
+    /// Aims as `aim` says instead of [`Aim::Coarse`].
     pub fn set_aim(&mut self, aim: Aim) {
         self.aim = aim;
+    }
+
+    /// Fires only at an enemy the heads saw on `sightings` decisions in a row (1, the
+    /// default: at once). What they take for an enemy in a lamp or a wall's pattern mostly
+    /// lasts a frame: on the held-out maps 69% of the shipped bot's shots were at no enemy
+    /// (`demos --student`'s fire count), and at 2 it was 37%, with the gun empty on 16% of
+    /// its live steps instead of 29%. It did not add frags (`models/README.md`, session 17).
+    pub fn set_fire_after(&mut self, sightings: u32) {
+        self.fire_after = sightings;
     }
 
     /// Plays at `tics` per decision instead of the model card's frame skip.
@@ -423,7 +430,7 @@ impl Brain {
         let total = self.space.total();
         let logits = &out.action_logits[worker.index() * total..(worker.index() + 1) * total];
         let info = MaskInfo {
-            enemy_visible: frame.enemy_visible() && self.sightings >= FIRE_AFTER_SIGHTINGS,
+            enemy_visible: frame.enemy_visible() && self.sightings >= self.fire_after,
             obstacle_ahead: frame.obstacle_ahead,
             blast_near: frame.obstacle_ahead
                 || aux_probabilities[AuxHead::ObstacleAhead as usize] > BLAST_NEAR_OBSTACLE,
@@ -598,17 +605,17 @@ mod tests {
     }
 
     #[test]
-    fn the_bot_fires_only_at_an_enemy_seen_twice_in_a_row() {
+    fn sightings_count_fresh_detections_in_a_row_through_the_held_aim() {
         let run = |steps: &[(bool, bool)]| {
             steps.iter().fold(0, |count, &(detected, holding)| {
                 count_sightings(count, detected, holding)
             })
         };
-        // A phantom of one frame, then held: never enough to fire.
-        assert!(run(&[(true, true), (false, true), (false, true)]) < FIRE_AFTER_SIGHTINGS);
-        // Seen twice: fire, and keep firing through a flicker the aim holds.
-        assert!(run(&[(true, true), (true, true)]) >= FIRE_AFTER_SIGHTINGS);
-        assert!(run(&[(true, true), (true, true), (false, true)]) >= FIRE_AFTER_SIGHTINGS);
+        // A phantom of one frame, then held: one sighting, not enough to fire after 2.
+        assert_eq!(run(&[(true, true), (false, true), (false, true)]), 1);
+        // Seen twice: enough, and still through a flicker the aim holds.
+        assert_eq!(run(&[(true, true), (true, true)]), 2);
+        assert_eq!(run(&[(true, true), (true, true), (false, true)]), 2);
         // Gone from the heads and the hold: start again.
         assert_eq!(run(&[(true, true), (true, true), (false, false)]), 0);
         assert_eq!(count_sightings(u32::MAX, true, true), u32::MAX);

@@ -110,10 +110,13 @@ struct PlayArgs {
     /// card's by default); lower sees more enemies and more phantoms.
     #[arg(long, allow_hyphen_values = true)]
     enemy_threshold: Option<f32>,
-    /// Aim at the enemy columns' centres with the turn choices' fixed speeds, as the bot
-    /// before session 17, instead of between columns and onto the enemy.
+    /// Aim between enemy columns as their scores split, and near the enemy turn onto it in
+    /// one decision, instead of at the column's centre with the turn choices' fixed speeds.
     #[arg(long)]
-    coarse_aim: bool,
+    fine_aim: bool,
+    /// Fire only at an enemy the heads saw on this many decisions in a row (1: at once).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    fire_after: u32,
     /// Seconds to wait for the host.
     #[arg(long, default_value_t = 30)]
     join_timeout: u64,
@@ -209,7 +212,7 @@ struct MatchArgs {
     #[arg(long, default_value = "D2AH")]
     name: String,
     /// An argument passed on to every one of our bots' `play`, repeatable: e.g.
-    /// `--play-arg=--coarse-aim`, or `--play-arg=--enemy-threshold=1`.
+    /// `--play-arg=--fine-aim`, or `--play-arg=--fire-after=2`.
     #[arg(long, allow_hyphen_values = true)]
     play_arg: Vec<String>,
 }
@@ -290,11 +293,12 @@ fn run_play(args: PlayArgs) -> Result<()> {
         join_timeout_s: args.join_timeout,
         step_timeout_s: args.step_timeout,
         masks: !args.no_masks,
-        aim: if args.coarse_aim {
-            Aim::Coarse
-        } else {
+        aim: if args.fine_aim {
             Aim::Fine
+        } else {
+            Aim::Coarse
         },
+        fire_after: args.fire_after,
         trace: args.trace,
     };
     let score = play(&config)?;

@@ -56,6 +56,8 @@ pub struct PlayConfig {
     /// The rule-based action masks at play time.
     pub masks: bool,
     pub aim: Aim,
+    /// See [`Brain::set_fire_after`].
+    pub fire_after: u32,
     /// A CSV of every decision ([`Trace`]), for looking into how the bot plays.
     pub trace: Option<PathBuf>,
 }
@@ -179,6 +181,7 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
         .max(1);
     brain.set_frame_skip(frame_skip);
     brain.set_aim(config.aim);
+    brain.set_fire_after(config.fire_after);
     if let Some(logit) = config.enemy_threshold {
         brain.set_enemy_threshold(logit);
     }

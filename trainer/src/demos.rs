@@ -71,9 +71,17 @@ pub struct DemoConfig {
     /// every recording before session 16 (the shipped recipes).
     #[serde(default)]
     pub roam: bool,
-    /// The student aims as the bot before session 17 ([`Aim::Coarse`]).
+    /// The student aims between its enemy columns ([`Aim::Fine`]).
     #[serde(default)]
-    pub coarse_aim: bool,
+    pub student_fine_aim: bool,
+    /// The student fires only at an enemy seen on this many decisions in a row
+    /// ([`Brain::set_fire_after`]; 1 in recordings from before it was a setting).
+    #[serde(default = "one")]
+    pub student_fire_after: u32,
+}
+
+fn one() -> u32 {
+    1
 }
 
 /// A part of what the demonstrator perceives.
@@ -455,9 +463,10 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                     path.display()
                 );
                 let mut brain = Brain::new(policy, Sampling::Greedy, true);
-                if config.coarse_aim {
-                    brain.set_aim(Aim::Coarse);
+                if config.student_fine_aim {
+                    brain.set_aim(Aim::Fine);
                 }
+                brain.set_fire_after(config.student_fire_after);
                 Ok(brain)
             })
             .collect::<Result<Vec<_>>>()?,

@@ -371,10 +371,13 @@ enum Command {
         /// and a coin picks the side, as in the shipped models' recordings).
         #[arg(long)]
         roam: bool,
-        /// The student aims at its enemy columns' centres with the fixed turn speeds, as
-        /// the bot before session 17 (`play --coarse-aim`).
+        /// The student aims between its enemy columns (`play --fine-aim`).
         #[arg(long, requires = "student")]
-        coarse_aim: bool,
+        student_fine_aim: bool,
+        /// The student fires only at an enemy seen on this many decisions in a row (`play
+        /// --fire-after`).
+        #[arg(long, default_value_t = 1, requires = "student", value_parser = clap::value_parser!(u32).range(1..))]
+        student_fire_after: u32,
     },
     /// Pre-train the controller on demonstrations by negative log-likelihood (Eq 2),
     /// reporting held-out accuracy; the result is a checkpoint for `d2ah --init-from`.
@@ -536,6 +539,7 @@ fn main() -> Result<()> {
                 step_timeout_s: 10,
                 masks: true,
                 aim: d2ah_bot::brain::Aim::default(),
+                fire_after: 1,
                 trace: None,
             };
             let score = d2ah_bot::player::play(&play)?;
@@ -619,7 +623,8 @@ fn main() -> Result<()> {
             student_share,
             student_perception,
             roam,
-            coarse_aim,
+            student_fine_aim,
+            student_fire_after,
         } => {
             let config = demos::DemoConfig {
                 maps: expand_maps(&maps)?,
@@ -634,7 +639,8 @@ fn main() -> Result<()> {
                 student_share,
                 student_perception,
                 roam,
-                coarse_aim,
+                student_fine_aim,
+                student_fire_after,
             };
             let summary = demos::record(&config, &out, stop_on_ctrl_c()?)?;
             let counts: Vec<String> = summary
@@ -643,16 +649,23 @@ fn main() -> Result<()> {
                 .enumerate()
                 .map(|(w, c)| format!("{} {c}", demos::option_name(w)))
                 .collect();
+            let student = if summary.config.student.is_some() {
+                format!(
+                    ", {} driven by the student; its aim {:.2} degrees off at the median, {:.0}% within 2, over {} steps; it fired on {} steps, {} with no enemy in view",
+                    summary.student_steps,
+                    summary.student_aim.median_degrees,
+                    100.0 * summary.student_aim.within_2_degrees,
+                    summary.student_aim.steps,
+                    summary.student_fire.steps,
+                    summary.student_fire.at_no_enemy,
+                )
+            } else {
+                String::new()
+            };
             println!(
-                "recorded {} steps ({} frames, {} driven by the student, its aim {:.2} degrees off at the median, {:.0}% within 2, over {} steps; it fired on {} steps, {} with no enemy in view) in {}: {}; frags per episode {:?}",
+                "recorded {} steps ({} frames{student}) in {}: {}; frags per episode {:?}",
                 summary.samples,
                 summary.frames,
-                summary.student_steps,
-                summary.student_aim.median_degrees,
-                100.0 * summary.student_aim.within_2_degrees,
-                summary.student_aim.steps,
-                summary.student_fire.steps,
-                summary.student_fire.at_no_enemy,
                 out.display(),
                 counts.join(", "),
                 summary.episode_frags
