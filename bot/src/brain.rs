@@ -344,8 +344,8 @@ impl Brain {
     /// Fires only at an enemy the heads saw on `sightings` decisions in a row (1, the
     /// default: at once). What they take for an enemy in a lamp or a wall's pattern mostly
     /// lasts a frame: on the held-out maps 69% of the shipped bot's shots were at no enemy
-    /// (`demos --student`'s fire count), and at 2 it was 37%, with the gun empty on 16% of
-    /// its live steps instead of 29%. It did not add frags (`models/README.md`, session 17).
+    /// (`demos --student`'s fire count), and 37% at 2. It did not add frags
+    /// (`models/README.md`, session 17).
     pub fn set_fire_after(&mut self, sightings: u32) {
         self.fire_after = sightings;
     }
