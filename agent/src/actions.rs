@@ -297,24 +297,22 @@ impl ActionSpace {
         out
     }
 
+    /// Where `button` sits in a [`ActionSpace::decode`] output, if the space presses it.
+    pub fn button_index(&self, button: Button) -> Option<usize> {
+        self.buttons().iter().position(|b| *b == button)
+    }
+
     /// Degrees turned per tic (positive: to the right) by `buttons`, a [`ActionSpace::decode`]
     /// output: the value of the delta turn button, 0 without one.
     pub fn turn_degrees(&self, buttons: &[f64]) -> f64 {
-        self.buttons()
-            .iter()
-            .zip(buttons)
-            .filter(|(b, _)| **b == Button::TurnLeftRightDelta)
-            .map(|(_, v)| v)
-            .sum()
+        self.button_index(Button::TurnLeftRightDelta)
+            .map_or(0.0, |at| buttons[at])
     }
 
     /// Sets the delta turn button of `buttons` (a [`ActionSpace::decode`] output) to
     /// `degrees_per_tic`; `false`, leaving them as they are, for a space without one.
     pub fn set_turn(&self, buttons: &mut [f64], degrees_per_tic: f64) -> bool {
-        let at = self
-            .buttons()
-            .iter()
-            .position(|b| *b == Button::TurnLeftRightDelta);
+        let at = self.button_index(Button::TurnLeftRightDelta);
         if let Some(at) = at {
             buttons[at] = degrees_per_tic;
         }

@@ -497,7 +497,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
     let mut student_steps = 0u64;
     let mut aim_offs = Vec::new();
     let mut student_fire = FireCount::default();
-    let attack_at = space.buttons().iter().position(|b| *b == Button::Attack);
+    let attack_at = space.button_index(Button::Attack);
     let bar = ProgressBar::new(config.samples as u64);
     bar.set_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} demonstration steps  {msg}").unwrap(),
