@@ -407,6 +407,75 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         report["train_samples"].as_u64().unwrap() + report["heldout_samples"].as_u64().unwrap();
     assert_eq!(pooled_samples, 1600, "both pools: {report}");
 
+    // A column detector given to the exported student and fitted alone: the student's
+    // decisions stay as they were, and only its aux logits change.
+    let detected = dir.path().join("detected.safetensors");
+    let fit_alone = [
+        "--epochs",
+        "1",
+        "--column-detector",
+        "--detector-only",
+        "--init-from",
+        student[1],
+    ];
+    pretrain(&[&demos, &dagger], &detected, &fit_alone);
+    let report = read_json(&detected.with_extension("json"));
+    assert_eq!(report["config"]["detector_only"], true, "{report}");
+    let detected_onnx = dir.path().join("detected.onnx");
+    let (code, out, err) = run_bin(
+        "d2ah-train",
+        &[
+            "export",
+            "--checkpoint",
+            detected.to_str().unwrap(),
+            "--out",
+            detected_onnx.to_str().unwrap(),
+        ],
+        Duration::from_secs(120),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    let before = d2ah_bot::policy::Policy::load(Path::new(student[1])).unwrap();
+    let after = d2ah_bot::policy::Policy::load(&detected_onnx).unwrap();
+    let screen: Vec<f32> = (0..d2ah_agent::obs::SCREEN_LEN)
+        .map(|i| (i * 7919 % 256) as f32 / 255.0)
+        .collect();
+    let hud = vec![0.5; d2ah_agent::contract::HUD_DIM];
+    let (a, b) = (
+        before.run(&screen, &hud).unwrap(),
+        after.run(&screen, &hud).unwrap(),
+    );
+    assert_eq!(a.option_logits, b.option_logits);
+    assert_eq!(a.action_logits, b.action_logits);
+    assert_ne!(
+        a.aux_logits, b.aux_logits,
+        "the detector adds to the aux logits"
+    );
+    // A D2AH run goes on from it, detector and all.
+    let on = dir.path().join("on");
+    let init = ["--init-from", detected_onnx.to_str().unwrap()];
+    short_d2ah_run(&map, "1", "1", "256", &init, &on);
+    let exported = std::fs::read(on.join("model.onnx")).unwrap();
+    let name = b"detector.mix.weight";
+    assert!(
+        exported.windows(name.len()).any(|w| w == name),
+        "the run's model keeps the detector"
+    );
+    // Fitting the detector alone needs one to fit.
+    let (code, _, stderr) = run_bin(
+        "d2ah-train",
+        &[
+            "pretrain",
+            "--demos",
+            dagger.to_str().unwrap(),
+            "--out",
+            detected.to_str().unwrap(),
+            "--detector-only",
+        ],
+        Duration::from_secs(60),
+    );
+    assert_ne!(code, Some(0));
+    assert!(stderr.contains("--column-detector"), "{stderr}");
+
     // The student's heads measured on the DAgger recording, step by step.
     let measured = dir.path().join("perception.json");
     let (code, out, err) = run_bin(

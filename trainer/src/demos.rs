@@ -15,7 +15,7 @@
 //! majority-option baseline.
 use crate::envs::{deathmatch_arena, vector_env, ObsLayout};
 use crate::kernels::{Adam, AdamConfig};
-use crate::policy::{Policy, PolicyConfig};
+use crate::policy::{Fit, Policy, PolicyConfig};
 use crate::ppo;
 use crate::write_atomically;
 use anyhow::{ensure, Context, Result};
@@ -666,6 +666,16 @@ pub struct PretrainConfig {
     #[serde(default)]
     #[arg(long)]
     pub mirror: bool,
+    /// Give the policy a column detector (`policy::ColumnDetector`) if it has none: a conv
+    /// branch from the encoder's first maps that adds to the aux logits, starting at zero.
+    #[serde(default)]
+    #[arg(long)]
+    pub column_detector: bool,
+    /// Fit the column detector alone, to the aux targets; every other weight stays as it
+    /// was, so the controller and the workers decide as before on what they see.
+    #[serde(default)]
+    #[arg(long, requires = "column_detector")]
+    pub detector_only: bool,
 }
 
 fn unit_weight() -> f32 {
@@ -783,8 +793,22 @@ pub fn pretrain(
             ..PolicyConfig::new(space.total(), config.seed)
         })?,
     };
+    let policy = if config.column_detector && !policy.config().column_detector {
+        ensure!(
+            enemy_columns,
+            "--column-detector needs a recording with enemy columns"
+        );
+        policy.with_column_detector()?
+    } else {
+        policy
+    };
+    let trained = if config.detector_only {
+        policy.detector_vars()
+    } else {
+        policy.vars()
+    };
     let mut adam = Adam::new(
-        policy.vars(),
+        trained,
         AdamConfig {
             lr: config.lr,
             max_grad_norm: Some(4.0),
@@ -877,6 +901,8 @@ struct Losses {
     aux: Tensor,
     workers: Option<Tensor>,
     aux_coef: f64,
+    /// Only the aux loss trains (`--detector-only`).
+    detector_only: bool,
     option_logits: Tensor,
     aux_logits: Tensor,
     worker_logits: Tensor,
@@ -884,6 +910,9 @@ struct Losses {
 
 impl Losses {
     fn total(&self) -> candle_core::Result<Tensor> {
+        if self.detector_only {
+            return &self.aux * self.aux_coef;
+        }
         let mut loss = (&self.controller + (&self.aux * self.aux_coef)?)?;
         if let Some(w) = &self.workers {
             loss = (loss + w)?;
@@ -900,7 +929,12 @@ fn batch_losses(
     config: &PretrainConfig,
 ) -> Result<Losses> {
     let b = batch.option.dim(0)?;
-    let out = policy.forward(&batch.screen, &batch.hud)?;
+    let fit = if config.detector_only {
+        Fit::DetectorOnly
+    } else {
+        Fit::All
+    };
+    let out = policy.forward_for(&batch.screen, &batch.hud, fit)?;
     let no_mask = Tensor::zeros((b, WORKER_COUNT), DType::F32, &Device::Cpu)?;
     let (lp, _) = ppo::factorized_log_prob(
         &out.option_logits,
@@ -930,6 +964,7 @@ fn batch_losses(
         aux,
         workers,
         aux_coef: config.aux_coef,
+        detector_only: config.detector_only,
         option_logits: out.option_logits,
         aux_logits: out.aux_logits,
         worker_logits,

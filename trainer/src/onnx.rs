@@ -6,7 +6,8 @@
 //! feature channels, so (1+m)⊙f is a scalar Add and a same-shape Mul instead of a
 //! channel-broadcast Mul; the `mask` output is channel 0 of that map. Dense layers are
 //! Gemm(transB=1) on candle's `[out, in]` weights. The projection g_psi is training-only and
-//! not exported.
+//! not exported. A column detector is its convs from the screen, a ReduceMax down the rows,
+//! a Gemm, and an Add onto the aux head's Gemm; the outputs stay the contract's.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -141,7 +142,32 @@ pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, Expo
         vec![],
     );
     g.dense(&policy.value_head, &t, Some(contract::OUTPUT_VALUES))?;
-    g.dense(&policy.aux_head, &t, Some(contract::OUTPUT_AUX_LOGITS))?;
+    match &policy.detector {
+        None => {
+            g.dense(&policy.aux_head, &t, Some(contract::OUTPUT_AUX_LOGITS))?;
+        }
+        Some(detector) => {
+            let dense = g.dense(&policy.aux_head, &t, None)?;
+            let mut cues = contract::INPUT_SCREEN.to_string();
+            for conv in &detector.convs {
+                cues = g.conv(conv, &conv.w, &conv.b, &cues)?;
+            }
+            let pooled = g.node(
+                "ReduceMax",
+                &[&cues],
+                "detector.pooled",
+                vec![attr_ints("axes", &[2]), attr_int("keepdims", 0)],
+            );
+            let flat = g.node(
+                "Flatten",
+                &[&pooled],
+                "detector.flat",
+                vec![attr_int("axis", 1)],
+            );
+            let seen = g.dense(&detector.mix, &flat, None)?;
+            g.node("Add", &[&dense, &seen], contract::OUTPUT_AUX_LOGITS, vec![]);
+        }
+    }
 
     let screen = [
         contract::SCREEN_CHANNELS,
@@ -302,6 +328,7 @@ pub fn import_policy(path: &Path) -> Result<Policy, ExportError> {
         trunk_hidden: dim("torso.trunk.weight", 0)?,
         mask_hidden: dim("mask.conv1.weight", 0)?,
         enemy_columns: aux == contract::aux_width(true),
+        column_detector: found.contains_key("detector.mix.weight"),
     };
     let policy = Policy::new(config)?;
     let mut tensors = HashMap::new();

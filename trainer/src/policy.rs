@@ -6,6 +6,8 @@
 //! (1+m) ⊙ f (paper IV-B). Then dense 512 (ReLU) on the flattened maps, concatenated with a
 //! HUD embedding (dense 64, ReLU), a dense trunk (ReLU), and linear heads. The projection
 //! g_psi (paper Eq 4, 7) maps feature maps to feature maps; it is used in training only.
+//! A policy may also have a column detector ([`ColumnDetector`]), a conv branch from the
+//! screen whose output adds to the aux logits.
 //!
 //! Parameter names are the `VarBuilder` paths (`encoder.conv1.weight`, ...); checkpoints
 //! and the exported ONNX initializers use the same names.
@@ -44,6 +46,10 @@ pub struct PolicyConfig {
     /// (`contract::ENEMY_COLUMNS`); checkpoints from before them have not.
     #[serde(default)]
     pub enemy_columns: bool,
+    /// Whether the policy has the column detector ([`ColumnDetector`]), whose logits add to
+    /// the aux head's; checkpoints from before it have not.
+    #[serde(default)]
+    pub column_detector: bool,
 }
 
 impl PolicyConfig {
@@ -58,6 +64,7 @@ impl PolicyConfig {
             trunk_hidden: 512,
             mask_hidden: 32,
             enemy_columns: true,
+            column_detector: false,
         }
     }
 }
@@ -285,7 +292,70 @@ pub struct Policy {
     pub(crate) action_head: Dense,
     pub(crate) value_head: Dense,
     pub(crate) aux_head: Dense,
+    pub(crate) detector: Option<ColumnDetector>,
     pub(crate) projection: [Conv; 2],
+}
+
+/// Where the column detector's variables sit (`detector.conv1.weight`, ...).
+const DETECTOR_PATH: &str = "detector";
+/// Channels of the column detector's convolutions.
+pub const DETECTOR_CHANNELS: usize = 32;
+/// Cues the column detector pools over each screen column.
+pub const DETECTOR_CUES: usize = 8;
+
+/// A branch for enemies a few pixels large, from the screen itself: a 5x5 conv at stride 2
+/// and a 3x3 at stride 2 keep a place every 4 screen pixels (18 x 32), with their own
+/// filters rather than the encoder's, and no dense trunk between them and the columns; a
+/// 3x3 and a 1x1 then give [`DETECTOR_CUES`] cues per place. Each cue's highest value down every column, wherever
+/// the enemy stands, feeds a dense layer to the aux logits, which it adds to. That dense
+/// layer starts at zero, so a policy given a detector starts as it was.
+pub(crate) struct ColumnDetector {
+    pub(crate) convs: [Conv; 4],
+    pub(crate) mix: Dense,
+}
+
+impl ColumnDetector {
+    fn new(vb: &VarBuilder, aux_width: usize) -> candle_core::Result<Self> {
+        let (relu, id) = (Activation::Relu, Activation::Identity);
+        let c = DETECTOR_CHANNELS;
+        let convs = [
+            Conv::new(
+                &vb.pp("conv1"),
+                (contract::SCREEN_CHANNELS, c / 2, 5),
+                2,
+                2,
+                relu,
+            )?,
+            Conv::new(&vb.pp("conv2"), (c / 2, c, 3), 2, 1, relu)?,
+            Conv::new(&vb.pp("conv3"), (c, c, 3), 1, 1, relu)?,
+            Conv::new(&vb.pp("conv4"), (c, DETECTOR_CUES, 1), 1, 0, id)?,
+        ];
+        let pooled = DETECTOR_CUES * DETECTOR_WIDTH;
+        let mix = Dense::new(&vb.pp("mix"), (pooled, aux_width), id, 0.0)?;
+        Ok(Self { convs, mix })
+    }
+
+    /// `[N, aux_width]` logits from a screen batch `[N, 3, 72, 128]`.
+    fn forward(&self, screen: &Tensor, backend: Backend) -> candle_core::Result<Tensor> {
+        let cues = self
+            .convs
+            .iter()
+            .try_fold(screen.clone(), |x, conv| conv.forward(&x, backend))?;
+        self.mix.forward(&cues.max(2)?.flatten_from(1)?, backend)
+    }
+}
+
+/// Columns of the detector's maps: one every 4 screen pixels.
+pub const DETECTOR_WIDTH: usize = contract::SCREEN_WIDTH / 4;
+
+/// Which weights a forward pass will be trained through.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fit {
+    /// Every weight.
+    All,
+    /// The column detector alone: the rest of the aux logits is detached, so the backward
+    /// pass runs through the detector only.
+    DetectorOnly,
 }
 
 impl Policy {
@@ -343,6 +413,10 @@ impl Policy {
         let value_head = Dense::new(&hvb.pp("value"), (t, 1 + workers), id, 1.0)?;
         let aux_width = contract::aux_width(config.enemy_columns);
         let aux_head = Dense::new(&hvb.pp("aux"), (t, aux_width), id, 1.0)?;
+        let detector = config
+            .column_detector
+            .then(|| ColumnDetector::new(&vb.pp(DETECTOR_PATH), aux_width))
+            .transpose()?;
         let pvb = vb.pp("projection");
         let projection = [
             Conv::new(&pvb.pp("conv1"), (c, c, 3), 1, 1, relu)?,
@@ -361,8 +435,28 @@ impl Policy {
             action_head,
             value_head,
             aux_head,
+            detector,
             projection,
         })
+    }
+
+    /// This policy with a fresh column detector added (seeded by its seed): every weight
+    /// it had is copied, and the detector's output starts at zero, so it computes the same.
+    pub fn with_column_detector(&self) -> Result<Policy, PolicyError> {
+        let policy = Policy::new(PolicyConfig {
+            column_detector: true,
+            ..self.config.clone()
+        })?;
+        let mut tensors: HashMap<String, Tensor> = policy
+            .named_vars()
+            .into_iter()
+            .map(|(name, var)| var.as_tensor().copy().map(|t| (name, t)))
+            .collect::<candle_core::Result<_>>()?;
+        for (name, var) in self.named_vars() {
+            tensors.insert(name, var.as_tensor().clone());
+        }
+        policy.set_tensors("the policy before its detector", tensors)?;
+        Ok(policy)
     }
 
     pub fn config(&self) -> &PolicyConfig {
@@ -389,6 +483,15 @@ impl Policy {
     /// Every variable, sorted by name.
     pub fn vars(&self) -> Vec<Var> {
         self.named_vars().into_iter().map(|(_, v)| v).collect()
+    }
+
+    /// The column detector's variables (none without one), sorted by name.
+    pub fn detector_vars(&self) -> Vec<Var> {
+        self.named_vars()
+            .into_iter()
+            .filter(|(name, _)| name.starts_with(&format!("{DETECTOR_PATH}.")))
+            .map(|(_, v)| v)
+            .collect()
     }
 
     /// f(s): the encoder's feature maps of a screen batch `[N, 3, 72, 128]`.
@@ -423,6 +526,16 @@ impl Policy {
     }
 
     pub fn forward(&self, screen: &Tensor, hud: &Tensor) -> candle_core::Result<PolicyOutput> {
+        self.forward_for(screen, hud, Fit::All)
+    }
+
+    /// [`forward`](Self::forward), with the graph cut for what `fit` trains.
+    pub fn forward_for(
+        &self,
+        screen: &Tensor,
+        hud: &Tensor,
+        fit: Fit,
+    ) -> candle_core::Result<PolicyOutput> {
         let n = screen.dim(0)?;
         if hud.dims() != [n, self.config.hud_dim] {
             bail!(
@@ -442,12 +555,20 @@ impl Policy {
         let h = self.hud_fc.forward(hud, b)?;
         let t = self.trunk.forward(&Tensor::cat(&[s, h], 1)?, b)?;
         let shape = (n, contract::WORKER_COUNT, self.config.action_total);
+        let mut aux_logits = self.aux_head.forward(&t, b)?;
+        if let Some(detector) = &self.detector {
+            let dense = match fit {
+                Fit::All => aux_logits,
+                Fit::DetectorOnly => aux_logits.detach(),
+            };
+            aux_logits = (dense + detector.forward(screen, b)?)?;
+        }
         Ok(PolicyOutput {
             option_logits: self.option_head.forward(&t, b)?,
             action_logits: self.action_head.forward(&t, b)?.reshape(shape)?,
             values: self.value_head.forward(&t, b)?,
             mask: mask.squeeze(1)?,
-            aux_logits: self.aux_head.forward(&t, b)?,
+            aux_logits,
             features,
         })
     }
@@ -578,7 +699,7 @@ impl Policy {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::bench::sample_inputs;
+    use crate::bench::{sample_inputs, with_live_detector};
 
     fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
         assert_eq!(a.dims(), b.dims());
@@ -642,8 +763,64 @@ mod tests {
 
     /// The kernels backend computes the same outputs and gradients as candle's stock ops.
     #[test]
+    fn a_column_detector_starts_as_the_policy_was_and_fits_alone() {
+        let policy = Policy::new(PolicyConfig::new(24, 3)).unwrap();
+        let with = policy.with_column_detector().unwrap();
+        assert!(with.config().column_detector && !policy.config().column_detector);
+        let (screen, hud) = sample_inputs(2, contract::HUD_DIM, 5).unwrap();
+        let (a, b) = (
+            policy.forward(&screen, &hud).unwrap(),
+            with.forward(&screen, &hud).unwrap(),
+        );
+        assert_eq!(max_diff(&a.aux_logits, &b.aux_logits), 0.0);
+        assert_eq!(max_diff(&a.action_logits, &b.action_logits), 0.0);
+
+        let live = with_live_detector(PolicyConfig::new(24, 3), 1).unwrap();
+        let out = live.forward_for(&screen, &hud, Fit::DetectorOnly).unwrap();
+        assert!(max_diff(&out.aux_logits, &a.aux_logits) > 0.0);
+        assert_eq!(max_diff(&out.option_logits, &a.option_logits), 0.0);
+        let grads = out
+            .aux_logits
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        let detector: Vec<String> = live
+            .named_vars()
+            .into_iter()
+            .filter(|(_, v)| {
+                live.detector_vars()
+                    .iter()
+                    .any(|d| d.as_tensor().id() == v.as_tensor().id())
+            })
+            .map(|(n, _)| n)
+            .collect();
+        assert_eq!(detector.len(), 2 * 5, "{detector:?}");
+        for (name, var) in live.named_vars() {
+            let grad = grads.get(var.as_tensor());
+            if detector.contains(&name) {
+                let g = grad.unwrap_or_else(|| panic!("no gradient for {name}"));
+                assert!(
+                    g.abs()
+                        .unwrap()
+                        .sum_all()
+                        .unwrap()
+                        .to_scalar::<f32>()
+                        .unwrap()
+                        > 0.0,
+                    "{name}"
+                );
+            } else {
+                assert!(grad.is_none(), "{name} would train with the detector alone");
+            }
+        }
+    }
+
+    #[test]
     fn kernels_backend_matches_stock() {
-        let mut policy = Policy::new(PolicyConfig::new(10, 3)).unwrap();
+        let mut policy = with_live_detector(PolicyConfig::new(10, 3), 2).unwrap();
         let (screen, hud) = sample_inputs(4, contract::HUD_DIM, 4).unwrap();
         let mut run = |backend| {
             policy.set_backend(backend);

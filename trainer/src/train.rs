@@ -366,7 +366,15 @@ pub fn train(
     let policy = if resume && checkpoint.exists() {
         Policy::load(&checkpoint)?
     } else {
-        let p = Policy::new(PolicyConfig::new(total, config.seed))?;
+        let mut shape = PolicyConfig::new(total, config.seed);
+        if let Some(init) = &config.init_from {
+            // A model given a column detector goes on with it.
+            shape.column_detector = crate::onnx::load_policy(init)
+                .with_context(|| format!("reading pre-trained weights {}", init.display()))?
+                .config()
+                .column_detector;
+        }
+        let p = Policy::new(shape)?;
         if let Some(init) = &config.init_from {
             crate::onnx::load_weights_into(&p, init)
                 .with_context(|| format!("loading pre-trained weights {}", init.display()))?;

@@ -1,7 +1,7 @@
 //! The exported ONNX file, run by tract, gives what the candle policy gives.
 use candle_core::Tensor;
 use d2ah_agent::contract;
-use d2ah_trainer::bench::sample_inputs;
+use d2ah_trainer::bench::{sample_inputs, with_live_detector};
 use d2ah_trainer::onnx;
 use d2ah_trainer::policy::{Policy, PolicyConfig, PolicyOutput};
 use prost::Message;
@@ -30,8 +30,15 @@ fn argmax(xs: &[f32]) -> usize {
 }
 
 fn check_policy(action_total: usize, subspaces: &[usize]) {
+    check_exported(
+        Policy::new(PolicyConfig::new(action_total, 42)).unwrap(),
+        subspaces,
+    );
+}
+
+fn check_exported(policy: Policy, subspaces: &[usize]) {
+    let action_total = policy.config().action_total;
     assert_eq!(subspaces.iter().sum::<usize>(), action_total);
-    let policy = Policy::new(PolicyConfig::new(action_total, 42)).unwrap();
     let card = onnx::minimal_card(policy.config());
     let bytes = onnx::export_bytes(&policy, &card).unwrap();
     let model = tract_onnx::onnx()
@@ -90,6 +97,23 @@ fn tract_matches_candle_deathmatch_space() {
 #[test]
 fn tract_matches_candle_small_space() {
     check_policy(5, &[3, 2]);
+}
+
+#[test]
+fn tract_matches_candle_with_a_column_detector() {
+    let policy = with_live_detector(PolicyConfig::new(24, 42), 3).unwrap();
+    let plain = Policy::new(PolicyConfig::new(24, 42)).unwrap();
+    let (screen, hud) = sample_inputs(2, contract::HUD_DIM, 9).unwrap();
+    let (with, without) = (
+        policy.forward(&screen, &hud).unwrap().aux_logits,
+        plain.forward(&screen, &hud).unwrap().aux_logits,
+    );
+    let gap = (with - without).unwrap().abs().unwrap().max_all().unwrap();
+    assert!(
+        gap.to_scalar::<f32>().unwrap() > 1e-3,
+        "the detector adds nothing"
+    );
+    check_exported(policy, &[3, 3, 3, 3, 2, 2, 8]);
 }
 
 #[test]
@@ -171,6 +195,17 @@ fn an_exported_model_imports_back_to_the_same_policy() {
     onnx::load_weights_into(&fresh, &path).unwrap();
     let err = onnx::load_weights_into(&other, &path).unwrap_err();
     assert!(format!("{err:#}").contains("p.onnx"), "{err:#}");
+    // A column detector comes back with its weights.
+    let policy = with_live_detector(config, 4).unwrap();
+    onnx::write_model(&policy, card, &path).unwrap();
+    let back = onnx::import_policy(&path).unwrap();
+    assert!(back.config().column_detector);
+    let (a, b) = (
+        policy.forward(&screen, &hud).unwrap(),
+        back.forward(&screen, &hud).unwrap(),
+    );
+    let d = (a.aux_logits - b.aux_logits).unwrap().abs().unwrap();
+    assert_eq!(d.max_all().unwrap().to_scalar::<f32>().unwrap(), 0.0);
     // A file that is not an exported policy is named in the error.
     let junk = dir.path().join("junk.onnx");
     std::fs::write(&junk, b"not a model").unwrap();
