@@ -488,6 +488,10 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
             dagger.to_str().unwrap(),
             "--json",
             measured.to_str().unwrap(),
+            "--pictures",
+            dir.path().join("calls").to_str().unwrap(),
+            "--pictures-per-kind",
+            "5",
         ],
         Duration::from_secs(120),
     );
@@ -503,6 +507,27 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         assert_eq!(count(head, "present") + count(head, "absent"), 300, "{p}");
         assert!(count(head, "hits") <= count(head, "present"), "{p}");
         assert!(count(head, "false_alarms") <= count(head, "absent"), "{p}");
+    }
+    // A picture for each kind of call that happened, of up to 5 screens of 384x228.
+    let calls = [
+        (
+            "missed.png",
+            count("enemy", "present") - count("enemy", "hits"),
+        ),
+        ("seen.png", count("enemy", "hits")),
+        ("false_alarms.png", count("enemy", "false_alarms")),
+    ];
+    for (file, steps) in calls {
+        let path = dir.path().join("calls").join(file);
+        assert_eq!(path.exists(), steps > 0, "{file} for {steps} steps");
+        if steps > 0 {
+            let img = image::open(&path).unwrap();
+            let tiles = steps.min(5) as u32;
+            let (across, down) = (tiles.min(4), tiles.div_ceil(4));
+            assert_eq!(img.width(), across * 384 + (across - 1) * 4, "{file}");
+            assert_eq!(img.height(), down * 228 + (down - 1) * 4, "{file}");
+            assert!(out.contains(file), "{out}");
+        }
     }
     // Every labelled enemy lights its column, so each step with one is an aiming step.
     assert_eq!(p["aim_steps"], p["enemy"]["present"], "{p}");

@@ -5,7 +5,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use d2ah_trainer::train::{self, TrainConfig};
-use d2ah_trainer::{bench, demos, onnx, policy::Policy, policy::PolicyConfig, saliency};
+use d2ah_trainer::{
+    bench, demos, onnx, perception, policy::Policy, policy::PolicyConfig, saliency,
+};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
@@ -408,6 +410,14 @@ enum Command {
         /// Also write the counts as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Also write pictures of what the heads made of the enemies to this folder:
+        /// `missed.png`, `seen.png`, `false_alarms.png`, each a grid of screens with the
+        /// labelled enemy columns in red above and the columns the heads lit in green.
+        #[arg(long)]
+        pictures: Option<PathBuf>,
+        /// Screens per picture, spread evenly over the steps of its kind.
+        #[arg(long, default_value_t = 16, value_parser = clap::value_parser!(u64).range(1..))]
+        pictures_per_kind: u64,
     },
     /// Fig. 4: screen | depth | m(s) | |grad_s m(s)| as PNGs, from a trainer checkpoint or
     /// an exported model.
@@ -697,9 +707,18 @@ fn main() -> Result<()> {
             demos,
             enemy_threshold,
             json,
+            pictures,
+            pictures_per_kind,
         } => {
-            let report = d2ah_trainer::perception::measure(&model, &demos, enemy_threshold)?;
+            let pictures = pictures.as_deref().map(|dir| perception::Pictures {
+                dir,
+                per_kind: pictures_per_kind as usize,
+            });
+            let (report, written) = perception::measure(&model, &demos, enemy_threshold, pictures)?;
             println!("{}", report.summary());
+            for path in written {
+                println!("wrote {}", path.display());
+            }
             if let Some(path) = json {
                 d2ah_bot::write_json(&path, &report)?;
             }

@@ -2,13 +2,16 @@
 //! reading of the heads ([`pixel_view`]) on every step of a recording, against the
 //! recording's privileged targets. Run it on a recording of the held-out maps to measure
 //! what the bot will see there.
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-use anyhow::{ensure, Result};
-use d2ah_agent::contract::{AuxHead, AUX_COUNT, HUD_DIM};
+use anyhow::{ensure, Context, Result};
+use d2ah_agent::contract::{
+    AuxHead, AUX_COUNT, ENEMY_COLUMNS, HUD_DIM, SCREEN_HEIGHT, SCREEN_WIDTH,
+};
 use d2ah_agent::perception::{aim_column, enemy_column};
 use d2ah_bot::brain::{pixel_view, Aim};
 use d2ah_bot::policy::Policy;
+use image::{Rgb, RgbImage};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
@@ -65,14 +68,118 @@ pub struct PerceptionReport {
     pub aim_within_one: usize,
 }
 
+/// Pictures of what the heads made of the enemies: up to `per_kind` steps of each
+/// [`EnemyCall`], written to `dir`.
+#[derive(Debug, Clone)]
+pub struct Pictures<'a> {
+    pub dir: &'a Path,
+    pub per_kind: usize,
+}
+
+/// How a step's enemy reading went, against its labels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EnemyCall {
+    /// A labelled enemy the bot did not see.
+    Missed,
+    /// A labelled enemy the bot saw.
+    Seen,
+    /// An enemy the bot saw where the labels have none.
+    FalseAlarm,
+}
+
+impl EnemyCall {
+    pub const ALL: [EnemyCall; 3] = [EnemyCall::Missed, EnemyCall::Seen, EnemyCall::FalseAlarm];
+
+    fn of(truth: bool, said: bool) -> Option<EnemyCall> {
+        match (truth, said) {
+            (true, false) => Some(EnemyCall::Missed),
+            (true, true) => Some(EnemyCall::Seen),
+            (false, true) => Some(EnemyCall::FalseAlarm),
+            (false, false) => None,
+        }
+    }
+
+    /// The picture's file name.
+    pub fn file_name(self) -> &'static str {
+        match self {
+            EnemyCall::Missed => "missed.png",
+            EnemyCall::Seen => "seen.png",
+            EnemyCall::FalseAlarm => "false_alarms.png",
+        }
+    }
+}
+
+/// Screens across a picture, and how much each is scaled up.
+const PICTURE_COLUMNS: usize = 4;
+const PICTURE_SCALE: u32 = 3;
+/// Height of each of the two bars over a screen, and the gap between screens.
+const BAR: u32 = 6;
+const PICTURE_GAP: u32 = 4;
+
+/// One step's screen scaled up, under two bars split in the enemy columns: red where the
+/// labels put an enemy, green where the heads lit a column.
+fn tile(screen: &[u8], labelled: &[bool], lit: &[bool]) -> RgbImage {
+    let (w, h) = (SCREEN_WIDTH as u32, SCREEN_HEIGHT as u32);
+    let mut img = RgbImage::new(w * PICTURE_SCALE, 2 * BAR + h * PICTURE_SCALE);
+    let plane = SCREEN_WIDTH * SCREEN_HEIGHT;
+    for x in 0..img.width() {
+        let column = (x as usize * ENEMY_COLUMNS) / img.width() as usize;
+        for y in 0..BAR {
+            if labelled[column] {
+                img.put_pixel(x, y, Rgb([230, 30, 30]));
+            }
+            if lit[column] {
+                img.put_pixel(x, BAR + y, Rgb([30, 210, 30]));
+            }
+        }
+        for y in 0..h * PICTURE_SCALE {
+            let at = (y / PICTURE_SCALE) as usize * SCREEN_WIDTH + (x / PICTURE_SCALE) as usize;
+            let rgb = Rgb([screen[at], screen[plane + at], screen[2 * plane + at]]);
+            img.put_pixel(x, 2 * BAR + y, rgb);
+        }
+    }
+    img
+}
+
+/// Tiles in rows of [`PICTURE_COLUMNS`] on white.
+fn grid(tiles: &[RgbImage]) -> RgbImage {
+    let (tw, th) = (tiles[0].width(), tiles[0].height());
+    let across = tiles.len().min(PICTURE_COLUMNS) as u32;
+    let down = tiles.len().div_ceil(PICTURE_COLUMNS) as u32;
+    let mut img = RgbImage::from_pixel(
+        across * tw + (across - 1) * PICTURE_GAP,
+        down * th + (down - 1) * PICTURE_GAP,
+        Rgb([255, 255, 255]),
+    );
+    for (i, t) in tiles.iter().enumerate() {
+        let (col, row) = ((i % PICTURE_COLUMNS) as u32, (i / PICTURE_COLUMNS) as u32);
+        image::imageops::replace(
+            &mut img,
+            t,
+            i64::from(col * (tw + PICTURE_GAP)),
+            i64::from(row * (th + PICTURE_GAP)),
+        );
+    }
+    img
+}
+
+/// `count` indices spread evenly over `0..len` (all of them when `len <= count`).
+fn spread(len: usize, count: usize) -> Vec<usize> {
+    let count = count.min(len);
+    (0..count).map(|i| i * len / count).collect()
+}
+
 /// Runs `model` on every step of the recording at `demos` (the bot's inference path, one
 /// step at a time) and counts what its heads got right, reading them with
-/// `enemy_threshold` (the model card's if `None`).
+/// `enemy_threshold` (the model card's if `None`). With `pictures`, also writes what the
+/// heads made of the enemies, one picture per [`EnemyCall`] that happened, and returns
+/// their paths.
 pub fn measure(
     model: &Path,
     demos: &Path,
     enemy_threshold: Option<f32>,
-) -> Result<PerceptionReport> {
+    pictures: Option<Pictures>,
+) -> Result<(PerceptionReport, Vec<PathBuf>)> {
     let policy = Policy::load(model)?;
     let enemy_threshold = enemy_threshold.unwrap_or(policy.card().enemy_threshold);
     let recording = Demos::load(demos)?;
@@ -88,6 +195,8 @@ pub fn measure(
     let bar = ProgressBar::new(recording.len() as u64);
     bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} steps").unwrap());
     let mut screen = Vec::with_capacity(SCREEN_LEN);
+    // Per call: the steps, with the columns the heads lit on each.
+    let mut calls: Vec<Vec<(usize, Vec<bool>)>> = vec![Vec::new(); EnemyCall::ALL.len()];
     for row in 0..recording.len() {
         screen.clear();
         extend_screen(
@@ -98,10 +207,21 @@ pub fn measure(
         let out = policy.run(&screen, hud)?;
         let view = pixel_view(&out.aux_logits, enemy_threshold, Aim::Coarse);
         let targets = &recording.aux[row * width..(row + 1) * width];
-        report.enemy.add(
+        let (truth, said) = (
             targets[AuxHead::EnemyVisible as usize] > 0.5,
             view.frame.enemy_visible(),
         );
+        report.enemy.add(truth, said);
+        if let Some(call) = EnemyCall::of(truth, said).filter(|_| pictures.is_some()) {
+            let lit = (0..ENEMY_COLUMNS)
+                .map(|c| {
+                    out.aux_logits
+                        .get(AUX_COUNT + c)
+                        .is_some_and(|&l| l > enemy_threshold)
+                })
+                .collect();
+            calls[call as usize].push((row, lit));
+        }
         report.obstacle.add(
             targets[AuxHead::ObstacleAhead as usize] > 0.5,
             view.frame.obstacle_ahead,
@@ -116,7 +236,39 @@ pub fn measure(
         bar.inc(1);
     }
     bar.finish_and_clear();
-    Ok(report)
+    let mut written = Vec::new();
+    if let Some(Pictures { dir, per_kind }) = pictures {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("--pictures: creating {}", dir.display()))?;
+        for call in EnemyCall::ALL {
+            let steps = &calls[call as usize];
+            let tiles: Vec<RgbImage> = spread(steps.len(), per_kind)
+                .into_iter()
+                .map(|i| {
+                    let (row, lit) = &steps[i];
+                    let labelled: Vec<bool> = recording.aux[row * width..(row + 1) * width]
+                        .get(AUX_COUNT..)
+                        .map_or(vec![false; ENEMY_COLUMNS], |t| {
+                            t.iter().map(|&v| v > 0.5).collect()
+                        });
+                    tile(
+                        &recording.screen[row * SCREEN_LEN..(row + 1) * SCREEN_LEN],
+                        &labelled,
+                        lit,
+                    )
+                })
+                .collect();
+            if tiles.is_empty() {
+                continue;
+            }
+            let path = dir.join(call.file_name());
+            grid(&tiles)
+                .save(&path)
+                .with_context(|| format!("writing {}", path.display()))?;
+            written.push(path);
+        }
+    }
+    Ok((report, written))
 }
 
 impl PerceptionReport {
@@ -157,6 +309,33 @@ impl PerceptionReport {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn pictures_spread_their_steps_and_mark_the_columns() {
+        assert_eq!(spread(3, 16), vec![0, 1, 2]);
+        assert_eq!(spread(100, 4), vec![0, 25, 50, 75]);
+        assert!(spread(0, 4).is_empty());
+        let screen = vec![200u8; SCREEN_LEN];
+        let mut labelled = vec![false; ENEMY_COLUMNS];
+        labelled[0] = true;
+        let mut lit = vec![false; ENEMY_COLUMNS];
+        lit[ENEMY_COLUMNS - 1] = true;
+        let t = tile(&screen, &labelled, &lit);
+        let (w, h) = (
+            SCREEN_WIDTH as u32 * PICTURE_SCALE,
+            SCREEN_HEIGHT as u32 * PICTURE_SCALE,
+        );
+        assert_eq!((t.width(), t.height()), (w, h + 2 * BAR));
+        // Red over the first column, green under the last, the screen below.
+        assert_eq!(t.get_pixel(0, 0), &Rgb([230, 30, 30]));
+        assert_eq!(t.get_pixel(w - 1, 0), &Rgb([0, 0, 0]));
+        assert_eq!(t.get_pixel(w - 1, BAR), &Rgb([30, 210, 30]));
+        assert_eq!(t.get_pixel(0, BAR), &Rgb([0, 0, 0]));
+        assert_eq!(t.get_pixel(5, 2 * BAR + 5), &Rgb([200, 200, 200]));
+        let five = grid(&vec![t; 5]);
+        assert_eq!(five.width(), 4 * w + 3 * PICTURE_GAP);
+        assert_eq!(five.height(), 2 * (h + 2 * BAR) + PICTURE_GAP);
+    }
 
     #[test]
     fn detection_rates_count_hits_and_false_alarms_apart() {
