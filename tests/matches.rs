@@ -94,7 +94,6 @@ fn a_player_killed_mid_match_is_a_forfeit_and_nothing_hangs() {
     let dir = tempfile::tempdir().unwrap();
     let model = random_model(dir.path(), 13);
     let agent = format!("Doomed={}", outside_bot("--die-after 150"));
-    let start = Instant::now();
     let (report, _) = play_match(
         &model,
         "1",
@@ -105,14 +104,15 @@ fn a_player_killed_mid_match_is_a_forfeit_and_nothing_hangs() {
     );
     let doomed = row(&report, "Doomed");
     assert!(doomed["forfeit"].as_bool().unwrap(), "{report}");
-    assert!(!row(&report, "D2AH")["forfeit"].as_bool().unwrap());
-    assert_eq!(report["matches"][0]["status"], "aborted", "{report}");
-    // Called off by the host's 10 s step watchdog, long before 3 game minutes.
+    // Our bot fell with the host's engine when the match was called off: no forfeit.
     assert!(
-        start.elapsed() < Duration::from_secs(90),
-        "took {:?}",
-        start.elapsed()
+        !row(&report, "D2AH")["forfeit"].as_bool().unwrap(),
+        "{report}"
     );
+    // Called off by the host's step watchdog, not played out to its 3 game minutes.
+    assert_eq!(report["matches"][0]["status"], "aborted", "{report}");
+    let tics = report["matches"][0]["tics"].as_u64().unwrap();
+    assert!(tics < 3 * 60 * 35, "{report}");
     assert!(
         vizdoom::process::all_engines()
             .iter()

@@ -235,7 +235,8 @@ fn play_match(
             }
         }
     });
-    let mut exited: Vec<String> = Vec::new();
+    // Players whose process failed, and when the harness saw it.
+    let mut exited: Vec<(String, Instant)> = Vec::new();
     let mut timed_out = false;
     loop {
         if let Ok(text) = std::fs::read_to_string(&host_json) {
@@ -247,8 +248,10 @@ fn play_match(
             break;
         }
         for p in &mut players {
-            if !exited.contains(&p.name) && p.child.try_wait()?.is_some_and(|s| !s.success()) {
-                exited.push(p.name.clone());
+            if !exited.iter().any(|(name, _)| *name == p.name)
+                && p.child.try_wait()?.is_some_and(|s| !s.success())
+            {
+                exited.push((p.name.clone(), Instant::now()));
             }
         }
         if started.elapsed() > limit || interrupted.load(Ordering::SeqCst) {
@@ -257,6 +260,7 @@ fn play_match(
         }
         std::thread::sleep(Duration::from_millis(100));
     }
+    let called_off = Instant::now();
     // Let the host finish writing, then end everyone.
     let _ = wait_exit(&mut host.child, Duration::from_secs(5));
     drop(players);
@@ -289,11 +293,17 @@ fn play_match(
     // Entrants missing from the host's view did not play: they forfeit. A match that never
     // started cannot say who was missing (the engine names players only once all are in),
     // so every entrant of it is listed as forfeit. In a match called off midway, entrants
-    // whose process failed forfeit; after a completed match, how a player's process exits
-    // does not matter.
+    // whose process failed while it still ran forfeit. The host calls a match off only
+    // after a stall of its step timeout, and its engine goes with it: a player that fails
+    // in the last half of that, or after, is one the stall or the abort brought down.
+    // After a completed match, how a player's process exits does not matter.
+    let in_play = Duration::from_secs(HOST_STEP_TIMEOUT_S) / 2;
     for entrant in &plan.entrants {
         let name = entrant.name();
-        let failed = report.status != MatchStatus::Completed && exited.iter().any(|e| e == name);
+        let failed = report.status != MatchStatus::Completed
+            && exited
+                .iter()
+                .any(|(e, at)| e == name && called_off.duration_since(*at) > in_play);
         match report.players.iter_mut().find(|r| r.name == name) {
             Some(row) => row.forfeit |= failed,
             None => report.players.push(PlayerRow::absent(name)),
