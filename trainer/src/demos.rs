@@ -667,7 +667,7 @@ pub struct PretrainConfig {
     #[arg(long)]
     pub mirror: bool,
     /// Give the policy a column detector (`policy::ColumnDetector`) if it has none: a conv
-    /// branch from the encoder's first maps that adds to the aux logits, starting at zero.
+    /// branch from the screen that adds to the aux logits, starting at zero.
     #[serde(default)]
     #[arg(long)]
     pub column_detector: bool,

@@ -306,9 +306,9 @@ pub const DETECTOR_CUES: usize = 8;
 /// A branch for enemies a few pixels large, from the screen itself: a 5x5 conv at stride 2
 /// and a 3x3 at stride 2 keep a place every 4 screen pixels (18 x 32), with their own
 /// filters rather than the encoder's, and no dense trunk between them and the columns; a
-/// 3x3 and a 1x1 then give [`DETECTOR_CUES`] cues per place. Each cue's highest value down every column, wherever
-/// the enemy stands, feeds a dense layer to the aux logits, which it adds to. That dense
-/// layer starts at zero, so a policy given a detector starts as it was.
+/// 3x3 and a 1x1 then give [`DETECTOR_CUES`] cues per place. Each cue's highest value down
+/// every column, wherever the enemy stands, feeds a dense layer to the aux logits, which it
+/// adds to. That dense layer starts at zero, so a policy given a detector starts as it was.
 pub(crate) struct ColumnDetector {
     pub(crate) convs: [Conv; 4],
     pub(crate) mix: Dense,
