@@ -285,10 +285,11 @@ fn a_trace_has_one_row_per_decision_with_the_choices_taken() {
         .map(|s| s.name.as_str())
         .collect();
     assert_eq!(
-        &header[..6],
+        &header[..7],
         [
             "tic",
             "health",
+            "weapon_in_hand",
             "ammo",
             "worker",
             "p_enemy_visible",
@@ -296,11 +297,11 @@ fn a_trace_has_one_row_per_decision_with_the_choices_taken() {
         ]
     );
     // A model with enemy columns traces each of them after the flags.
-    let aux_end = 6 + d2ah_agent::contract::ENEMY_COLUMNS;
+    let aux_end = 7 + d2ah_agent::contract::ENEMY_COLUMNS;
     let columns: Vec<String> = (0..d2ah_agent::contract::ENEMY_COLUMNS)
         .map(|c| format!("p_enemy_column{c}"))
         .collect();
-    assert_eq!(&header[6..aux_end], columns.as_slice());
+    assert_eq!(&header[7..aux_end], columns.as_slice());
     let subs_end = aux_end + subs.len();
     assert_eq!(&header[aux_end..subs_end], subs.as_slice());
     assert_eq!(header[subs_end..], ["view_change"]);
@@ -317,12 +318,15 @@ fn a_trace_has_one_row_per_decision_with_the_choices_taken() {
         assert!(
             d2ah_agent::options::Worker::ALL
                 .iter()
-                .any(|w| w.name() == row[3]),
+                .any(|w| w.name() == row[4]),
             "{row:?}"
         );
-        let ammo: i32 = row[2].parse().unwrap();
+        // -1 on the odd tic with no weapon up.
+        let weapon: i64 = row[2].parse().unwrap();
+        assert!((-1..=7).contains(&weapon), "{row:?}");
+        let ammo: i32 = row[3].parse().unwrap();
         assert!(ammo >= 0, "{row:?}");
-        for p in &row[4..aux_end] {
+        for p in &row[5..aux_end] {
             let p: f32 = p.parse().unwrap();
             assert!((0.0..=1.0).contains(&p), "{row:?}");
         }

@@ -134,6 +134,8 @@ pub struct Brain {
     sightings: u32,
     /// Sightings in a row before it may fire; see [`Brain::set_fire_after`].
     fire_after: u32,
+    /// See [`Brain::set_attack_on_sight`].
+    attack_on_sight: bool,
 }
 
 /// The count of sightings in a row after a decision that `detected` an enemy or not, while
@@ -143,6 +145,30 @@ fn count_sightings(before: u32, detected: bool, holding: bool) -> u32 {
         (true, _) => before.saturating_add(1),
         (false, true) => before,
         (false, false) => 0,
+    }
+}
+
+/// Who runs the next decision's option.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Handover {
+    /// The running option goes on.
+    Keep,
+    /// The controller picks a worker (the running option ended, or none runs).
+    ToController,
+    /// The Attacker takes over at once, whatever the controller would pick.
+    ToAttacker,
+}
+
+/// The handover after a decision on which the `running` worker's option `ended` or not,
+/// with the heads having `sighted` an enemy (and attack on sight asked for,
+/// [`Brain::set_attack_on_sight`]). A sighting hands any other worker's option to the
+/// Attacker, ended or not; a running Attacker keeps its option.
+pub fn handover(running: Option<Worker>, ended: bool, sighted: bool) -> Handover {
+    match running {
+        Some(Worker::Attacker) if sighted && !ended => Handover::Keep,
+        _ if sighted => Handover::ToAttacker,
+        Some(_) if !ended => Handover::Keep,
+        _ => Handover::ToController,
     }
 }
 
@@ -333,6 +359,7 @@ impl Brain {
             aim: Aim::default(),
             sightings: 0,
             fire_after: 1,
+            attack_on_sight: false,
         }
     }
 
@@ -348,6 +375,16 @@ impl Brain {
     /// (`models/README.md`, session 17).
     pub fn set_fire_after(&mut self, sightings: u32) {
         self.fire_after = sightings;
+    }
+
+    /// Hands the play to the Attacker whenever the heads see an enemy, as the demonstrator's
+    /// labeller does, cutting short any other worker's option. Without it only the
+    /// Navigator's option ends on a sighting: the Collector's ends on a pickup or after
+    /// `max_steps` (resources are not seen by any head), so a Collector that meets an
+    /// enemy fires at it unaimed for up to 7 s. On the held-out maps it held 35% of the
+    /// decisions on which the shipped bot's heads saw an enemy (5-minute traces, seed 1).
+    pub fn set_attack_on_sight(&mut self, on: bool) {
+        self.attack_on_sight = on;
     }
 
     /// Plays at `tics` per decision instead of the model card's frame skip.
@@ -414,14 +451,20 @@ impl Brain {
             ),
             _ => true,
         };
-        if ends {
-            let worker = if self.policy.card().controller {
+        let running = self.option.map(|(worker, _)| worker);
+        let handover = handover(running, ends, self.attack_on_sight && detected);
+        let worker = match handover {
+            Handover::Keep => None,
+            Handover::ToAttacker => Some(Worker::Attacker),
+            Handover::ToController if !self.policy.card().controller => Some(Worker::Attacker),
+            Handover::ToController => {
                 let all = [true; d2ah_agent::contract::WORKER_COUNT];
                 let index = self.pick(&out.option_logits, &all);
-                Worker::from_index(index).expect("option index within the worker count")
-            } else {
-                Worker::Attacker
-            };
+                Some(Worker::from_index(index).expect("option index within the worker count"))
+            }
+        };
+        let new_option = worker.is_some();
+        if let Some(worker) = worker {
             self.option = Some((worker, 0));
         }
         let (worker, steps) = self.option.expect("an option is running");
@@ -436,7 +479,9 @@ impl Brain {
                 || aux_probabilities[AuxHead::ObstacleAhead as usize] > BLAST_NEAR_OBSTACLE,
             hud,
             usable_item: None,
-            turning_away: self.turning_away.filter(|_| frame.obstacle_ahead && !ends),
+            turning_away: self
+                .turning_away
+                .filter(|_| frame.obstacle_ahead && !new_option),
             enemy_bearing,
         };
         let allowed = if self.masks {
@@ -619,6 +664,28 @@ mod tests {
         // Gone from the heads and the hold: start again.
         assert_eq!(run(&[(true, true), (true, true), (false, false)]), 0);
         assert_eq!(count_sightings(u32::MAX, true, true), u32::MAX);
+    }
+
+    #[test]
+    fn a_sighting_hands_any_other_option_to_the_attacker() {
+        use Handover::*;
+        for worker in Worker::ALL {
+            assert_eq!(handover(Some(worker), false, false), Keep, "{worker:?}");
+            assert_eq!(
+                handover(Some(worker), true, false),
+                ToController,
+                "{worker:?}"
+            );
+            assert_eq!(handover(Some(worker), true, true), ToAttacker, "{worker:?}");
+            let cut_short = if worker == Worker::Attacker {
+                Keep
+            } else {
+                ToAttacker
+            };
+            assert_eq!(handover(Some(worker), false, true), cut_short, "{worker:?}");
+        }
+        assert_eq!(handover(None, true, false), ToController);
+        assert_eq!(handover(None, true, true), ToAttacker);
     }
 
     #[test]

@@ -117,6 +117,10 @@ struct PlayArgs {
     /// Fire only at an enemy the heads saw on this many decisions in a row (1: at once).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
     fire_after: u32,
+    /// Hand the play to the Attacker whenever the heads see an enemy, cutting short any
+    /// other worker's option, as the demonstrator's labeller does.
+    #[arg(long)]
+    attack_on_sight: bool,
     /// Seconds to wait for the host.
     #[arg(long, default_value_t = 30)]
     join_timeout: u64,
@@ -126,9 +130,9 @@ struct PlayArgs {
     /// Also write the score as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
-    /// Write one CSV row per decision here: tic, health, ammo in hand, the worker, the aux
-    /// heads' probabilities, the choice taken in each sub-space and the stall watch's view
-    /// change.
+    /// Write one CSV row per decision here: tic, health, the weapon slot in hand and its
+    /// ammo, the worker, the aux heads' probabilities, the choice taken in each sub-space and
+    /// the stall watch's view change.
     #[arg(long)]
     trace: Option<PathBuf>,
 }
@@ -299,6 +303,7 @@ fn run_play(args: PlayArgs) -> Result<()> {
             Aim::Coarse
         },
         fire_after: args.fire_after,
+        attack_on_sight: args.attack_on_sight,
         trace: args.trace,
     };
     let score = play(&config)?;

@@ -58,6 +58,8 @@ pub struct PlayConfig {
     pub aim: Aim,
     /// See [`Brain::set_fire_after`].
     pub fire_after: u32,
+    /// See [`Brain::set_attack_on_sight`].
+    pub attack_on_sight: bool,
     /// A CSV of every decision ([`Trace`]), for looking into how the bot plays.
     pub trace: Option<PathBuf>,
 }
@@ -182,6 +184,7 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
     brain.set_frame_skip(frame_skip);
     brain.set_aim(config.aim);
     brain.set_fire_after(config.fire_after);
+    brain.set_attack_on_sight(config.attack_on_sight);
     if let Some(logit) = config.enemy_threshold {
         brain.set_enemy_threshold(logit);
     }
@@ -299,6 +302,7 @@ impl Trace {
         let mut header = vec![
             "tic".to_string(),
             "health".into(),
+            "weapon_in_hand".into(),
             "ammo".into(),
             "worker".into(),
         ];
@@ -321,6 +325,7 @@ impl Trace {
         let mut row = vec![
             tic.to_string(),
             hud.health.to_string(),
+            hud.selected_weapon.to_string(),
             hud.selected_weapon_ammo.to_string(),
             decision.worker.name().to_string(),
         ];

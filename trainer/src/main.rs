@@ -550,6 +550,7 @@ fn main() -> Result<()> {
                 masks: true,
                 aim: d2ah_bot::brain::Aim::default(),
                 fire_after: 1,
+                attack_on_sight: false,
                 trace: None,
             };
             let score = d2ah_bot::player::play(&play)?;
