@@ -36,6 +36,48 @@ pub enum Aim {
     Fine,
 }
 
+impl Aim {
+    /// [`Aim::Fine`] when asked for (a `--fine-aim` flag), else [`Aim::Coarse`].
+    pub fn fine_if(fine: bool) -> Aim {
+        if fine {
+            Aim::Fine
+        } else {
+            Aim::Coarse
+        }
+    }
+}
+
+/// How the bot plays around what the model decides: the play-time options of `play` and
+/// of a `demos` student. The default is the shipped bot's play; each option was measured in
+/// matches and did not add frags there (`models/README.md`, sessions 17 and 19).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PlayStyle {
+    pub aim: Aim,
+    /// Fires only at an enemy the heads saw on this many decisions in a row (1: at once).
+    /// What they take for an enemy in a lamp or a wall's pattern mostly lasts a frame: on
+    /// the held-out maps 69% of the shipped bot's shots were at no enemy (`demos
+    /// --student`'s fire count), and 37% at 2.
+    pub fire_after: u32,
+    /// Hands the play to the Attacker whenever the heads see an enemy, as the
+    /// demonstrator's labeller does, cutting short any other worker's option
+    /// ([`handover`]). Without it only the Navigator's option ends on a sighting: the
+    /// Collector's ends on a pickup or after `max_steps` (resources are not seen by any
+    /// head), so a Collector that meets an enemy fires at it unaimed for up to 7 s. It held
+    /// 35% of the decisions on which the shipped bot's heads saw an enemy on the held-out
+    /// maps (5-minute traces, seed 1).
+    pub attack_on_sight: bool,
+}
+
+impl Default for PlayStyle {
+    fn default() -> PlayStyle {
+        PlayStyle {
+            aim: Aim::Coarse,
+            fire_after: 1,
+            attack_on_sight: false,
+        }
+    }
+}
+
 /// What the bot decided this step.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Decision {
@@ -129,13 +171,9 @@ pub struct Brain {
     frame_skip: u32,
     /// See [`pixel_view`]; the model card's unless set.
     enemy_threshold: f32,
-    aim: Aim,
+    style: PlayStyle,
     /// Decisions in a row on which the heads saw an enemy (the held aim keeps the count).
     sightings: u32,
-    /// Sightings in a row before it may fire; see [`Brain::set_fire_after`].
-    fire_after: u32,
-    /// See [`Brain::set_attack_on_sight`].
-    attack_on_sight: bool,
 }
 
 /// The count of sightings in a row after a decision that `detected` an enemy or not, while
@@ -161,7 +199,7 @@ pub enum Handover {
 
 /// The handover after a decision on which the `running` worker's option `ended` or not,
 /// with the heads having `sighted` an enemy (and attack on sight asked for,
-/// [`Brain::set_attack_on_sight`]). A sighting hands any other worker's option to the
+/// [`PlayStyle::attack_on_sight`]). A sighting hands any other worker's option to the
 /// Attacker, ended or not; a running Attacker keeps its option.
 pub fn handover(running: Option<Worker>, ended: bool, sighted: bool) -> Handover {
     match running {
@@ -356,35 +394,14 @@ impl Brain {
             stall: StallWatch::default(),
             frame_skip,
             enemy_threshold,
-            aim: Aim::default(),
+            style: PlayStyle::default(),
             sightings: 0,
-            fire_after: 1,
-            attack_on_sight: false,
         }
     }
 
-    /// Aims as `aim` says instead of [`Aim::Coarse`].
-    pub fn set_aim(&mut self, aim: Aim) {
-        self.aim = aim;
-    }
-
-    /// Fires only at an enemy the heads saw on `sightings` decisions in a row (1, the
-    /// default: at once). What they take for an enemy in a lamp or a wall's pattern mostly
-    /// lasts a frame: on the held-out maps 69% of the shipped bot's shots were at no enemy
-    /// (`demos --student`'s fire count), and 37% at 2. It did not add frags
-    /// (`models/README.md`, session 17).
-    pub fn set_fire_after(&mut self, sightings: u32) {
-        self.fire_after = sightings;
-    }
-
-    /// Hands the play to the Attacker whenever the heads see an enemy, as the demonstrator's
-    /// labeller does, cutting short any other worker's option. Without it only the
-    /// Navigator's option ends on a sighting: the Collector's ends on a pickup or after
-    /// `max_steps` (resources are not seen by any head), so a Collector that meets an
-    /// enemy fires at it unaimed for up to 7 s. On the held-out maps it held 35% of the
-    /// decisions on which the shipped bot's heads saw an enemy (5-minute traces, seed 1).
-    pub fn set_attack_on_sight(&mut self, on: bool) {
-        self.attack_on_sight = on;
+    /// Plays in `style` instead of the default [`PlayStyle`].
+    pub fn set_style(&mut self, style: PlayStyle) {
+        self.style = style;
     }
 
     /// Plays at `tics` per decision instead of the model card's frame skip.
@@ -419,7 +436,7 @@ impl Brain {
         let PixelView {
             mut frame,
             enemy_bearing,
-        } = pixel_view(&out.aux_logits, self.enemy_threshold, self.aim);
+        } = pixel_view(&out.aux_logits, self.enemy_threshold, self.style.aim);
         // A view that came back is an obstacle ahead, whatever the heads say, and
         // holds no live enemy: what they take for one there is a lamp or a pattern on the
         // wall (a real one moves, or shoots back), and aiming at it would hold the bot still.
@@ -452,7 +469,7 @@ impl Brain {
             _ => true,
         };
         let running = self.option.map(|(worker, _)| worker);
-        let handover = handover(running, ends, self.attack_on_sight && detected);
+        let handover = handover(running, ends, self.style.attack_on_sight && detected);
         let worker = match handover {
             Handover::Keep => None,
             Handover::ToAttacker => Some(Worker::Attacker),
@@ -473,7 +490,7 @@ impl Brain {
         let total = self.space.total();
         let logits = &out.action_logits[worker.index() * total..(worker.index() + 1) * total];
         let info = MaskInfo {
-            enemy_visible: frame.enemy_visible() && self.sightings >= self.fire_after,
+            enemy_visible: frame.enemy_visible() && self.sightings >= self.style.fire_after,
             obstacle_ahead: frame.obstacle_ahead,
             blast_near: frame.obstacle_ahead
                 || aux_probabilities[AuxHead::ObstacleAhead as usize] > BLAST_NEAR_OBSTACLE,
@@ -504,7 +521,7 @@ impl Brain {
         let mut buttons = self.space.decode(&joint)?;
         // Rule 5 has already chosen the turn's way; near the enemy its speed is the aim's.
         let fine_turn = enemy_bearing
-            .filter(|_| self.masks && self.aim == Aim::Fine && worker == Worker::Attacker)
+            .filter(|_| self.masks && self.style.aim == Aim::Fine && worker == Worker::Attacker)
             .and_then(|bearing| fine_aim_per_tic(bearing * FIELD_OF_VIEW_DEGREES, self.frame_skip));
         if let Some(per_tic) = fine_turn {
             self.space.set_turn(&mut buttons, per_tic);

@@ -2,7 +2,7 @@
 #![forbid(unsafe_code)]
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
-use d2ah_bot::brain::{Aim, Sampling};
+use d2ah_bot::brain::{Aim, PlayStyle, Sampling};
 use d2ah_bot::harness::{self, Entrant, MatchPlan};
 use d2ah_bot::host::{host, HostConfig};
 use d2ah_bot::player::{play, Arena, PlayConfig};
@@ -110,17 +110,8 @@ struct PlayArgs {
     /// card's by default); lower sees more enemies and more phantoms.
     #[arg(long, allow_hyphen_values = true)]
     enemy_threshold: Option<f32>,
-    /// Aim between enemy columns as their scores split, and near the enemy turn onto it in
-    /// one decision, instead of at the column's centre with the turn choices' fixed speeds.
-    #[arg(long)]
-    fine_aim: bool,
-    /// Fire only at an enemy the heads saw on this many decisions in a row (1: at once).
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
-    fire_after: u32,
-    /// Hand the play to the Attacker whenever the heads see an enemy, cutting short any
-    /// other worker's option, as the demonstrator's labeller does.
-    #[arg(long)]
-    attack_on_sight: bool,
+    #[command(flatten)]
+    style: StyleArgs,
     /// Seconds to wait for the host.
     #[arg(long, default_value_t = 30)]
     join_timeout: u64,
@@ -135,6 +126,32 @@ struct PlayArgs {
     /// the stall watch's view change.
     #[arg(long)]
     trace: Option<PathBuf>,
+}
+
+/// The play-time options ([`PlayStyle`]), off by default.
+#[derive(Args)]
+struct StyleArgs {
+    /// Aim between enemy columns as their scores split, and near the enemy turn onto it in
+    /// one decision, instead of at the column's centre with the turn choices' fixed speeds.
+    #[arg(long)]
+    fine_aim: bool,
+    /// Fire only at an enemy the heads saw on this many decisions in a row (1: at once).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    fire_after: u32,
+    /// Hand the play to the Attacker whenever the heads see an enemy, cutting short any
+    /// other worker's option, as the demonstrator's labeller does.
+    #[arg(long)]
+    attack_on_sight: bool,
+}
+
+impl StyleArgs {
+    fn style(&self) -> PlayStyle {
+        PlayStyle {
+            aim: Aim::fine_if(self.fine_aim),
+            fire_after: self.fire_after,
+            attack_on_sight: self.attack_on_sight,
+        }
+    }
 }
 
 #[derive(Args)]
@@ -297,13 +314,7 @@ fn run_play(args: PlayArgs) -> Result<()> {
         join_timeout_s: args.join_timeout,
         step_timeout_s: args.step_timeout,
         masks: !args.no_masks,
-        aim: if args.fine_aim {
-            Aim::Fine
-        } else {
-            Aim::Coarse
-        },
-        fire_after: args.fire_after,
-        attack_on_sight: args.attack_on_sight,
+        style: args.style.style(),
         trace: args.trace,
     };
     let score = play(&config)?;

@@ -1,6 +1,6 @@
 //! `d2ah-bot play`: one bot in one game, local or joined to a host, until the match or
 //! the episodes end.
-use crate::brain::{Aim, Brain, Decision, Sampling};
+use crate::brain::{Brain, Decision, PlayStyle, Sampling};
 use crate::policy::Policy;
 use crate::setup::{pixel_game, use_map, MapRef, Timing};
 use crate::{BotError, Result};
@@ -55,11 +55,7 @@ pub struct PlayConfig {
     pub step_timeout_s: u64,
     /// The rule-based action masks at play time.
     pub masks: bool,
-    pub aim: Aim,
-    /// See [`Brain::set_fire_after`].
-    pub fire_after: u32,
-    /// See [`Brain::set_attack_on_sight`].
-    pub attack_on_sight: bool,
+    pub style: PlayStyle,
     /// A CSV of every decision ([`Trace`]), for looking into how the bot plays.
     pub trace: Option<PathBuf>,
 }
@@ -182,9 +178,7 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
         .unwrap_or(brain.policy().card().inputs.frame_skip)
         .max(1);
     brain.set_frame_skip(frame_skip);
-    brain.set_aim(config.aim);
-    brain.set_fire_after(config.fire_after);
-    brain.set_attack_on_sight(config.attack_on_sight);
+    brain.set_style(config.style);
     if let Some(logit) = config.enemy_threshold {
         brain.set_enemy_threshold(logit);
     }

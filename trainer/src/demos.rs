@@ -28,7 +28,7 @@ use d2ah_agent::options::{label_option, Worker};
 use d2ah_agent::perception::{aim_class, aim_column, aux_targets, mirror_aux, FrameInfo, Sighting};
 use d2ah_agent::rng::SplitMix64;
 use d2ah_agent::scripted::{scripted_action, Route};
-use d2ah_bot::brain::{Aim, Brain, Sampling};
+use d2ah_bot::brain::{Aim, Brain, PlayStyle, Sampling};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
@@ -75,7 +75,7 @@ pub struct DemoConfig {
     #[serde(default)]
     pub student_fine_aim: bool,
     /// The student fires only at an enemy seen on this many decisions in a row
-    /// ([`Brain::set_fire_after`]; 1 in recordings from before it was a setting).
+    /// ([`PlayStyle::fire_after`]; 1 in recordings from before it was a setting).
     #[serde(default = "one")]
     pub student_fire_after: u32,
 }
@@ -463,10 +463,11 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                     path.display()
                 );
                 let mut brain = Brain::new(policy, Sampling::Greedy, true);
-                if config.student_fine_aim {
-                    brain.set_aim(Aim::Fine);
-                }
-                brain.set_fire_after(config.student_fire_after);
+                brain.set_style(PlayStyle {
+                    aim: Aim::fine_if(config.student_fine_aim),
+                    fire_after: config.student_fire_after,
+                    ..PlayStyle::default()
+                });
                 Ok(brain)
             })
             .collect::<Result<Vec<_>>>()?,

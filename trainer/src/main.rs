@@ -548,9 +548,7 @@ fn main() -> Result<()> {
                 join_timeout_s: 30,
                 step_timeout_s: 10,
                 masks: true,
-                aim: d2ah_bot::brain::Aim::default(),
-                fire_after: 1,
-                attack_on_sight: false,
+                style: d2ah_bot::brain::PlayStyle::default(),
                 trace: None,
             };
             let score = d2ah_bot::player::play(&play)?;
