@@ -304,7 +304,7 @@ fn a_trace_has_one_row_per_decision_with_the_choices_taken() {
     assert_eq!(&header[7..aux_end], columns.as_slice());
     let subs_end = aux_end + subs.len();
     assert_eq!(&header[aux_end..subs_end], subs.as_slice());
-    assert_eq!(header[subs_end..], ["view_change"]);
+    assert_eq!(header[subs_end..], ["view_change", "sighted"]);
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
     let decisions = read_json(&score)["decisions"].as_u64().unwrap();
     assert!(decisions > 0);
@@ -344,7 +344,47 @@ fn a_trace_has_one_row_per_decision_with_the_choices_taken() {
         }
         let change: f32 = row[subs_end].parse().unwrap();
         assert!(change >= 0.0, "{row:?}");
+        assert!(["0", "1"].contains(&row[subs_end + 1]), "{row:?}");
     }
+}
+
+/// The workers the shipped bot ran on the decisions its heads sighted an enemy, in a traced
+/// 2-minute deathmatch on test02.
+fn workers_on_sightings(dir: &std::path::Path, extra: &[&str]) -> Vec<String> {
+    let model =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/d2ah_deathmatch.onnx");
+    let trace = dir.join("sightings.csv");
+    let mut args = vec!["--trace", trace.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let (code, out, err) = play_test02(&model, "2", &args);
+    assert_eq!(code, Some(0), "{out} {err}");
+    let text = std::fs::read_to_string(&trace).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let column = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (worker, sighted) = (column("worker"), column("sighted"));
+    lines
+        .map(|line| line.split(',').collect::<Vec<_>>())
+        .filter(|row| row[sighted] == "1")
+        .map(|row| row[worker].to_string())
+        .collect()
+}
+
+#[test]
+fn attack_on_sight_hands_every_sighting_to_the_attacker() {
+    let dir = tempfile::tempdir().unwrap();
+    let attacker = d2ah_agent::options::Worker::Attacker.name();
+    let default = workers_on_sightings(dir.path(), &[]);
+    assert!(
+        default.iter().any(|w| w != attacker),
+        "without the option other workers run on sightings: {default:?}"
+    );
+    let handed = workers_on_sightings(dir.path(), &["--attack-on-sight"]);
+    assert!(!handed.is_empty());
+    assert!(
+        handed.iter().all(|w| w == attacker),
+        "every sighting is the Attacker's: {handed:?}"
+    );
 }
 
 #[test]

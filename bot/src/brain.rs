@@ -92,6 +92,10 @@ pub struct Decision {
     pub seen: FrameInfo,
     /// How much the view changed since [`STALL_LAG`] decisions ago ([`StallWatch::stalled`]).
     pub view_change: f32,
+    /// Whether the heads saw an enemy on this decision itself (not the held aim, and not in
+    /// a stall): what counts toward [`PlayStyle::fire_after`] and hands the play over with
+    /// [`PlayStyle::attack_on_sight`].
+    pub sighted: bool,
 }
 
 /// What the pixel-derived heads see in one frame.
@@ -537,6 +541,7 @@ impl Brain {
             aux_probabilities,
             seen: frame,
             view_change,
+            sighted: detected,
         })
     }
 

@@ -269,10 +269,12 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
     Ok(score)
 }
 
-/// Decisions as CSV rows: `tic,health,ammo,worker,p_<aux head>...,<sub-space>...,view_change`
-/// with the ammunition of the weapon in hand as the HUD shows it, the name of the choice
-/// taken in each sub-space and the stall watch's measure of how much the view changed
-/// (`inf` until it has a view a second old).
+/// Decisions as CSV rows:
+/// `tic,health,weapon_in_hand,ammo,worker,p_<aux head>...,<sub-space>...,view_change,sighted`
+/// with the slot and ammunition of the weapon in hand as the HUD shows them, the name of the
+/// choice taken in each sub-space, the stall watch's measure of how much the view changed
+/// (`inf` until it has a view a second old) and whether the heads saw an enemy on the
+/// decision itself ([`Decision::sighted`], 0 or 1).
 pub struct Trace {
     path: PathBuf,
     out: std::io::LineWriter<std::fs::File>,
@@ -306,6 +308,7 @@ impl Trace {
         }
         header.extend(trace.space.sub_spaces.iter().map(|sub| sub.name.clone()));
         header.push("view_change".into());
+        header.push("sighted".into());
         trace.line(&header.join(","))?;
         Ok(trace)
     }
@@ -332,6 +335,7 @@ impl Trace {
                 .map(|(sub, &i)| sub.choices[i].name.clone()),
         );
         row.push(format!("{:.4}", decision.view_change));
+        row.push(u8::from(decision.sighted).to_string());
         self.line(&row.join(","))
     }
 
