@@ -122,8 +122,8 @@ struct PlayArgs {
     #[arg(long)]
     json: Option<PathBuf>,
     /// Write one CSV row per decision here: tic, health, the weapon slot in hand and its
-    /// ammo, the worker, the aux heads' probabilities, the choice taken in each sub-space and
-    /// the stall watch's view change.
+    /// ammo, the worker, the aux heads' probabilities, the choice taken in each sub-space,
+    /// the stall watch's view change and whether the heads saw an enemy on that decision.
     #[arg(long)]
     trace: Option<PathBuf>,
 }
