@@ -323,7 +323,8 @@ fn a_trace_has_one_row_per_decision_with_the_choices_taken() {
         );
         // -1 on the odd tic with no weapon up.
         let weapon: i64 = row[2].parse().unwrap();
-        assert!((-1..=7).contains(&weapon), "{row:?}");
+        let slots = d2ah_agent::obs::WEAPON_SLOTS as i64;
+        assert!((-1..=slots).contains(&weapon), "{row:?}");
         let ammo: i32 = row[3].parse().unwrap();
         assert!(ammo >= 0, "{row:?}");
         for p in &row[5..aux_end] {
