@@ -31,7 +31,7 @@ use d2ah_maps::{Map, Wad};
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-use vizdoom::multiplayer::{add_bots, parse_obituary, FragLog};
+use vizdoom::multiplayer::{add_bots, parse_obituary, FragLog, Killer};
 use vizdoom::{Button, Game, GameVariable, Mode};
 
 /// The host and 7 built-in bots.
@@ -534,6 +534,7 @@ fn play(wad: &Path) -> MatchReport {
             .push(format!("server players {:?}", report.players));
     }
     let names = report.players.clone();
+    let mut players = server.players;
 
     let mut log = FragLog::default();
     let mut was_dead = false;
@@ -562,7 +563,8 @@ fn play(wad: &Path) -> MatchReport {
             }
         }
         report.tics = tic;
-        for line in state.notifications.lines() {
+        let notes = state.notifications.to_string();
+        for line in notes.lines() {
             let Some(obituary) = parse_obituary(line.trim(), &names) else {
                 continue;
             };
@@ -570,13 +572,12 @@ fn play(wad: &Path) -> MatchReport {
                 report.arrival_obituaries += 1;
             } else if line.contains("teleporting") || line.contains("telefrag") {
                 report.telefrags += 1;
-            } else if obituary.killer.as_deref().is_some_and(|k| k != HOST) {
+            } else if matches!(&obituary.killer, Killer::Player(k) if k != HOST) {
                 report.kills += 1;
-            } else if obituary.killer.is_none() && !obituary.by_monster && obituary.victim != HOST {
+            } else if obituary.killer == Killer::SelfOrWorld && obituary.victim != HOST {
                 report.suicides += 1;
             }
         }
-        log.record(&state.notifications, &names);
         for seen in &state.labels {
             let Some(kind) = PICKUP_CLASSES
                 .iter()
@@ -606,6 +607,11 @@ fn play(wad: &Path) -> MatchReport {
             seen_of_kind.insert(seen.object_name.clone());
         }
         let at = (state.game_variables[0], state.game_variables[1]);
+        // Frag counts with the obituaries, for a barrel's unnamed killer.
+        if !notes.is_empty() {
+            players = game.server_state().unwrap().players;
+        }
+        log.record(&notes, &players);
         // Dead: no input, so the forced respawn leaves the host standing on its start.
         if dead {
             was_dead = true;

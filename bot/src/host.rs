@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::time::Duration;
 use vizdoom::multiplayer::{add_bots, notification_tics, FragLog, HostSettings};
-use vizdoom::{Game, Timeouts};
+use vizdoom::{Game, PlayerSlot, Timeouts};
 
 /// The host's own name; it watches and is left out of the results.
 pub const HOST_NAME: &str = "_host";
@@ -60,8 +60,7 @@ pub struct HostedMatch {
     pub timelimit_tics: u32,
     pub players: Vec<PlayerRow>,
     /// The engine's own frag count per player still in the game at the end of a completed
-    /// match, for comparison with the rows' obituary count (the rules differ: the engine
-    /// credits a barrel's death to whoever set it off, which no obituary names).
+    /// match, as a cross-check of the rows' obituary count.
     #[serde(default)]
     pub engine_frags: std::collections::BTreeMap<String, i32>,
     pub demo: Option<PathBuf>,
@@ -146,8 +145,8 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
     let mut seen: Vec<(String, u32)> = Vec::new();
     // Who held each player number, for the demo's sidecar.
     let mut slots: Vec<DemoPlayer> = Vec::new();
-    let mut names: Vec<String> = Vec::new();
-    refresh(&mut game, 0, &mut names, &mut seen, &mut slots)?;
+    let mut players: Vec<PlayerSlot> = Vec::new();
+    refresh(&mut game, 0, &mut players, &mut seen, &mut slots)?;
     let outcome = (|| -> Result<()> {
         while !game.is_episode_finished()? {
             game.advance_action(1, true)?;
@@ -158,9 +157,9 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
             // On news, and once a game second as well: a player who joins late, is in no
             // obituary and leaves as the match ends would otherwise never be seen.
             if !notes.is_empty() || new_second {
-                refresh(&mut game, tic, &mut names, &mut seen, &mut slots)?;
+                refresh(&mut game, tic, &mut players, &mut seen, &mut slots)?;
             }
-            log.record(&notes, &names);
+            log.record(&notes, &players);
             result.tics = tic;
             if new_second {
                 progress(tic, timelimit_tics);
@@ -177,7 +176,7 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
     };
     // After an abort the engine is gone: the names seen while it ran are all there is.
     if outcome.is_ok() {
-        refresh(&mut game, result.tics, &mut names, &mut seen, &mut slots)?;
+        refresh(&mut game, result.tics, &mut players, &mut seen, &mut slots)?;
         result.engine_frags = game
             .server_state()?
             .players
@@ -258,17 +257,17 @@ impl DemoInfo {
     }
 }
 
-/// Reads the players in game at `tic`: their names (for the obituaries), everyone seen so
-/// far, and who holds which player number.
+/// Reads the players in game at `tic`: their names and frag counts (for the obituaries),
+/// everyone seen so far, and who holds which player number.
 fn refresh(
     game: &mut Game,
     tic: u32,
-    names: &mut Vec<String>,
+    players: &mut Vec<PlayerSlot>,
     seen: &mut Vec<(String, u32)>,
     slots: &mut Vec<DemoPlayer>,
 ) -> Result<()> {
-    let players = game.server_state()?.players;
-    for p in &players {
+    *players = game.server_state()?.players;
+    for p in players.iter() {
         let number = p.slot as u32 + 1;
         if !slots.iter().any(|s| s.number == number && s.name == p.name) {
             slots.retain(|s| s.number != number);
@@ -279,13 +278,12 @@ fn refresh(
         }
     }
     slots.sort_by_key(|s| s.number);
-    *names = players.into_iter().map(|p| p.name).collect();
-    remember(seen, names, tic);
+    remember(seen, players, tic);
     Ok(())
 }
 
-fn remember(seen: &mut Vec<(String, u32)>, names: &[String], tic: u32) {
-    for name in names {
+fn remember(seen: &mut Vec<(String, u32)>, players: &[PlayerSlot], tic: u32) {
+    for PlayerSlot { name, .. } in players {
         match seen.iter_mut().find(|(seen_name, _)| seen_name == name) {
             Some((_, last)) => *last = tic,
             None => seen.push((name.clone(), tic)),

@@ -197,7 +197,7 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
     let format = game.screen_format()?;
     let mut screen = vec![0f32; SCREEN_CHANNELS * SCREEN_HEIGHT * SCREEN_WIDTH];
     let mut log = FragLog::default();
-    let mut names: Vec<String> = Vec::new();
+    let mut players: Vec<vizdoom::PlayerSlot> = Vec::new();
     let mut score = Score {
         name: config.name.clone(),
         ..Score::default()
@@ -228,16 +228,12 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
                 alive = Some((Hud::from_values(state.game_variables)?, state.tic));
             }
             if multiplayer {
-                // Names change as players join; read them only when there is news.
+                // Names change as players join, frag counts as they score; read them only
+                // when there is news.
                 if !notes.is_empty() {
-                    names = game
-                        .server_state()?
-                        .players
-                        .into_iter()
-                        .map(|p| p.name)
-                        .collect();
+                    players = game.server_state()?.players;
                 }
-                log.record(&notes, &names);
+                log.record(&notes, &players);
             }
         }
         if dead {

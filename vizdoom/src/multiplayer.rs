@@ -1,6 +1,6 @@
 //! Multiplayer the way the Visual Doom AI Competition ran it: a host with the
 //! competition's server settings, players that join it by address, built-in bots.
-use crate::{Error, Game, Result};
+use crate::{Error, Game, PlayerSlot, Result};
 use std::time::Duration;
 
 /// The default port of ZDoom multiplayer.
@@ -165,19 +165,31 @@ pub fn add_bots(game: &mut Game, count: usize) -> Result<()> {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Obituary {
     pub victim: String,
-    /// `None` for suicides, deaths by the world (falling, slime, crushing) and by a
-    /// monster of the map.
-    pub killer: Option<String>,
-    /// Killed by a monster ("... was killed by a zombie."): a death, yet no suicide, as
-    /// the engine takes no frag for it.
-    pub by_monster: bool,
+    pub killer: Killer,
+}
+
+/// Who or what an obituary says killed its victim, which tells whose frag count the engine
+/// moved.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Killer {
+    /// Another player, who gains a frag.
+    Player(String),
+    /// The victim's own hand or the world (falling, slime, crushing): the victim loses a frag.
+    SelfOrWorld,
+    /// One of the map's monsters ("... was killed by a zombie."): no frag moves.
+    Monster,
+    /// An exploding barrel ("... went boom."): the victim loses nothing and the player who
+    /// set the barrel off, whom the obituary does not name, gains a frag (seen in 126 of
+    /// 126 such deaths in session 16-19's match reports, against the engine's frag counts).
+    Barrel,
 }
 
 /// What follows the victim's name in the obituaries of suicides and of deaths by the
 /// world, for which the engine takes a frag (ZDoom's OB_SUICIDE, OB_FALLING, OB_CRUSH,
-/// OB_EXIT, OB_WATER, OB_SLIME, OB_LAVA, OB_BARREL, OB_SPLASH, OB_R_SPLASH, OB_KILLEDSELF,
-/// OB_DEFAULT). A death without a player killer and none of these is by a monster.
-const WORLD_DEATHS: [&str; 12] = [
+/// OB_EXIT, OB_WATER, OB_SLIME, OB_LAVA, OB_SPLASH, OB_R_SPLASH, OB_KILLEDSELF,
+/// OB_DEFAULT). A death without a player killer, by no barrel ([`BARREL_DEATH`]) and none
+/// of these is by a monster.
+const WORLD_DEATHS: [&str; 11] = [
     "suicides",
     "fell too far",
     "was squished",
@@ -185,12 +197,14 @@ const WORLD_DEATHS: [&str; 12] = [
     "can't swim",
     "mutated",
     "melted",
-    "went boom",
     "stood in the wrong spot",
     "should have stood back",
     "killed ",
     "died",
 ];
+
+/// ZDoom's OB_BARREL after the victim's name.
+const BARREL_DEATH: &str = "went boom";
 
 /// The longest known name `text` starts with.
 fn leading_name<'a>(text: &str, names: &'a [String]) -> Option<&'a String> {
@@ -245,20 +259,25 @@ pub fn parse_obituary(line: &str, names: &[String]) -> Option<Obituary> {
     if !VERBS.contains(&first_word) {
         return None;
     }
-    let killer = names
+    let killer = match names
         .iter()
         .filter(|n| !n.is_empty() && *n != victim)
         .filter_map(|n| rest.find(n.as_str()).map(|at| (at, n)))
         .min_by_key(|(at, n)| (*at, usize::MAX - n.len()))
-        .map(|(_, n)| n.clone());
-    let by_monster = killer.is_none()
-        && !WORLD_DEATHS
+    {
+        Some((_, name)) => Killer::Player(name.clone()),
+        None if rest[1..].starts_with(BARREL_DEATH) => Killer::Barrel,
+        None if WORLD_DEATHS
             .iter()
-            .any(|words| rest[1..].starts_with(words));
+            .any(|words| rest[1..].starts_with(words)) =>
+        {
+            Killer::SelfOrWorld
+        }
+        None => Killer::Monster,
+    };
     Some(Obituary {
         victim: victim.clone(),
         killer,
-        by_monster,
     })
 }
 
@@ -287,10 +306,15 @@ impl PlayerRecord {
 /// messages (an obituary the engine's frag count had, and the join messages). The windows
 /// then overlap by one tic, and what the previous state already showed (the longest tail of
 /// its lines that opens this one) is not counted twice.
+///
+/// A barrel's kill ([`Killer::Barrel`]) goes to a player whose engine frag count, read with
+/// the obituary, is ahead of the record's: the obituary names no one else.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct FragLog {
     records: std::collections::BTreeMap<String, PlayerRecord>,
     previous: Vec<String>,
+    /// Barrel deaths whose killer no frag count has shown yet.
+    unclaimed_barrel_kills: u32,
 }
 
 /// The notifications buffer, in tics, for states `step` tics apart (see [`FragLog`]).
@@ -300,8 +324,8 @@ pub fn notification_tics(step: u32) -> u32 {
 
 impl FragLog {
     /// Counts every obituary in `notifications` (one message per line) that the previous
-    /// call did not already show.
-    pub fn record(&mut self, notifications: &str, names: &[String]) {
+    /// call did not already show, among `players` as the server shows them at that tic.
+    pub fn record(&mut self, notifications: &str, players: &[PlayerSlot]) {
         let lines: Vec<String> = notifications
             .lines()
             .map(|l| l.trim().to_string())
@@ -312,8 +336,9 @@ impl FragLog {
             .rev()
             .find(|&k| prev[prev.len() - k..] == lines[..k])
             .unwrap_or(0);
+        let names: Vec<String> = players.iter().map(|p| p.name.clone()).collect();
         for line in &lines[overlap..] {
-            let Some(obituary) = parse_obituary(line, names) else {
+            let Some(obituary) = parse_obituary(line, &names) else {
                 continue;
             };
             self.records
@@ -321,9 +346,10 @@ impl FragLog {
                 .or_default()
                 .deaths += 1;
             match obituary.killer {
-                Some(killer) => self.records.entry(killer).or_default().kills += 1,
-                None if obituary.by_monster => {}
-                None => {
+                Killer::Player(killer) => self.records.entry(killer).or_default().kills += 1,
+                Killer::Monster => {}
+                Killer::Barrel => self.unclaimed_barrel_kills += 1,
+                Killer::SelfOrWorld => {
                     let cause = line[obituary.victim.len()..].trim().to_string();
                     let record = self.records.entry(obituary.victim).or_default();
                     record.suicides += 1;
@@ -332,6 +358,16 @@ impl FragLog {
             }
         }
         self.previous = lines;
+        for player in players {
+            if self.unclaimed_barrel_kills == 0 {
+                break;
+            }
+            let record = self.records.entry(player.name.clone()).or_default();
+            let ahead = (i64::from(player.frags) - record.frags()).max(0) as u32;
+            let claimed = ahead.min(self.unclaimed_barrel_kills);
+            record.kills += claimed;
+            self.unclaimed_barrel_kills -= claimed;
+        }
     }
 
     pub fn get(&self, name: &str) -> PlayerRecord {
@@ -428,6 +464,21 @@ mod tests {
             .collect()
     }
 
+    /// The players of [`names`] with these frag counts.
+    fn players(frags: [i32; 4]) -> Vec<PlayerSlot> {
+        names()
+            .into_iter()
+            .zip(frags)
+            .enumerate()
+            .map(|(slot, (name, frags))| PlayerSlot {
+                slot,
+                name,
+                frags,
+                afk: false,
+            })
+            .collect()
+    }
+
     #[test]
     fn obituaries_name_victims_and_killers() {
         let n = names();
@@ -436,8 +487,7 @@ mod tests {
             kill,
             Obituary {
                 victim: "Rambo".into(),
-                killer: Some("Bot2".into()),
-                by_monster: false,
+                killer: Killer::Player("Bot2".into()),
             }
         );
         let suicide = parse_obituary("Bot2 killed himself.", &n).unwrap();
@@ -445,24 +495,23 @@ mod tests {
             suicide,
             Obituary {
                 victim: "Bot2".into(),
-                killer: None,
-                by_monster: false,
+                killer: Killer::SelfOrWorld,
             }
         );
-        assert_eq!(
-            parse_obituary("D2AH fell too far.", &n).unwrap().killer,
-            None
-        );
         // A monster's kill is a death, not a suicide; the world's is a suicide.
-        let zombie = parse_obituary("D2AH was killed by a zombie.", &n).unwrap();
-        assert!(zombie.by_monster && zombie.killer.is_none());
-        for world in ["D2AH went boom.", "D2AH was squished.", "D2AH died."] {
-            assert!(!parse_obituary(world, &n).unwrap().by_monster, "{world}");
+        for (line, killer) in [
+            ("D2AH fell too far.", Killer::SelfOrWorld),
+            ("D2AH was squished.", Killer::SelfOrWorld),
+            ("D2AH died.", Killer::SelfOrWorld),
+            ("D2AH was killed by a zombie.", Killer::Monster),
+            ("D2AH went boom.", Killer::Barrel),
+        ] {
+            assert_eq!(parse_obituary(line, &n).unwrap().killer, killer, "{line}");
         }
         let mut log = FragLog::default();
         log.record(
             "D2AH was perforated by a shotgun zombie.\nD2AH should have stood back.",
-            &n,
+            &players([0; 4]),
         );
         assert_eq!(
             log.get("D2AH"),
@@ -479,7 +528,7 @@ mod tests {
 
     #[test]
     fn overlapping_notification_windows_count_each_obituary_once() {
-        let n = names();
+        let n = players([0, 0, 0, 0]);
         let mut log = FragLog::default();
         let a = "Rambo was mutilated by D2AH's missile.";
         let b = "D2AH killed himself.";
@@ -510,7 +559,7 @@ mod tests {
 
     #[test]
     fn frag_log_counts_kills_suicides_and_deaths() {
-        let n = names();
+        let n = players([0, 0, 0, 0]);
         let mut log = FragLog::default();
         log.record(
             "Rambo was mutilated by D2AH's missile.\nD2AH killed himself.\n",
@@ -537,6 +586,30 @@ mod tests {
             }
         );
         assert_eq!(log.get("Nobody"), PlayerRecord::default());
+    }
+
+    #[test]
+    fn a_barrels_kill_goes_to_the_player_the_engine_credits() {
+        let mut log = FragLog::default();
+        // Bot2 set the barrel off: its frag count is one ahead of its record.
+        log.record("Rambo went boom.", &players([0, 1, 0, 0]));
+        assert_eq!(log.get("Bot2").kills, 1);
+        assert_eq!(
+            log.get("Rambo"),
+            PlayerRecord {
+                deaths: 1,
+                ..PlayerRecord::default()
+            }
+        );
+        // A barrel death no frag count shows yet waits for the one that does.
+        log.record("D2AH went boom.", &players([0, 1, 0, 0]));
+        assert_eq!(log.get("Rambo").kills, 0);
+        log.record("", &players([0, 1, 1, 0]));
+        assert_eq!(log.get("Rambo").kills, 1);
+        assert_eq!((log.get("D2AH").deaths, log.get("D2AH").suicides), (1, 0));
+        // A frag count ahead with no barrel death to explain it takes nothing.
+        log.record("", &players([1, 1, 1, 0]));
+        assert_eq!(log.get("Bot").kills, 0);
     }
 
     #[test]
