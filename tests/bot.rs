@@ -27,6 +27,47 @@ fn one_line_error(code: Option<i32>, stderr: &str, expect: &str) {
     assert!(line.contains(expect), "{line:?} should name {expect:?}");
 }
 
+#[test]
+fn a_model_with_resource_columns_traces_where_it_sees_a_pickup() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("resources.onnx");
+    let (code, out, err) = run_bin(
+        "d2ah-train",
+        &[
+            "init",
+            "--out",
+            model.to_str().unwrap(),
+            "--seed",
+            "4",
+            "--resource-columns",
+        ],
+        Duration::from_secs(120),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    let policy = d2ah_bot::policy::Policy::load(&model).unwrap();
+    assert!(policy.resource_columns());
+    assert!(
+        !d2ah_bot::policy::Policy::load(&random_model(dir.path(), 4))
+            .unwrap()
+            .resource_columns()
+    );
+    let trace = dir.path().join("trace.csv");
+    let (code, out, err) = play_basic(&model, &["--trace", trace.to_str().unwrap()]);
+    assert_eq!(code, Some(0), "{out} {err}");
+    let text = std::fs::read_to_string(&trace).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(header[header.len() - 2..], ["sighted", "pickup_degrees"]);
+    let mut rows = 0;
+    for line in lines {
+        let pickup = line.rsplit(',').next().unwrap();
+        // A fresh branch's logits are all 0, the "none" logit's: no pickup seen.
+        assert_eq!(pickup, "", "{line}");
+        rows += 1;
+    }
+    assert!(rows > 0);
+}
+
 /// `d2ah-bot play --model M --config basic` plus `extra`: one local basic episode.
 fn play_basic(model: &std::path::Path, extra: &[&str]) -> (Option<i32>, String, String) {
     let mut args = vec![

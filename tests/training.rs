@@ -460,6 +460,72 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         exported.windows(name.len()).any(|w| w == name),
         "the run's model keeps the detector"
     );
+    // Resource columns given to the student and fitted alone: its decisions and its enemy
+    // sight stay as they were, and a new output says where the pickups are.
+    let resources = dir.path().join("resources.safetensors");
+    let fit_alone = [
+        "--epochs",
+        "2",
+        "--lr",
+        "1e-3",
+        "--resource-columns",
+        "--resources-only",
+        "--init-from",
+        student[1],
+    ];
+    pretrain(&[&demos, &dagger], &resources, &fit_alone);
+    let report = read_json(&resources.with_extension("json"));
+    let epochs = report["epochs"].as_array().unwrap();
+    assert!(
+        train(&epochs[1]) < train(&epochs[0]),
+        "the resource columns fit: {epochs:?}"
+    );
+    for key in ["heldout_resource_accuracy", "heldout_resource_false_alarms"] {
+        let share = epochs[1][key].as_f64().unwrap_or(-1.0);
+        assert!((0.0..=1.0).contains(&share), "{key}: {report}");
+    }
+    let resources_onnx = dir.path().join("resources.onnx");
+    let (code, out, err) = run_bin(
+        "d2ah-train",
+        &[
+            "export",
+            "--checkpoint",
+            resources.to_str().unwrap(),
+            "--out",
+            resources_onnx.to_str().unwrap(),
+        ],
+        Duration::from_secs(120),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    let after = d2ah_bot::policy::Policy::load(&resources_onnx).unwrap();
+    assert!(after.resource_columns() && !before.resource_columns());
+    let c = after.run(&screen, &hud).unwrap();
+    assert_eq!(a.option_logits, c.option_logits);
+    assert_eq!(a.action_logits, c.action_logits);
+    assert_eq!(a.aux_logits, c.aux_logits);
+    assert!(a.resource_logits.is_none());
+    let pickups = c.resource_logits.unwrap();
+    assert_eq!(pickups.len(), d2ah_agent::contract::RESOURCE_COLUMNS);
+    assert!(
+        pickups.iter().any(|&l| l != 0.0),
+        "fitted from 0: {pickups:?}"
+    );
+    // Fitting them needs a recording with their targets: those from before had none.
+    let (code, _, stderr) = run_bin(
+        "d2ah-train",
+        &[
+            "pretrain",
+            "--demos",
+            dagger.to_str().unwrap(),
+            "--out",
+            resources.to_str().unwrap(),
+            "--resources-only",
+        ],
+        Duration::from_secs(60),
+    );
+    assert_ne!(code, Some(0));
+    assert!(stderr.contains("--resource-columns"), "{stderr}");
+
     // Fitting the detector alone needs one to fit.
     let (code, _, stderr) = run_bin(
         "d2ah-train",

@@ -34,6 +34,15 @@ pub const OUTPUT_MASK: &str = "mask";
 /// action masks from these at play time.
 pub const OUTPUT_AUX_LOGITS: &str = "aux_logits";
 
+/// Optional output, after the contract's [`OUTPUTS`]: resource-column logits, `[N,
+/// RESOURCE_COLUMNS]`. With a fixed logit 0 for "none" they form one softmax: which column
+/// holds the pickup (weapon, ammunition, health, armor) nearest the crosshair, if any. They
+/// tell the Resources Collector where to go; models without them still play.
+pub const OUTPUT_RESOURCE_LOGITS: &str = "resource_logits";
+
+/// Resource columns: the twelfths of the screen the enemy columns are ([`ENEMY_COLUMNS`]).
+pub const RESOURCE_COLUMNS: usize = ENEMY_COLUMNS;
+
 /// Key of the JSON model card in the ONNX `metadata_props`.
 pub const MODEL_CARD_KEY: &str = "d2ah.model_card";
 

@@ -38,6 +38,9 @@ pub struct MaskInfo {
     /// Bearing of the enemy nearest the crosshair ([`crate::perception::Sighting::bearing`]),
     /// when the source tells where it is; `None` leaves aiming to the policy.
     pub enemy_bearing: Option<f32>,
+    /// Bearing of the pickup the Resources Collector goes for, when the source tells where
+    /// it is; `None` leaves its way to the policy.
+    pub resource_bearing: Option<f32>,
 }
 
 /// A turning direction, read from a turn choice's name (`left_fast`, `right_slow`...).
@@ -72,6 +75,7 @@ impl MaskInfo {
             usable_item: None,
             turning_away: None,
             enemy_bearing: frame.target_enemy().map(|s| s.bearing),
+            resource_bearing: crate::scripted::collector_target(frame, &hud).map(|s| s.bearing),
         }
     }
 }
@@ -130,7 +134,10 @@ pub const MASKED_LOGIT: f32 = -1e9;
 ///    (the fist/chainsaw slot needs none);
 /// 5. when it is known where the enemy is ([`MaskInfo::enemy_bearing`]), the Attacker does
 ///    not turn away from it nor past it (only the turn of [`turn_toward`] stays open), and
-///    fires only with it on the crosshair ([`on_target`]): rule 2's discretion, aimed.
+///    fires only with it on the crosshair ([`on_target`]): rule 2's discretion, aimed;
+/// 6. likewise, when it is known where the pickup it goes for is
+///    ([`MaskInfo::resource_bearing`]), the Resources Collector turns only toward it, unless
+///    rule 1 turns it off a wall.
 ///
 /// The first choice of every sub-space (the no-op) is allowed except where rule 1 makes a
 /// worker turn, and then only while a turn is left to take, so a sub-space can never be
@@ -142,7 +149,8 @@ pub fn action_mask(space: &ActionSpace, worker: Worker, info: &MaskInfo) -> Vec<
         for (i, choice) in sub.choices.iter().enumerate() {
             mask.push(i == 0 || allowed(&sub.name, &choice.name, worker, info));
         }
-        if sub.name == TURN && (must_turn_away(worker, info) || aim_turn(worker, info).is_some()) {
+        if sub.name == TURN && (must_turn_away(worker, info) || steer_turn(worker, info).is_some())
+        {
             mask[start] = false;
         }
         // A space with no turn left to take (say, only right turns after beginning to the
@@ -164,9 +172,19 @@ fn aim(worker: Worker, info: &MaskInfo) -> Option<f32> {
     info.enemy_bearing.filter(|_| worker == Worker::Attacker)
 }
 
-/// Rule 5's turn, when the enemy is off the crosshair.
-fn aim_turn(worker: Worker, info: &MaskInfo) -> Option<&'static str> {
-    aim(worker, info).and_then(|bearing| turn_toward(bearing * FIELD_OF_VIEW_DEGREES))
+/// Rules 5 and 6's bearing: the Attacker's enemy, or the Collector's pickup while no wall
+/// stands ahead, when known.
+fn steer(worker: Worker, info: &MaskInfo) -> Option<f32> {
+    match worker {
+        Worker::Attacker => info.enemy_bearing,
+        Worker::ResourcesCollector if !must_turn_away(worker, info) => info.resource_bearing,
+        _ => None,
+    }
+}
+
+/// Rules 5 and 6's turn, when the target is off the crosshair.
+fn steer_turn(worker: Worker, info: &MaskInfo) -> Option<&'static str> {
+    steer(worker, info).and_then(|bearing| turn_toward(bearing * FIELD_OF_VIEW_DEGREES))
 }
 
 fn allowed(sub_space: &str, choice: &str, worker: Worker, info: &MaskInfo) -> bool {
@@ -175,7 +193,7 @@ fn allowed(sub_space: &str, choice: &str, worker: Worker, info: &MaskInfo) -> bo
     }
     match sub_space {
         MOVE => choice != FORWARD || !info.obstacle_ahead,
-        TURN if aim(worker, info).is_some() => aim_turn(worker, info) == Some(choice),
+        TURN if steer(worker, info).is_some() => steer_turn(worker, info) == Some(choice),
         TURN if must_turn_away(worker, info) => match (info.turning_away, Side::of_turn(choice)) {
             (Some(began), Some(side)) => side == began,
             _ => true,
@@ -253,6 +271,7 @@ mod tests {
             usable_item: None,
             turning_away: None,
             enemy_bearing: None,
+            resource_bearing: None,
         }
     }
 
@@ -434,6 +453,60 @@ mod tests {
         assert_eq!(turn_toward(-20.0), Some("left_fast"));
         assert_eq!(turn_toward(2.9), None);
         assert!(on_target(0.05) && !on_target(0.06));
+    }
+
+    #[test]
+    fn rule_6_the_collector_turns_toward_the_pickup_unless_a_wall_is_ahead() {
+        let space = ActionSpace::deathmatch();
+        let mut i = info();
+        let turns = |i: &MaskInfo, worker| -> Vec<&str> {
+            let mask = action_mask(&space, worker, i);
+            ["none", "left_fast", "left_slow", "right_slow", "right_fast"]
+                .into_iter()
+                .filter(|&t| allowed_in(&space, &mask, TURN, t))
+                .collect()
+        };
+        assert_eq!(turns(&i, Worker::ResourcesCollector).len(), 5);
+        i.resource_bearing = Some(25.0 / FIELD_OF_VIEW_DEGREES);
+        assert_eq!(turns(&i, Worker::ResourcesCollector), ["right_fast"]);
+        i.resource_bearing = Some(-1.0 / FIELD_OF_VIEW_DEGREES);
+        assert_eq!(turns(&i, Worker::ResourcesCollector), ["none"]);
+        // The pickup is the Collector's alone, and fire is not its business.
+        assert_eq!(turns(&i, Worker::EnemiesNavigator).len(), 5);
+        assert_eq!(turns(&i, Worker::Attacker).len(), 5);
+        // A wall ahead: rule 1 turns it off, either way, the no-op ruled out.
+        i.resource_bearing = Some(25.0 / FIELD_OF_VIEW_DEGREES);
+        i.obstacle_ahead = true;
+        assert_eq!(
+            turns(&i, Worker::ResourcesCollector),
+            ["left_fast", "left_slow", "right_slow", "right_fast"]
+        );
+        // Privileged: the needed pickup nearest the crosshair (this HUD lacks weapons).
+        let pickup = |class, bearing: f32| Sighting {
+            object_id: 2,
+            class,
+            crosshair_distance: bearing.abs(),
+            bearing,
+            depth: 30,
+            pixels: 40,
+        };
+        let frame = FrameInfo {
+            resources: vec![
+                pickup(ObjectClass::Armor, 0.01),
+                pickup(ObjectClass::Weapon, -0.2),
+            ],
+            ..FrameInfo::default()
+        };
+        let mut full = i.hud;
+        full.armor = 100;
+        assert_eq!(
+            MaskInfo::privileged(&frame, full).resource_bearing,
+            Some(-0.2)
+        );
+        assert_eq!(
+            MaskInfo::privileged(&FrameInfo::default(), full).resource_bearing,
+            None
+        );
     }
 
     #[test]

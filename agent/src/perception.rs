@@ -4,7 +4,9 @@
 //! The bot never sees these buffers; at play time it relies on the model's learned mask and
 //! auxiliary heads instead.
 
-use crate::contract::{aux_width, AuxHead, AUX_COUNT, ENEMY_COLUMNS, SCREEN_HEIGHT, SCREEN_WIDTH};
+use crate::contract::{
+    aux_width, AuxHead, AUX_COUNT, ENEMY_COLUMNS, RESOURCE_COLUMNS, SCREEN_HEIGHT, SCREEN_WIDTH,
+};
 use crate::{Error, Result};
 
 /// One entry of the engine's labels list, in plain terms.
@@ -289,6 +291,18 @@ pub fn aux_targets(frame: &FrameInfo, enemy_columns: bool) -> Vec<f32> {
         for enemy in &frame.enemies {
             targets[AUX_COUNT + enemy_column(enemy.bearing)] = 1.0;
         }
+    }
+    targets
+}
+
+/// The resource-column targets for `frame` ([`crate::contract::OUTPUT_RESOURCE_LOGITS`]): 1
+/// in the column of the pickup nearest the crosshair, if one is in view, 0 elsewhere. Any
+/// pickup, needed or not: the head sees the screen alone, and the bot weighs the need by
+/// the HUD.
+pub fn resource_targets(frame: &FrameInfo) -> [f32; RESOURCE_COLUMNS] {
+    let mut targets = [0.0; RESOURCE_COLUMNS];
+    if let Some(nearest) = nearest_to_crosshair(frame.resources.iter()) {
+        targets[enemy_column(nearest.bearing)] = 1.0;
     }
     targets
 }
@@ -822,6 +836,31 @@ mod tests {
         assert_eq!(aim_class(&[0.0; ENEMY_COLUMNS]), 0);
         let empty = aux_targets(&FrameInfo::default(), true);
         assert!(empty.iter().all(|&t| t == 0.0));
+    }
+
+    #[test]
+    fn resource_targets_mark_the_pickup_nearest_the_crosshair() {
+        let pickup = |class, bearing: f32| Sighting {
+            class,
+            ..enemy_at(bearing, bearing.abs())
+        };
+        let mut frame = FrameInfo {
+            enemies: vec![enemy_at(0.0, 0.0)],
+            ..FrameInfo::default()
+        };
+        assert_eq!(
+            resource_targets(&frame),
+            [0.0; RESOURCE_COLUMNS],
+            "enemies are none"
+        );
+        frame.resources = vec![
+            pickup(ObjectClass::Weapon, 0.4),
+            pickup(ObjectClass::Ammo, -0.2),
+        ];
+        let targets = resource_targets(&frame);
+        assert_eq!(targets.iter().sum::<f32>(), 1.0);
+        assert_eq!(targets[enemy_column(-0.2)], 1.0);
+        assert_eq!(aim_class(&targets), 1 + enemy_column(-0.2) as u32);
     }
 
     #[test]

@@ -44,9 +44,7 @@ pub fn scripted_action(
     let mut wanted: Vec<(&str, String)> = Vec::new();
     let target = match worker {
         Worker::Attacker => frame.target_enemy().copied(),
-        Worker::ResourcesCollector => {
-            nearest_where(&frame.resources, |s| resource_needed(s.class, hud))
-        }
+        Worker::ResourcesCollector => collector_target(frame, hud),
         Worker::ToolsUser => nearest_where(&frame.resources, |s| s.class == ObjectClass::Health),
         Worker::EnemiesNavigator => None,
     };
@@ -130,6 +128,11 @@ fn turn_off(open_way: Option<OpenWay>, roll: f32) -> &'static str {
     } else {
         "right_fast"
     }
+}
+
+/// The pickup the Resources Collector goes for: the needed one nearest the crosshair.
+pub fn collector_target(frame: &FrameInfo, hud: &Hud) -> Option<Sighting> {
+    nearest_where(&frame.resources, |s| resource_needed(s.class, hud))
 }
 
 /// The sighting closest to the crosshair among those `keep` accepts.

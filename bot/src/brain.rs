@@ -101,18 +101,29 @@ pub struct Decision {
 /// What the pixel-derived heads see in one frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PixelView {
-    /// Stands in for privileged perception: resources cannot be seen by any head, so one is
-    /// assumed present and the Collector's option ends on a pickup or its time limit instead.
+    /// Stands in for privileged perception. Without resource columns no head sees
+    /// resources, so one is assumed present and the Collector's option ends on a pickup or
+    /// its time limit instead.
     pub frame: FrameInfo,
     /// Where the enemy to aim at is ([`aim_column`]'s centre), from a model with enemy
     /// columns; `None` from one without, or with no column lit.
     pub enemy_bearing: Option<f32>,
+    /// Where the pickup nearest the crosshair is (its column's centre), from a model with
+    /// resource columns; `None` from one without, or with no column lit.
+    pub resource_bearing: Option<f32>,
 }
 
 /// Reads the aux heads' logits (flags, then enemy columns if the model has them): an enemy
 /// is in view when the enemy-visible flag or an enemy column is above `enemy_threshold`
-/// (0: likelier than not, or than none for a column); `aim` says where in its column.
-pub fn pixel_view(aux_logits: &[f32], enemy_threshold: f32, aim: Aim) -> PixelView {
+/// (0: likelier than not, or than none for a column); `aim` says where in its column. A
+/// pickup is in view when a resource column (`resource_logits`, from a model that has
+/// them) is above its softmax's "none" logit 0.
+pub fn pixel_view(
+    aux_logits: &[f32],
+    resource_logits: Option<&[f32]>,
+    enemy_threshold: f32,
+    aim: Aim,
+) -> PixelView {
     let said = |head: AuxHead| aux_logits[head as usize] > 0.0;
     let columns = &aux_logits[AUX_COUNT..];
     let enemy_bearing = match aim {
@@ -125,14 +136,22 @@ pub fn pixel_view(aux_logits: &[f32], enemy_threshold: f32, aim: Aim) -> PixelVi
         None if enemy_flag => vec![enemy_at(0.0)],
         None => vec![],
     };
+    let resource_bearing =
+        resource_logits.and_then(|logits| aim_column(logits, 0.0).map(column_bearing));
+    let resources = match (resource_logits, resource_bearing) {
+        (None, _) => vec![unseen_sighting(ObjectClass::Ammo, 0.0)],
+        (Some(_), Some(bearing)) => vec![unseen_sighting(ObjectClass::Ammo, bearing)],
+        (Some(_), None) => vec![],
+    };
     PixelView {
         frame: FrameInfo {
             enemies,
-            resources: vec![unseen_sighting(ObjectClass::Ammo, 0.0)],
+            resources,
             obstacle_ahead: said(AuxHead::ObstacleAhead),
             open_way: None,
         },
         enemy_bearing,
+        resource_bearing,
     }
 }
 
@@ -440,7 +459,13 @@ impl Brain {
         let PixelView {
             mut frame,
             enemy_bearing,
-        } = pixel_view(&out.aux_logits, self.enemy_threshold, self.style.aim);
+            resource_bearing,
+        } = pixel_view(
+            &out.aux_logits,
+            out.resource_logits.as_deref(),
+            self.enemy_threshold,
+            self.style.aim,
+        );
         // A view that came back is an obstacle ahead, whatever the heads say, and
         // holds no live enemy: what they take for one there is a lamp or a pattern on the
         // wall (a real one moves, or shoots back), and aiming at it would hold the bot still.
@@ -504,6 +529,7 @@ impl Brain {
                 .turning_away
                 .filter(|_| frame.obstacle_ahead && !new_option),
             enemy_bearing,
+            resource_bearing,
         };
         let allowed = if self.masks {
             action_mask(&self.space, worker, &info)
@@ -565,7 +591,7 @@ impl Brain {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use d2ah_agent::contract::ENEMY_COLUMNS;
+    use d2ah_agent::contract::{ENEMY_COLUMNS, RESOURCE_COLUMNS};
 
     /// A CHW screen of a textured wall, `across` pixels to the side and `up` rows up, lit
     /// at `light`, with the weapon sprite's rows filled with `weapon`.
@@ -713,14 +739,14 @@ mod tests {
     #[test]
     fn pixel_view_reads_flags_and_aims_at_the_lit_column_nearest_the_crosshair() {
         // Flags alone (a model from before the enemy columns): no bearing to aim by.
-        let old = pixel_view(&[2.0, -1.0], 0.0, Aim::Fine);
+        let old = pixel_view(&[2.0, -1.0], None, 0.0, Aim::Fine);
         assert!(old.frame.enemy_visible());
         assert!(!old.frame.obstacle_ahead);
         assert_eq!(old.enemy_bearing, None);
 
         let mut logits = vec![-4.0; AUX_COUNT + ENEMY_COLUMNS];
         logits[AuxHead::ObstacleAhead as usize] = 1.0;
-        let none = pixel_view(&logits, 0.0, Aim::Coarse);
+        let none = pixel_view(&logits, None, 0.0, Aim::Coarse);
         assert!(!none.frame.enemy_visible() && none.frame.obstacle_ahead);
         assert_eq!(none.enemy_bearing, None);
 
@@ -728,7 +754,7 @@ mod tests {
         // an enemy in view even when the flag says no.
         logits[AUX_COUNT + 1] = 3.0;
         logits[AUX_COUNT + 8] = 0.2;
-        let view = pixel_view(&logits, 0.0, Aim::Coarse);
+        let view = pixel_view(&logits, None, 0.0, Aim::Coarse);
         assert_eq!(view.enemy_bearing, Some(column_bearing(1)));
         assert!(view.frame.enemy_visible());
         assert_eq!(
@@ -740,31 +766,60 @@ mod tests {
         logits[AUX_COUNT + 1] = -4.0;
         logits[AUX_COUNT + 5] = 2.0;
         logits[AUX_COUNT + 6] = 2.0;
-        let fine = pixel_view(&logits, 0.0, Aim::Fine).enemy_bearing.unwrap();
+        let fine = pixel_view(&logits, None, 0.0, Aim::Fine)
+            .enemy_bearing
+            .unwrap();
         assert!(fine.abs() < 1e-3, "{fine}");
-        let coarse = pixel_view(&logits, 0.0, Aim::Coarse).enemy_bearing.unwrap();
+        let coarse = pixel_view(&logits, None, 0.0, Aim::Coarse)
+            .enemy_bearing
+            .unwrap();
         assert_eq!(coarse.abs(), column_bearing(6));
+    }
+
+    #[test]
+    fn resource_columns_place_the_pickup_or_see_none() {
+        let aux = vec![-4.0; AUX_COUNT + ENEMY_COLUMNS];
+        // Without resource columns one pickup is assumed, somewhere ahead.
+        let old = pixel_view(&aux, None, 0.0, Aim::Coarse);
+        assert_eq!(old.frame.resources.len(), 1);
+        assert_eq!(old.resource_bearing, None);
+        let mut resources = vec![-2.0; RESOURCE_COLUMNS];
+        let none = pixel_view(&aux, Some(&resources), 0.0, Aim::Coarse);
+        assert!(none.frame.resources.is_empty() && none.resource_bearing.is_none());
+        resources[10] = 1.0;
+        let seen = pixel_view(&aux, Some(&resources), 0.0, Aim::Coarse);
+        assert_eq!(seen.resource_bearing, Some(column_bearing(10)));
+        assert_eq!(seen.frame.resources[0].bearing, column_bearing(10));
+        assert!(!seen.frame.enemy_visible());
     }
 
     #[test]
     fn a_lower_enemy_threshold_sees_the_doubtful_enemies_too() {
         let mut logits = vec![-4.0; AUX_COUNT + ENEMY_COLUMNS];
         logits[AUX_COUNT + 3] = -1.0;
-        assert!(!pixel_view(&logits, 0.0, Aim::Coarse).frame.enemy_visible());
-        let view = pixel_view(&logits, -1.5, Aim::Coarse);
+        assert!(!pixel_view(&logits, None, 0.0, Aim::Coarse)
+            .frame
+            .enemy_visible());
+        let view = pixel_view(&logits, None, -1.5, Aim::Coarse);
         assert_eq!(view.enemy_bearing, Some(column_bearing(3)));
         // Of two doubtful columns the likelier is aimed at, as above the default.
         logits[AUX_COUNT + 9] = -0.5;
         assert_eq!(
-            pixel_view(&logits, -1.5, Aim::Coarse).enemy_bearing,
+            pixel_view(&logits, None, -1.5, Aim::Coarse).enemy_bearing,
             Some(column_bearing(9))
         );
         // The flag alone, below 0 but above the threshold, is an enemy ahead.
         let flags = [-1.0, -3.0];
-        assert!(!pixel_view(&flags, 0.0, Aim::Coarse).frame.enemy_visible());
-        assert!(pixel_view(&flags, -1.5, Aim::Coarse).frame.enemy_visible());
+        assert!(!pixel_view(&flags, None, 0.0, Aim::Coarse)
+            .frame
+            .enemy_visible());
+        assert!(pixel_view(&flags, None, -1.5, Aim::Coarse)
+            .frame
+            .enemy_visible());
         // A higher threshold ignores what is only slightly likelier than not.
         logits[AUX_COUNT + 9] = 0.5;
-        assert!(!pixel_view(&logits, 1.0, Aim::Coarse).frame.enemy_visible());
+        assert!(!pixel_view(&logits, None, 1.0, Aim::Coarse)
+            .frame
+            .enemy_visible());
     }
 }

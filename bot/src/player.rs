@@ -7,6 +7,7 @@ use crate::{BotError, Result};
 use d2ah_agent::contract::{
     AUX_HEADS, ENEMY_COLUMNS, SCREEN_CHANNELS, SCREEN_HEIGHT, SCREEN_WIDTH,
 };
+use d2ah_agent::masks::FIELD_OF_VIEW_DEGREES;
 use d2ah_agent::obs::{screen_to_input, Hud};
 use serde::Serialize;
 use std::path::PathBuf;
@@ -270,11 +271,14 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
 /// with the slot and ammunition of the weapon in hand as the HUD shows them, the name of the
 /// choice taken in each sub-space, the stall watch's measure of how much the view changed
 /// (`inf` until it has a view a second old) and whether the heads saw an enemy on the
-/// decision itself ([`Decision::sighted`], 0 or 1).
+/// decision itself ([`Decision::sighted`], 0 or 1); then, for a model with resource columns,
+/// `pickup_degrees`, where the heads see the pickup nearest the crosshair (negative: left;
+/// empty for none).
 pub struct Trace {
     path: PathBuf,
     out: std::io::LineWriter<std::fs::File>,
     space: d2ah_agent::actions::ActionSpace,
+    resource_columns: bool,
 }
 
 impl Trace {
@@ -290,6 +294,7 @@ impl Trace {
             path: path.to_path_buf(),
             out: std::io::LineWriter::new(file),
             space: card.action_space.clone(),
+            resource_columns: policy.resource_columns(),
         };
         let mut header = vec![
             "tic".to_string(),
@@ -305,6 +310,9 @@ impl Trace {
         header.extend(trace.space.sub_spaces.iter().map(|sub| sub.name.clone()));
         header.push("view_change".into());
         header.push("sighted".into());
+        if trace.resource_columns {
+            header.push("pickup_degrees".into());
+        }
         trace.line(&header.join(","))?;
         Ok(trace)
     }
@@ -332,6 +340,13 @@ impl Trace {
         );
         row.push(format!("{:.4}", decision.view_change));
         row.push(u8::from(decision.sighted).to_string());
+        if self.resource_columns {
+            // Empty when the heads see no pickup.
+            let bearing = decision.seen.resources.first().map(|s| s.bearing);
+            row.push(bearing.map_or(String::new(), |b| {
+                format!("{:.1}", b * FIELD_OF_VIEW_DEGREES)
+            }));
+        }
         self.line(&row.join(","))
     }
 

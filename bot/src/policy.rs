@@ -1,8 +1,8 @@
 //! The exported policy, loaded with tract and checked against the model contract.
 use crate::{BotError, Result};
 use d2ah_agent::contract::{
-    aux_width, ModelCard, HUD_DIM, INPUT_HUD, INPUT_SCREEN, MODEL_CARD_KEY, OUTPUTS, SCREEN_SHAPE,
-    WORKER_COUNT,
+    aux_width, ModelCard, HUD_DIM, INPUT_HUD, INPUT_SCREEN, MODEL_CARD_KEY, OUTPUTS,
+    OUTPUT_RESOURCE_LOGITS, RESOURCE_COLUMNS, SCREEN_SHAPE, WORKER_COUNT,
 };
 use std::path::Path;
 use tract_onnx::prelude::*;
@@ -16,6 +16,8 @@ pub struct PolicyOutput {
     pub values: Vec<f32>,
     pub mask: Vec<f32>,
     pub aux_logits: Vec<f32>,
+    /// `[RESOURCE_COLUMNS]`, from a model with the optional resource columns.
+    pub resource_logits: Option<Vec<f32>>,
 }
 
 /// A loaded, optimised policy for batch-1 decisions.
@@ -24,6 +26,7 @@ pub struct Policy {
     card: ModelCard,
     action_total: usize,
     enemy_columns: bool,
+    resource_columns: bool,
 }
 
 impl Policy {
@@ -66,9 +69,14 @@ impl Policy {
             )));
         }
         let outputs: Vec<&str> = graph.output.iter().map(|o| o.name.as_str()).collect();
-        if outputs != OUTPUTS {
+        let resource_columns =
+            outputs.len() == OUTPUTS.len() + 1 && outputs[OUTPUTS.len()] == OUTPUT_RESOURCE_LOGITS;
+        if outputs[..outputs.len().min(OUTPUTS.len())] != OUTPUTS
+            || (outputs.len() != OUTPUTS.len() && !resource_columns)
+        {
             return Err(bad(format!(
-                "outputs are {outputs:?}, the contract says {OUTPUTS:?}"
+                "outputs are {outputs:?}, the contract says {OUTPUTS:?}, optionally followed \
+                 by {OUTPUT_RESOURCE_LOGITS:?}"
             )));
         }
 
@@ -91,6 +99,7 @@ impl Policy {
             card,
             action_total,
             enemy_columns: false,
+            resource_columns,
         };
         // One dry run proves every output has its contract shape; the aux width tells
         // whether the model has enemy columns.
@@ -111,6 +120,11 @@ impl Policy {
         self.enemy_columns
     }
 
+    /// Whether the model has the optional `resource_logits` output.
+    pub fn resource_columns(&self) -> bool {
+        self.resource_columns
+    }
+
     fn check_shapes(&self, out: &PolicyOutput) -> std::result::Result<(), String> {
         let expect = [
             ("option_logits", out.option_logits.len(), WORKER_COUNT),
@@ -125,6 +139,20 @@ impl Policy {
             if got != want {
                 return Err(format!(
                     "output {name} has {got} values, the model card's action space implies {want}"
+                ));
+            }
+        }
+        if out.resource_logits.is_some() != self.resource_columns {
+            return Err(format!(
+                "output {OUTPUT_RESOURCE_LOGITS} listed but not given"
+            ));
+        }
+        if let Some(resources) = &out.resource_logits {
+            if resources.len() != RESOURCE_COLUMNS {
+                return Err(format!(
+                    "output {OUTPUT_RESOURCE_LOGITS} has {} values, the contract says \
+                     {RESOURCE_COLUMNS}",
+                    resources.len()
                 ));
             }
         }
@@ -164,6 +192,11 @@ impl Policy {
             values: flat(2)?,
             mask: flat(3)?,
             aux_logits: flat(4)?,
+            resource_logits: if outs.len() > OUTPUTS.len() {
+                Some(flat(OUTPUTS.len())?)
+            } else {
+                None
+            },
         })
     }
 }

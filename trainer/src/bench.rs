@@ -32,26 +32,26 @@ pub fn sample_inputs(n: usize, hud_dim: usize, seed: u64) -> Result<(Tensor, Ten
     Ok((screen, hud))
 }
 
-/// A policy with a column detector whose output layer, which starts at zero, is drawn in
-/// [-0.1, 0.1) from `seed`, so that the detector's part of the aux logits shows (the tests'
-/// check that it trains, runs and exports).
-pub fn with_live_detector(config: PolicyConfig, seed: u64) -> Result<Policy> {
+/// A policy with a column detector and resource columns whose output layers, which start at
+/// zero, are drawn in [-0.1, 0.1) from `seed`, so that each branch's logits show (the
+/// tests' check that they train, run and export).
+pub fn with_live_detectors(config: PolicyConfig, seed: u64) -> Result<Policy> {
     let policy = Policy::new(PolicyConfig {
         column_detector: true,
+        resource_columns: true,
         ..config
     })?;
-    let mix = policy
-        .named_vars()
-        .into_iter()
-        .find_map(|(name, var)| (name == "detector.mix.weight").then_some(var))
-        .expect("a policy with a detector has its output layer");
     let mut rng = SplitMix64::new(seed);
-    let n = mix.elem_count();
-    mix.set(&Tensor::from_vec(
-        rng.fill_symmetric(n, 0.1),
-        mix.dims(),
-        &Device::Cpu,
-    )?)?;
+    for (name, mix) in policy.named_vars() {
+        if name.ends_with("detector.mix.weight") {
+            let n = mix.elem_count();
+            mix.set(&Tensor::from_vec(
+                rng.fill_symmetric(n, 0.1),
+                mix.dims(),
+                &Device::Cpu,
+            )?)?;
+        }
+    }
     Ok(policy)
 }
 

@@ -21,11 +21,13 @@ use crate::write_atomically;
 use anyhow::{ensure, Context, Result};
 use candle_core::{DType, Device, Tensor, D};
 use d2ah_agent::actions::{masked_sample, ActionSpace};
-use d2ah_agent::contract::{aux_width, AUX_COUNT, HUD_DIM, WORKER_COUNT};
+use d2ah_agent::contract::{aux_width, AUX_COUNT, HUD_DIM, RESOURCE_COLUMNS, WORKER_COUNT};
 use d2ah_agent::masks::{action_mask, MaskInfo, FIELD_OF_VIEW_DEGREES, MASKED_LOGIT};
 use d2ah_agent::obs::{extend_mirrored, SCREEN_LEN};
 use d2ah_agent::options::{label_option, Worker};
-use d2ah_agent::perception::{aim_class, aim_column, aux_targets, mirror_aux, FrameInfo, Sighting};
+use d2ah_agent::perception::{
+    aim_class, aim_column, aux_targets, mirror_aux, resource_targets, FrameInfo, Sighting,
+};
 use d2ah_agent::rng::SplitMix64;
 use d2ah_agent::scripted::{scripted_action, Route};
 use d2ah_bot::brain::{Aim, Brain, PlayStyle, Sampling};
@@ -191,6 +193,9 @@ pub struct Demos {
     /// enemy columns have the flags alone).
     pub aux: Vec<f32>,
     pub aux_width: usize,
+    /// Resource-column targets ([`resource_targets`]), `RESOURCE_COLUMNS` per row;
+    /// recordings from before them have none.
+    pub resource: Option<Vec<f32>>,
     pub sub_spaces: usize,
     pub total: usize,
 }
@@ -221,6 +226,13 @@ impl Demos {
             self.aux_width,
             other.aux_width
         );
+        match (&mut self.resource, other.resource) {
+            (Some(mine), Some(theirs)) => mine.extend(theirs),
+            (None, None) => {}
+            _ => anyhow::bail!(
+                "demonstrations with and without resource-column targets cannot be pooled"
+            ),
+        }
         self.screen.extend(other.screen);
         self.hud.extend(other.hud);
         self.option.extend(other.option);
@@ -233,7 +245,7 @@ impl Demos {
     fn save(&self, path: &Path) -> Result<()> {
         let n = self.len();
         let dev = &Device::Cpu;
-        let tensors = HashMap::from([
+        let mut tensors = HashMap::from([
             (
                 "screen".to_string(),
                 Tensor::from_slice(&self.screen, (n, SCREEN_LEN), dev)?,
@@ -256,6 +268,12 @@ impl Demos {
                 Tensor::from_slice(&self.aux, (n, self.aux_width), dev)?,
             ),
         ]);
+        if let Some(resource) = &self.resource {
+            tensors.insert(
+                "resource".into(),
+                Tensor::from_slice(resource, (n, RESOURCE_COLUMNS), dev)?,
+            );
+        }
         write_atomically(path, |tmp| {
             Ok(candle_core::safetensors::save(&tensors, tmp)?)
         })
@@ -284,6 +302,14 @@ impl Demos {
             take("aux")?,
         );
         let n = option.dim(0)?;
+        let resource = t.remove("resource");
+        ensure!(
+            resource
+                .as_ref()
+                .is_none_or(|r| r.dims() == [n, RESOURCE_COLUMNS]),
+            "{}: the resource targets are not {RESOURCE_COLUMNS} per step",
+            file.display()
+        );
         ensure!(
             screen.dims() == [n, SCREEN_LEN]
                 && hud.dims() == [n, HUD_DIM]
@@ -304,6 +330,7 @@ impl Demos {
             allowed: allowed.flatten_all()?.to_vec1()?,
             aux_width: aux.dim(1)?,
             aux: aux.flatten_all()?.to_vec1()?,
+            resource: resource.map(|r| r.flatten_all()?.to_vec1()).transpose()?,
         })
     }
 
@@ -325,8 +352,12 @@ impl Demos {
             Vec::with_capacity(b * s),
             Vec::with_capacity(b * t),
         );
+        let mut resource = Vec::with_capacity(b * RESOURCE_COLUMNS);
         for &r in rows {
             aux.extend_from_slice(&self.aux[r * w..(r + 1) * w]);
+            if let Some(all) = &self.resource {
+                resource.extend_from_slice(&all[r * RESOURCE_COLUMNS..(r + 1) * RESOURCE_COLUMNS]);
+            }
             joint.extend_from_slice(&self.joint[r * s..(r + 1) * s]);
             allowed.extend_from_slice(&self.allowed[r * t..(r + 1) * t]);
             let mut bytes = &self.screen[r * SCREEN_LEN..(r + 1) * SCREEN_LEN];
@@ -338,6 +369,10 @@ impl Demos {
                     // This row's labels, just appended, mirrored where they lie.
                     let at = aux.len() - w;
                     mirror_aux(&mut aux[at..]);
+                    if self.resource.is_some() {
+                        let at = resource.len() - RESOURCE_COLUMNS;
+                        resource[at..].reverse();
+                    }
                     let (at_joint, at_allowed) = (joint.len() - s, allowed.len() - t);
                     mirror_labels(&mut joint[at_joint..], &mut allowed[at_allowed..], mirror);
                 }
@@ -376,6 +411,16 @@ impl Demos {
             bias: Tensor::from_vec(bias, (b, self.total), dev)?,
             aim: self.aim_classes(&aux)?,
             aux: Tensor::from_vec(aux, (b, self.aux_width), dev)?,
+            resource: match self.resource {
+                Some(_) => {
+                    let classes: Vec<u32> = resource
+                        .chunks_exact(RESOURCE_COLUMNS)
+                        .map(aim_class)
+                        .collect();
+                    Some(Tensor::from_vec(classes, (b, 1), dev)?)
+                }
+                None => None,
+            },
         })
     }
 
@@ -428,6 +473,9 @@ struct DemoBatch {
     aux: Tensor,
     /// [`aim_class`]es `[B, 1]`, with enemy columns.
     aim: Option<Tensor>,
+    /// The resource columns' classes `[B, 1]` (0 none, `1 + c` a pickup in column `c`), in
+    /// recordings with them.
+    resource: Option<Tensor>,
 }
 
 /// Records demonstrations into `out_dir` (`demos.safetensors`, `demos.json`).
@@ -489,6 +537,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         allowed: Vec::new(),
         aux: Vec::new(),
         aux_width: aux_width(true),
+        resource: Some(Vec::new()),
         sub_spaces: space.sub_spaces.len(),
         total,
     };
@@ -520,6 +569,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
             };
             // The targets are the labels' whatever the demonstrator was made to see.
             let targets = aux_targets(&labelled, true);
+            let resource_targets = resource_targets(&labelled);
             if let Some(aimed) = decision.as_ref().and_then(|d| d.seen.target_enemy()) {
                 aim_offs.extend(aim_off(aimed.bearing, &labelled.enemies));
             }
@@ -573,6 +623,9 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                 demos.joint.extend(expert.iter().map(|&c| c as u32));
                 demos.allowed.extend(allowed.iter().map(|&a| u8::from(a)));
                 demos.aux.extend(targets);
+                if let Some(resource) = demos.resource.as_mut() {
+                    resource.extend(resource_targets);
+                }
                 counts[worker.index()] += 1;
             }
             actions.push(buttons);
@@ -677,6 +730,30 @@ pub struct PretrainConfig {
     #[serde(default)]
     #[arg(long, requires = "column_detector")]
     pub detector_only: bool,
+    /// Give the policy resource columns (`Policy::with_resource_columns`) if it has none: a
+    /// conv branch from the screen that says which column holds the pickup nearest the
+    /// crosshair, starting at "none". Needs a recording with resource targets.
+    #[serde(default)]
+    #[arg(long)]
+    pub resource_columns: bool,
+    /// Fit the resource columns alone, to the recording's resource targets; every other
+    /// weight stays as it was, so the policy's other outputs are unchanged.
+    #[serde(default)]
+    #[arg(long, requires = "resource_columns", conflicts_with = "detector_only")]
+    pub resources_only: bool,
+}
+
+impl PretrainConfig {
+    /// What the fit trains.
+    fn fit(&self) -> Fit {
+        if self.detector_only {
+            Fit::DetectorOnly
+        } else if self.resources_only {
+            Fit::ResourcesOnly
+        } else {
+            Fit::All
+        }
+    }
 }
 
 fn unit_weight() -> f32 {
@@ -705,6 +782,13 @@ pub struct EpochReport {
     /// Share of sub-space choices where the labelled worker's most likely allowed choice is
     /// the demonstrator's (only with `workers`).
     pub heldout_action_accuracy: Option<f32>,
+    /// Share of the held-out samples with a pickup in view where the resource columns point
+    /// at its column; absent without resource columns or targets.
+    #[serde(default)]
+    pub heldout_resource_accuracy: Option<f32>,
+    /// Share of the held-out samples with no pickup in view where a resource column is lit.
+    #[serde(default)]
+    pub heldout_resource_false_alarms: Option<f32>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -803,11 +887,21 @@ pub fn pretrain(
     } else {
         policy
     };
-    let trained = if config.detector_only {
-        policy.detector_vars()
+    let policy = if config.resource_columns {
+        ensure!(
+            demos.resource.is_some(),
+            "--resource-columns needs a recording with resource targets (recorded since \
+             session 20)"
+        );
+        if policy.config().resource_columns {
+            policy
+        } else {
+            policy.with_resource_columns()?
+        }
     } else {
-        policy.vars()
+        policy
     };
+    let trained = policy.fitted_vars(config.fit());
     let mut adam = Adam::new(
         trained,
         AdamConfig {
@@ -880,6 +974,13 @@ pub fn pretrain(
                     .heldout_action_accuracy
                     .map(|a| format!(", action accuracy {a:.3}"))
                     .unwrap_or_default()
+                    + &epoch_report
+                        .heldout_resource_accuracy
+                        .zip(epoch_report.heldout_resource_false_alarms)
+                        .map(|(a, f)| {
+                            format!(", resource accuracy {a:.3} at {f:.3} false alarms")
+                        })
+                        .unwrap_or_default()
             ),
         );
         report.epochs.push(epoch_report);
@@ -901,23 +1002,37 @@ struct Losses {
     controller: Tensor,
     aux: Tensor,
     workers: Option<Tensor>,
+    /// The resource columns' loss, where the policy has them and the recording their
+    /// targets.
+    resource: Option<Tensor>,
     aux_coef: f64,
-    /// Only the aux loss trains (`--detector-only`).
-    detector_only: bool,
+    /// Which losses train.
+    fit: Fit,
     option_logits: Tensor,
     aux_logits: Tensor,
+    resource_logits: Option<Tensor>,
     worker_logits: Tensor,
 }
 
 impl Losses {
-    fn total(&self) -> candle_core::Result<Tensor> {
-        if self.detector_only {
-            return &self.aux * self.aux_coef;
-        }
-        let mut loss = (&self.controller + (&self.aux * self.aux_coef)?)?;
-        if let Some(w) = &self.workers {
-            loss = (loss + w)?;
-        }
+    fn total(&self) -> Result<Tensor> {
+        let loss = match self.fit {
+            Fit::DetectorOnly => (&self.aux * self.aux_coef)?,
+            Fit::ResourcesOnly => self
+                .resource
+                .clone()
+                .context("fitting the resource columns needs their targets")?,
+            Fit::All => {
+                let mut loss = (&self.controller + (&self.aux * self.aux_coef)?)?;
+                if let Some(w) = &self.workers {
+                    loss = (loss + w)?;
+                }
+                if let Some(r) = &self.resource {
+                    loss = (loss + (r * self.aux_coef)?)?;
+                }
+                loss
+            }
+        };
         Ok(loss)
     }
 }
@@ -930,12 +1045,15 @@ fn batch_losses(
     config: &PretrainConfig,
 ) -> Result<Losses> {
     let b = batch.option.dim(0)?;
-    let fit = if config.detector_only {
-        Fit::DetectorOnly
-    } else {
-        Fit::All
-    };
+    let fit = config.fit();
     let out = policy.forward_for(&batch.screen, &batch.hud, fit)?;
+    let resource = match (&out.resource_logits, &batch.resource) {
+        (Some(logits), Some(class)) => Some(weighted_mean(
+            &ppo::column_nll_each(logits, class)?,
+            &batch.weight,
+        )?),
+        _ => None,
+    };
     let no_mask = Tensor::zeros((b, WORKER_COUNT), DType::F32, &Device::Cpu)?;
     let (lp, _) = ppo::factorized_log_prob(
         &out.option_logits,
@@ -964,10 +1082,12 @@ fn batch_losses(
         controller,
         aux,
         workers,
+        resource,
         aux_coef: config.aux_coef,
-        detector_only: config.detector_only,
+        fit,
         option_logits: out.option_logits,
         aux_logits: out.aux_logits,
+        resource_logits: out.resource_logits,
         worker_logits,
     })
 }
@@ -985,6 +1105,7 @@ fn evaluate(
     let (mut nll, mut right, mut aux_right, mut action_right, mut action_count) =
         (0f64, 0usize, 0usize, 0usize, 0usize);
     let (mut aim_right, mut aim_count) = (0usize, 0usize);
+    let (mut resource_right, mut resource_count, mut resource_phantoms) = (0usize, 0usize, 0usize);
     for rows in heldout.chunks(config.batch) {
         // Unweighted: the held-out NLL stays the plain mean, comparable across runs.
         let batch = demos.batch(rows, 1.0, &mut Augment::default())?;
@@ -1007,6 +1128,19 @@ fn evaluate(
             if let Some(column) = aim_column(&t[AUX_COUNT..], 0.5) {
                 aim_count += 1;
                 aim_right += usize::from(aim_column(&a[AUX_COUNT..], 0.0) == Some(column));
+            }
+        }
+        if let (Some(logits), Some(all)) = (&losses.resource_logits, &demos.resource) {
+            for (logits, &r) in logits.to_vec2::<f32>()?.iter().zip(rows) {
+                let said = aim_column(logits, 0.0);
+                let targets = &all[r * RESOURCE_COLUMNS..(r + 1) * RESOURCE_COLUMNS];
+                match aim_column(targets, 0.5) {
+                    Some(column) => {
+                        resource_count += 1;
+                        resource_right += usize::from(said == Some(column));
+                    }
+                    None => resource_phantoms += usize::from(said.is_some()),
+                }
             }
         }
         if config.workers {
@@ -1035,6 +1169,12 @@ fn evaluate(
         heldout_action_accuracy: config
             .workers
             .then(|| action_right as f32 / action_count.max(1) as f32),
+        heldout_resource_accuracy: (resource_count > 0)
+            .then(|| resource_right as f32 / resource_count as f32),
+        heldout_resource_false_alarms: (policy.config().resource_columns
+            && demos.resource.is_some()
+            && heldout.len() > resource_count)
+            .then(|| resource_phantoms as f32 / (heldout.len() - resource_count) as f32),
     })
 }
 

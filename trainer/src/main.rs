@@ -319,6 +319,9 @@ enum Command {
         /// Model card JSON to embed (default: a minimal card).
         #[arg(long)]
         card: Option<PathBuf>,
+        /// With resource columns (the optional `resource_logits` output), at "none".
+        #[arg(long)]
+        resource_columns: bool,
     },
     /// Export a safetensors checkpoint as an ONNX model.
     Export {
@@ -600,8 +603,12 @@ fn main() -> Result<()> {
             seed,
             action_total,
             card,
+            resource_columns,
         } => {
-            let policy = Policy::new(PolicyConfig::new(action_total, seed))?;
+            let policy = Policy::new(PolicyConfig {
+                resource_columns,
+                ..PolicyConfig::new(action_total, seed)
+            })?;
             let card = card_json(card.as_deref(), seed)?;
             onnx::write_model(&policy, &card, &out)?;
             println!(

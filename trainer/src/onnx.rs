@@ -7,7 +7,8 @@
 //! channel-broadcast Mul; the `mask` output is channel 0 of that map. Dense layers are
 //! Gemm(transB=1) on candle's `[out, in]` weights. The projection g_psi is training-only and
 //! not exported. A column detector is its convs from the screen, a ReduceMax down the rows,
-//! a Gemm, and an Add onto the aux head's Gemm; the outputs stay the contract's.
+//! a Gemm, and an Add onto the aux head's Gemm; the outputs stay the contract's. Resource
+//! columns are such a branch alone, its Gemm the optional `resource_logits` output.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -22,7 +23,9 @@ use tract_onnx::pb::{
 };
 
 use crate::kernels::Activation;
-use crate::policy::{Conv, Dense, Policy, PolicyConfig, FEATURE_CHANNELS};
+use crate::policy::{
+    ColumnDetector, Conv, Dense, Policy, PolicyConfig, FEATURE_CHANNELS, RESOURCE_DETECTOR_PATH,
+};
 
 /// Default-domain opset of exported models.
 pub const OPSET_VERSION: i64 = 17;
@@ -148,25 +151,16 @@ pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, Expo
         }
         Some(detector) => {
             let dense = g.dense(&policy.aux_head, &t, None)?;
-            let mut cues = contract::INPUT_SCREEN.to_string();
-            for conv in &detector.convs {
-                cues = g.conv(conv, &conv.w, &conv.b, &cues)?;
-            }
-            let pooled = g.node(
-                "ReduceMax",
-                &[&cues],
-                "detector.pooled",
-                vec![attr_ints("axes", &[2]), attr_int("keepdims", 0)],
-            );
-            let flat = g.node(
-                "Flatten",
-                &[&pooled],
-                "detector.flat",
-                vec![attr_int("axis", 1)],
-            );
-            let seen = g.dense(&detector.mix, &flat, None)?;
+            let seen = g.column_detector(detector, "detector", None)?;
             g.node("Add", &[&dense, &seen], contract::OUTPUT_AUX_LOGITS, vec![]);
         }
+    }
+    if let Some(detector) = &policy.resource_detector {
+        g.column_detector(
+            detector,
+            RESOURCE_DETECTOR_PATH,
+            Some(contract::OUTPUT_RESOURCE_LOGITS),
+        )?;
     }
 
     let screen = [
@@ -191,6 +185,16 @@ pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, Expo
         ),
     ];
     debug_assert!(output_dims.iter().map(|o| o.0).eq(contract::OUTPUTS));
+    let mut outputs: Vec<ValueInfoProto> = output_dims
+        .iter()
+        .map(|(n, d)| batched_value(n, d))
+        .collect();
+    if policy.resource_detector.is_some() {
+        outputs.push(batched_value(
+            contract::OUTPUT_RESOURCE_LOGITS,
+            &[contract::RESOURCE_COLUMNS],
+        ));
+    }
     let graph = GraphProto {
         name: "d2ah_policy".into(),
         node: g.nodes,
@@ -199,10 +203,7 @@ pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, Expo
             batched_value(contract::INPUT_SCREEN, &screen),
             batched_value(contract::INPUT_HUD, &[contract::HUD_DIM]),
         ],
-        output: output_dims
-            .iter()
-            .map(|(n, d)| batched_value(n, d))
-            .collect(),
+        output: outputs,
         ..Default::default()
     };
     Ok(ModelProto {
@@ -329,6 +330,7 @@ pub fn import_policy(path: &Path) -> Result<Policy, ExportError> {
         mask_hidden: dim("mask.conv1.weight", 0)?,
         enemy_columns: aux == contract::aux_width(true),
         column_detector: found.contains_key("detector.mix.weight"),
+        resource_columns: found.contains_key(&format!("{RESOURCE_DETECTOR_PATH}.mix.weight")),
     };
     let policy = Policy::new(config)?;
     let mut tensors = HashMap::new();
@@ -517,6 +519,33 @@ impl Graph {
 
     /// Gemm(transB=1) and its activation; `output` names the result when it is a graph
     /// output (heads have no activation).
+    /// A [`ColumnDetector`] on the screen input, its nodes named under `path`: its convs, a
+    /// ReduceMax down the rows, a Flatten and its Gemm (named `output` if given).
+    fn column_detector(
+        &mut self,
+        detector: &ColumnDetector,
+        path: &str,
+        output: Option<&str>,
+    ) -> Result<String, ExportError> {
+        let mut cues = contract::INPUT_SCREEN.to_string();
+        for conv in &detector.convs {
+            cues = self.conv(conv, &conv.w, &conv.b, &cues)?;
+        }
+        let pooled = self.node(
+            "ReduceMax",
+            &[&cues],
+            &format!("{path}.pooled"),
+            vec![attr_ints("axes", &[2]), attr_int("keepdims", 0)],
+        );
+        let flat = self.node(
+            "Flatten",
+            &[&pooled],
+            &format!("{path}.flat"),
+            vec![attr_int("axis", 1)],
+        );
+        self.dense(&detector.mix, &flat, output)
+    }
+
     fn dense(&mut self, d: &Dense, x: &str, output: Option<&str>) -> Result<String, ExportError> {
         debug_assert!(output.is_none() || d.act == Activation::Identity);
         let wn = self.tensor_init(&format!("{}.weight", d.name), &d.w)?;

@@ -205,7 +205,7 @@ pub fn measure(
         );
         let hud = &recording.hud[row * HUD_DIM..(row + 1) * HUD_DIM];
         let out = policy.run(&screen, hud)?;
-        let view = pixel_view(&out.aux_logits, enemy_threshold, Aim::Coarse);
+        let view = pixel_view(&out.aux_logits, None, enemy_threshold, Aim::Coarse);
         let targets = &recording.aux[row * width..(row + 1) * width];
         let (truth, said) = (
             targets[AuxHead::EnemyVisible as usize] > 0.5,

@@ -7,7 +7,8 @@
 //! HUD embedding (dense 64, ReLU), a dense trunk (ReLU), and linear heads. The projection
 //! g_psi (paper Eq 4, 7) maps feature maps to feature maps; it is used in training only.
 //! A policy may also have a column detector ([`ColumnDetector`]), a conv branch from the
-//! screen whose output adds to the aux logits.
+//! screen whose output adds to the aux logits, and resource columns: a second such branch,
+//! alone, whose logits say which column holds the pickup nearest the crosshair.
 //!
 //! Parameter names are the `VarBuilder` paths (`encoder.conv1.weight`, ...); checkpoints
 //! and the exported ONNX initializers use the same names.
@@ -50,6 +51,10 @@ pub struct PolicyConfig {
     /// the aux head's; checkpoints from before it have not.
     #[serde(default)]
     pub column_detector: bool,
+    /// Whether the policy has the resource columns (`contract::OUTPUT_RESOURCE_LOGITS`), a
+    /// [`ColumnDetector`] of their own; checkpoints from before them have not.
+    #[serde(default)]
+    pub resource_columns: bool,
 }
 
 impl PolicyConfig {
@@ -65,6 +70,7 @@ impl PolicyConfig {
             mask_hidden: 32,
             enemy_columns: true,
             column_detector: false,
+            resource_columns: false,
         }
     }
 }
@@ -132,6 +138,8 @@ pub struct PolicyOutput {
     pub mask: Tensor,
     /// `[N, contract::aux_width(enemy_columns)]`
     pub aux_logits: Tensor,
+    /// `[N, contract::RESOURCE_COLUMNS]`, with resource columns.
+    pub resource_logits: Option<Tensor>,
     /// f(s), `[N, FEATURE_CHANNELS, MASK_HEIGHT, MASK_WIDTH]`, before the mask.
     pub features: Tensor,
 }
@@ -293,11 +301,14 @@ pub struct Policy {
     pub(crate) value_head: Dense,
     pub(crate) aux_head: Dense,
     pub(crate) detector: Option<ColumnDetector>,
+    pub(crate) resource_detector: Option<ColumnDetector>,
     pub(crate) projection: [Conv; 2],
 }
 
 /// Where the column detector's variables sit (`detector.conv1.weight`, ...).
 const DETECTOR_PATH: &str = "detector";
+/// Where the resource columns' detector's variables sit.
+pub(crate) const RESOURCE_DETECTOR_PATH: &str = "resource_detector";
 /// Channels of the column detector's convolutions.
 pub const DETECTOR_CHANNELS: usize = 32;
 /// Cues the column detector pools over each screen column.
@@ -315,7 +326,7 @@ pub(crate) struct ColumnDetector {
 }
 
 impl ColumnDetector {
-    fn new(vb: &VarBuilder, aux_width: usize) -> candle_core::Result<Self> {
+    fn new(vb: &VarBuilder, width: usize) -> candle_core::Result<Self> {
         let (relu, id) = (Activation::Relu, Activation::Identity);
         let c = DETECTOR_CHANNELS;
         let convs = [
@@ -331,11 +342,11 @@ impl ColumnDetector {
             Conv::new(&vb.pp("conv4"), (c, DETECTOR_CUES, 1), 1, 0, id)?,
         ];
         let pooled = DETECTOR_CUES * DETECTOR_WIDTH;
-        let mix = Dense::new(&vb.pp("mix"), (pooled, aux_width), id, 0.0)?;
+        let mix = Dense::new(&vb.pp("mix"), (pooled, width), id, 0.0)?;
         Ok(Self { convs, mix })
     }
 
-    /// `[N, aux_width]` logits from a screen batch `[N, 3, 72, 128]`.
+    /// `[N, width]` logits from a screen batch `[N, 3, 72, 128]`.
     fn forward(&self, screen: &Tensor, backend: Backend) -> candle_core::Result<Tensor> {
         let cues = self
             .convs
@@ -356,6 +367,8 @@ pub enum Fit {
     /// The column detector alone: the rest of the aux logits is detached, so the backward
     /// pass runs through the detector only.
     DetectorOnly,
+    /// The resource columns alone (their own branch: nothing else reaches them).
+    ResourcesOnly,
 }
 
 impl Policy {
@@ -417,6 +430,12 @@ impl Policy {
             .column_detector
             .then(|| ColumnDetector::new(&vb.pp(DETECTOR_PATH), aux_width))
             .transpose()?;
+        let resource_detector = config
+            .resource_columns
+            .then(|| {
+                ColumnDetector::new(&vb.pp(RESOURCE_DETECTOR_PATH), contract::RESOURCE_COLUMNS)
+            })
+            .transpose()?;
         let pvb = vb.pp("projection");
         let projection = [
             Conv::new(&pvb.pp("conv1"), (c, c, 3), 1, 1, relu)?,
@@ -436,6 +455,7 @@ impl Policy {
             value_head,
             aux_head,
             detector,
+            resource_detector,
             projection,
         })
     }
@@ -443,10 +463,25 @@ impl Policy {
     /// This policy with a fresh column detector added (seeded by its seed): every weight
     /// it had is copied, and the detector's output starts at zero, so it computes the same.
     pub fn with_column_detector(&self) -> Result<Policy, PolicyError> {
-        let policy = Policy::new(PolicyConfig {
+        self.grown(PolicyConfig {
             column_detector: true,
             ..self.config.clone()
-        })?;
+        })
+    }
+
+    /// This policy with fresh resource columns added (seeded by its seed): every weight it
+    /// had is copied, so its other outputs are the same; the new logits start at zero, which
+    /// is "none" in their softmax.
+    pub fn with_resource_columns(&self) -> Result<Policy, PolicyError> {
+        self.grown(PolicyConfig {
+            resource_columns: true,
+            ..self.config.clone()
+        })
+    }
+
+    /// A policy of `config`, a superset of this one's parts, with this one's weights.
+    fn grown(&self, config: PolicyConfig) -> Result<Policy, PolicyError> {
+        let policy = Policy::new(config)?;
         let mut tensors: HashMap<String, Tensor> = policy
             .named_vars()
             .into_iter()
@@ -485,11 +520,17 @@ impl Policy {
         self.named_vars().into_iter().map(|(_, v)| v).collect()
     }
 
-    /// The column detector's variables (none without one), sorted by name.
-    pub fn detector_vars(&self) -> Vec<Var> {
+    /// The variables `fit` trains, sorted by name: all of them, or a detector's alone (none
+    /// without one).
+    pub fn fitted_vars(&self, fit: Fit) -> Vec<Var> {
+        let under = match fit {
+            Fit::All => return self.vars(),
+            Fit::DetectorOnly => DETECTOR_PATH,
+            Fit::ResourcesOnly => RESOURCE_DETECTOR_PATH,
+        };
         self.named_vars()
             .into_iter()
-            .filter(|(name, _)| name.starts_with(&format!("{DETECTOR_PATH}.")))
+            .filter(|(name, _)| name.starts_with(&format!("{under}.")))
             .map(|(_, v)| v)
             .collect()
     }
@@ -558,17 +599,23 @@ impl Policy {
         let mut aux_logits = self.aux_head.forward(&t, b)?;
         if let Some(detector) = &self.detector {
             let dense = match fit {
-                Fit::All => aux_logits,
                 Fit::DetectorOnly => aux_logits.detach(),
+                Fit::All | Fit::ResourcesOnly => aux_logits,
             };
             aux_logits = (dense + detector.forward(screen, b)?)?;
         }
+        let resource_logits = self
+            .resource_detector
+            .as_ref()
+            .map(|detector| detector.forward(screen, b))
+            .transpose()?;
         Ok(PolicyOutput {
             option_logits: self.option_head.forward(&t, b)?,
             action_logits: self.action_head.forward(&t, b)?.reshape(shape)?,
             values: self.value_head.forward(&t, b)?,
             mask: mask.squeeze(1)?,
             aux_logits,
+            resource_logits,
             features,
         })
     }
@@ -699,7 +746,7 @@ impl Policy {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::bench::{sample_inputs, with_live_detector};
+    use crate::bench::{sample_inputs, with_live_detectors};
 
     fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
         assert_eq!(a.dims(), b.dims());
@@ -775,7 +822,7 @@ mod tests {
         assert_eq!(max_diff(&a.aux_logits, &b.aux_logits), 0.0);
         assert_eq!(max_diff(&a.action_logits, &b.action_logits), 0.0);
 
-        let live = with_live_detector(PolicyConfig::new(24, 3), 1).unwrap();
+        let live = with_live_detectors(PolicyConfig::new(24, 3), 1).unwrap();
         let out = live.forward_for(&screen, &hud, Fit::DetectorOnly).unwrap();
         assert!(max_diff(&out.aux_logits, &a.aux_logits) > 0.0);
         assert_eq!(max_diff(&out.option_logits, &a.option_logits), 0.0);
@@ -791,7 +838,7 @@ mod tests {
             .named_vars()
             .into_iter()
             .filter(|(_, v)| {
-                live.detector_vars()
+                live.fitted_vars(Fit::DetectorOnly)
                     .iter()
                     .any(|d| d.as_tensor().id() == v.as_tensor().id())
             })
@@ -819,8 +866,58 @@ mod tests {
     }
 
     #[test]
+    fn resource_columns_start_at_none_and_fit_alone() {
+        let policy = Policy::new(PolicyConfig::new(24, 3)).unwrap();
+        let with = policy.with_resource_columns().unwrap();
+        let (screen, hud) = sample_inputs(2, contract::HUD_DIM, 5).unwrap();
+        let (a, b) = (
+            policy.forward(&screen, &hud).unwrap(),
+            with.forward(&screen, &hud).unwrap(),
+        );
+        assert!(a.resource_logits.is_none());
+        assert_eq!(max_diff(&a.aux_logits, &b.aux_logits), 0.0);
+        assert_eq!(max_diff(&a.action_logits, &b.action_logits), 0.0);
+        let fresh = b.resource_logits.unwrap();
+        assert_eq!(fresh.dims(), [2, contract::RESOURCE_COLUMNS]);
+        assert_eq!(
+            fresh
+                .abs()
+                .unwrap()
+                .max_all()
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap(),
+            0.0
+        );
+
+        let live = with_live_detectors(PolicyConfig::new(24, 3), 1).unwrap();
+        let out = live.forward_for(&screen, &hud, Fit::ResourcesOnly).unwrap();
+        let loss = out
+            .resource_logits
+            .unwrap()
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap();
+        let grads = loss.backward().unwrap();
+        let fitted = live.fitted_vars(Fit::ResourcesOnly);
+        assert_eq!(fitted.len(), 2 * 5);
+        for (name, var) in live.named_vars() {
+            let trains = fitted
+                .iter()
+                .any(|f| f.as_tensor().id() == var.as_tensor().id());
+            assert_eq!(
+                grads.get(var.as_tensor()).is_some(),
+                trains,
+                "{name}: a gradient exactly where the resource columns are"
+            );
+            assert_eq!(trains, name.starts_with("resource_detector."), "{name}");
+        }
+    }
+
+    #[test]
     fn kernels_backend_matches_stock() {
-        let mut policy = with_live_detector(PolicyConfig::new(10, 3), 2).unwrap();
+        let mut policy = with_live_detectors(PolicyConfig::new(10, 3), 2).unwrap();
         let (screen, hud) = sample_inputs(4, contract::HUD_DIM, 4).unwrap();
         let mut run = |backend| {
             policy.set_backend(backend);
@@ -833,6 +930,7 @@ mod tests {
                 &out.values,
                 &out.mask,
                 &out.aux_logits,
+                out.resource_logits.as_ref().unwrap(),
             ]
             .into_iter()
             .enumerate()
@@ -856,6 +954,10 @@ mod tests {
             (&ours.values, &stock.values),
             (&ours.mask, &stock.mask),
             (&ours.aux_logits, &stock.aux_logits),
+            (
+                ours.resource_logits.as_ref().unwrap(),
+                stock.resource_logits.as_ref().unwrap(),
+            ),
             (&ours.features, &stock.features),
         ] {
             assert!(max_diff(a, b) < 1e-5);

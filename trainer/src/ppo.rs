@@ -159,11 +159,19 @@ pub fn aux_loss_each(logits: &Tensor, targets: &Tensor, aim: Option<&Tensor>) ->
     let Some(aim) = aim else {
         return Ok(flag_loss);
     };
-    let (b, width) = logits.dims2()?;
-    let none = Tensor::zeros((b, 1), logits.dtype(), logits.device())?;
-    let classes = Tensor::cat(&[&none, &logits.narrow(1, flags, width - flags)?], 1)?;
+    let width = logits.dim(1)?;
+    flag_loss + column_nll_each(&logits.narrow(1, flags, width - flags)?, aim)?
+}
+
+/// Per-sample cross-entropy `[B]` of a column class (u32 `[B, 1]`: 0 for none, `1 + c` for
+/// column `c`) under a softmax over the column logits `[B, C]` and a fixed logit 0 for
+/// "none": the loss of the enemy columns' aim and of the resource columns.
+pub fn column_nll_each(column_logits: &Tensor, class: &Tensor) -> Result<Tensor> {
+    let b = column_logits.dim(0)?;
+    let none = Tensor::zeros((b, 1), column_logits.dtype(), column_logits.device())?;
+    let classes = Tensor::cat(&[&none, column_logits], 1)?;
     let log_p = candle_nn::ops::log_softmax(&classes, D::Minus1)?;
-    flag_loss - log_p.gather(aim, 1)?.squeeze(1)?
+    log_p.gather(class, 1)?.squeeze(1)?.neg()
 }
 
 /// Fraction of the returns' variance the values explain (1 is perfect, <= 0 useless).

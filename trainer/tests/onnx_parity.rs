@@ -1,21 +1,29 @@
 //! The exported ONNX file, run by tract, gives what the candle policy gives.
 use candle_core::Tensor;
 use d2ah_agent::contract;
-use d2ah_trainer::bench::{sample_inputs, with_live_detector};
+use d2ah_trainer::bench::{sample_inputs, with_live_detectors};
 use d2ah_trainer::onnx;
 use d2ah_trainer::policy::{Policy, PolicyConfig, PolicyOutput};
 use prost::Message;
 use tract_onnx::prelude::*;
 
-/// Candle's outputs in contract order.
-fn candle_outputs(out: &PolicyOutput) -> [&Tensor; 5] {
-    [
-        &out.option_logits,
-        &out.action_logits,
-        &out.values,
-        &out.mask,
-        &out.aux_logits,
-    ]
+/// Candle's outputs in contract order, with their names: the optional resource columns
+/// last, where the policy has them.
+fn candle_outputs(out: &PolicyOutput) -> Vec<(&str, &Tensor)> {
+    let mut outputs: Vec<(&str, &Tensor)> = contract::OUTPUTS
+        .into_iter()
+        .zip([
+            &out.option_logits,
+            &out.action_logits,
+            &out.values,
+            &out.mask,
+            &out.aux_logits,
+        ])
+        .collect();
+    if let Some(resources) = &out.resource_logits {
+        outputs.push((contract::OUTPUT_RESOURCE_LOGITS, resources));
+    }
+    outputs
 }
 
 fn to_tract(t: &Tensor) -> tract_onnx::prelude::Tensor {
@@ -54,8 +62,9 @@ fn check_exported(policy: Policy, subspaces: &[usize]) {
         let got = model
             .run(tvec!(to_tract(&screen).into(), to_tract(&hud).into()))
             .unwrap();
-        assert_eq!(got.len(), contract::OUTPUTS.len());
-        for ((name, want), got) in contract::OUTPUTS.iter().zip(candle_outputs(&out)).zip(&got) {
+        let wanted = candle_outputs(&out);
+        assert_eq!(got.len(), wanted.len());
+        for ((name, want), got) in wanted.into_iter().zip(&got) {
             assert_eq!(got.shape(), want.dims(), "{name} shape, batch {n}");
             let want = want.flatten_all().unwrap().to_vec1::<f32>().unwrap();
             let got: Vec<f32> = got
@@ -72,7 +81,7 @@ fn check_exported(policy: Policy, subspaces: &[usize]) {
             assert!(diff <= 1e-5, "{name}, batch {n}: max abs diff {diff}");
             // Same decision in every sub-space (and for the controller, the heads' rows).
             let row = want.len() / n;
-            let sizes: Vec<usize> = if *name == contract::OUTPUT_ACTION_LOGITS {
+            let sizes: Vec<usize> = if name == contract::OUTPUT_ACTION_LOGITS {
                 subspaces.repeat(contract::WORKER_COUNT)
             } else {
                 vec![row]
@@ -100,8 +109,8 @@ fn tract_matches_candle_small_space() {
 }
 
 #[test]
-fn tract_matches_candle_with_a_column_detector() {
-    let policy = with_live_detector(PolicyConfig::new(24, 42), 3).unwrap();
+fn tract_matches_candle_with_a_column_detector_and_resource_columns() {
+    let policy = with_live_detectors(PolicyConfig::new(24, 42), 3).unwrap();
     let plain = Policy::new(PolicyConfig::new(24, 42)).unwrap();
     let (screen, hud) = sample_inputs(2, contract::HUD_DIM, 9).unwrap();
     let (with, without) = (
@@ -181,7 +190,7 @@ fn an_exported_model_imports_back_to_the_same_policy() {
         policy.forward(&screen, &hud).unwrap(),
         back.forward(&screen, &hud).unwrap(),
     );
-    for (want, got) in candle_outputs(&a).into_iter().zip(candle_outputs(&b)) {
+    for ((_, want), (_, got)) in candle_outputs(&a).into_iter().zip(candle_outputs(&b)) {
         let d = (want - got).unwrap().abs().unwrap().flatten_all().unwrap();
         assert_eq!(d.max(0).unwrap().to_scalar::<f32>().unwrap(), 0.0);
     }
@@ -196,7 +205,7 @@ fn an_exported_model_imports_back_to_the_same_policy() {
     let err = onnx::load_weights_into(&other, &path).unwrap_err();
     assert!(format!("{err:#}").contains("p.onnx"), "{err:#}");
     // A column detector comes back with its weights.
-    let policy = with_live_detector(config, 4).unwrap();
+    let policy = with_live_detectors(config, 4).unwrap();
     onnx::write_model(&policy, card, &path).unwrap();
     let back = onnx::import_policy(&path).unwrap();
     assert!(back.config().column_detector);
@@ -205,6 +214,11 @@ fn an_exported_model_imports_back_to_the_same_policy() {
         back.forward(&screen, &hud).unwrap(),
     );
     let d = (a.aux_logits - b.aux_logits).unwrap().abs().unwrap();
+    assert_eq!(d.max_all().unwrap().to_scalar::<f32>().unwrap(), 0.0);
+    // So do the resource columns.
+    assert!(back.config().resource_columns);
+    let (a, b) = (a.resource_logits.unwrap(), b.resource_logits.unwrap());
+    let d = (a - b).unwrap().abs().unwrap();
     assert_eq!(d.max_all().unwrap().to_scalar::<f32>().unwrap(), 0.0);
     // A file that is not an exported policy is named in the error.
     let junk = dir.path().join("junk.onnx");
