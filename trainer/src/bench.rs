@@ -43,7 +43,7 @@ pub fn with_live_detectors(config: PolicyConfig, seed: u64) -> Result<Policy> {
     })?;
     let mut rng = SplitMix64::new(seed);
     for (name, mix) in policy.named_vars() {
-        if name.ends_with("detector.mix.weight") {
+        if name == "detector.mix.weight" || name == "resource_head.out.weight" {
             let n = mix.elem_count();
             mix.set(&Tensor::from_vec(
                 rng.fill_symmetric(n, 0.1),

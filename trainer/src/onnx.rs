@@ -8,7 +8,7 @@
 //! Gemm(transB=1) on candle's `[out, in]` weights. The projection g_psi is training-only and
 //! not exported. A column detector is its convs from the screen, a ReduceMax down the rows,
 //! a Gemm, and an Add onto the aux head's Gemm; the outputs stay the contract's. Resource
-//! columns are such a branch alone, its Gemm the optional `resource_logits` output.
+//! columns are two Gemms on the flattened gated maps, the optional `resource_logits`.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -24,7 +24,7 @@ use tract_onnx::pb::{
 
 use crate::kernels::Activation;
 use crate::policy::{
-    ColumnDetector, Conv, Dense, Policy, PolicyConfig, FEATURE_CHANNELS, RESOURCE_DETECTOR_PATH,
+    ColumnDetector, Conv, Dense, Policy, PolicyConfig, FEATURE_CHANNELS, RESOURCE_HEAD_PATH,
 };
 
 /// Default-domain opset of exported models.
@@ -155,12 +155,9 @@ pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, Expo
             g.node("Add", &[&dense, &seen], contract::OUTPUT_AUX_LOGITS, vec![]);
         }
     }
-    if let Some(detector) = &policy.resource_detector {
-        g.column_detector(
-            detector,
-            RESOURCE_DETECTOR_PATH,
-            Some(contract::OUTPUT_RESOURCE_LOGITS),
-        )?;
+    if let Some(head) = &policy.resource_head {
+        let hidden = g.dense(&head.hidden, &flat, None)?;
+        g.dense(&head.out, &hidden, Some(contract::OUTPUT_RESOURCE_LOGITS))?;
     }
 
     let screen = [
@@ -189,7 +186,7 @@ pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, Expo
         .iter()
         .map(|(n, d)| batched_value(n, d))
         .collect();
-    if policy.resource_detector.is_some() {
+    if policy.resource_head.is_some() {
         outputs.push(batched_value(
             contract::OUTPUT_RESOURCE_LOGITS,
             &[contract::RESOURCE_COLUMNS],
@@ -330,7 +327,7 @@ pub fn import_policy(path: &Path) -> Result<Policy, ExportError> {
         mask_hidden: dim("mask.conv1.weight", 0)?,
         enemy_columns: aux == contract::aux_width(true),
         column_detector: found.contains_key("detector.mix.weight"),
-        resource_columns: found.contains_key(&format!("{RESOURCE_DETECTOR_PATH}.mix.weight")),
+        resource_columns: found.contains_key(&format!("{RESOURCE_HEAD_PATH}.out.weight")),
     };
     let policy = Policy::new(config)?;
     let mut tensors = HashMap::new();

@@ -7,8 +7,9 @@
 //! HUD embedding (dense 64, ReLU), a dense trunk (ReLU), and linear heads. The projection
 //! g_psi (paper Eq 4, 7) maps feature maps to feature maps; it is used in training only.
 //! A policy may also have a column detector ([`ColumnDetector`]), a conv branch from the
-//! screen whose output adds to the aux logits, and resource columns: a second such branch,
-//! alone, whose logits say which column holds the pickup nearest the crosshair.
+//! screen whose output adds to the aux logits, and resource columns ([`ResourceHead`]): a
+//! small head on the gated feature maps whose logits say which column holds the pickup
+//! nearest the crosshair.
 //!
 //! Parameter names are the `VarBuilder` paths (`encoder.conv1.weight`, ...); checkpoints
 //! and the exported ONNX initializers use the same names.
@@ -51,8 +52,8 @@ pub struct PolicyConfig {
     /// the aux head's; checkpoints from before it have not.
     #[serde(default)]
     pub column_detector: bool,
-    /// Whether the policy has the resource columns (`contract::OUTPUT_RESOURCE_LOGITS`), a
-    /// [`ColumnDetector`] of their own; checkpoints from before them have not.
+    /// Whether the policy has the resource columns (`contract::OUTPUT_RESOURCE_LOGITS`,
+    /// [`ResourceHead`]); checkpoints from before them have not.
     #[serde(default)]
     pub resource_columns: bool,
 }
@@ -301,14 +302,53 @@ pub struct Policy {
     pub(crate) value_head: Dense,
     pub(crate) aux_head: Dense,
     pub(crate) detector: Option<ColumnDetector>,
-    pub(crate) resource_detector: Option<ColumnDetector>,
+    pub(crate) resource_head: Option<ResourceHead>,
     pub(crate) projection: [Conv; 2],
 }
 
 /// Where the column detector's variables sit (`detector.conv1.weight`, ...).
 const DETECTOR_PATH: &str = "detector";
-/// Where the resource columns' detector's variables sit.
-pub(crate) const RESOURCE_DETECTOR_PATH: &str = "resource_detector";
+/// Where the resource columns' variables sit (`resource_head.hidden.weight`, ...).
+pub(crate) const RESOURCE_HEAD_PATH: &str = "resource_head";
+/// Units of the resource head's hidden layer.
+pub const RESOURCE_HIDDEN: usize = 256;
+
+/// The resource columns: a dense layer ([`RESOURCE_HIDDEN`], ReLU) on the flattened gated
+/// feature maps (1+m)*f(s), which the mask net learnt to light where D(s) has pickups, then
+/// a linear layer to the [`contract::RESOURCE_COLUMNS`] logits. The encoder's features are
+/// fitted already, so the head learns from them in an epoch or two, where a conv branch of
+/// its own from the screen (as [`ColumnDetector`]) learnt slowly from fresh weights. Its
+/// output layer starts at zero, "none" in the columns' softmax.
+pub(crate) struct ResourceHead {
+    pub(crate) hidden: Dense,
+    pub(crate) out: Dense,
+}
+
+impl ResourceHead {
+    fn new(vb: &VarBuilder) -> candle_core::Result<Self> {
+        let flat = FEATURE_CHANNELS * contract::MASK_HEIGHT * contract::MASK_WIDTH;
+        Ok(Self {
+            hidden: Dense::new(
+                &vb.pp("hidden"),
+                (flat, RESOURCE_HIDDEN),
+                Activation::Relu,
+                1.0,
+            )?,
+            out: Dense::new(
+                &vb.pp("out"),
+                (RESOURCE_HIDDEN, contract::RESOURCE_COLUMNS),
+                Activation::Identity,
+                0.0,
+            )?,
+        })
+    }
+
+    /// `[N, RESOURCE_COLUMNS]` logits from the flattened gated feature maps.
+    fn forward(&self, gated_flat: &Tensor, backend: Backend) -> candle_core::Result<Tensor> {
+        self.out
+            .forward(&self.hidden.forward(gated_flat, backend)?, backend)
+    }
+}
 /// Channels of the column detector's convolutions.
 pub const DETECTOR_CHANNELS: usize = 32;
 /// Cues the column detector pools over each screen column.
@@ -367,7 +407,7 @@ pub enum Fit {
     /// The column detector alone: the rest of the aux logits is detached, so the backward
     /// pass runs through the detector only.
     DetectorOnly,
-    /// The resource columns alone (their own branch: nothing else reaches them).
+    /// The resource columns alone: the feature maps they read are detached.
     ResourcesOnly,
 }
 
@@ -430,11 +470,9 @@ impl Policy {
             .column_detector
             .then(|| ColumnDetector::new(&vb.pp(DETECTOR_PATH), aux_width))
             .transpose()?;
-        let resource_detector = config
+        let resource_head = config
             .resource_columns
-            .then(|| {
-                ColumnDetector::new(&vb.pp(RESOURCE_DETECTOR_PATH), contract::RESOURCE_COLUMNS)
-            })
+            .then(|| ResourceHead::new(&vb.pp(RESOURCE_HEAD_PATH)))
             .transpose()?;
         let pvb = vb.pp("projection");
         let projection = [
@@ -455,7 +493,7 @@ impl Policy {
             value_head,
             aux_head,
             detector,
-            resource_detector,
+            resource_head,
             projection,
         })
     }
@@ -526,7 +564,7 @@ impl Policy {
         let under = match fit {
             Fit::All => return self.vars(),
             Fit::DetectorOnly => DETECTOR_PATH,
-            Fit::ResourcesOnly => RESOURCE_DETECTOR_PATH,
+            Fit::ResourcesOnly => RESOURCE_HEAD_PATH,
         };
         self.named_vars()
             .into_iter()
@@ -592,7 +630,8 @@ impl Policy {
             Backend::Stock => kernels::stock::mask_gate(&features, &mask)?,
         };
         let b = self.backend;
-        let s = self.screen_fc.forward(&gated.flatten_from(1)?, b)?;
+        let gated_flat = gated.flatten_from(1)?;
+        let s = self.screen_fc.forward(&gated_flat, b)?;
         let h = self.hud_fc.forward(hud, b)?;
         let t = self.trunk.forward(&Tensor::cat(&[s, h], 1)?, b)?;
         let shape = (n, contract::WORKER_COUNT, self.config.action_total);
@@ -604,11 +643,11 @@ impl Policy {
             };
             aux_logits = (dense + detector.forward(screen, b)?)?;
         }
-        let resource_logits = self
-            .resource_detector
-            .as_ref()
-            .map(|detector| detector.forward(screen, b))
-            .transpose()?;
+        let resource_logits = match (&self.resource_head, fit) {
+            (None, _) => None,
+            (Some(head), Fit::ResourcesOnly) => Some(head.forward(&gated_flat.detach(), b)?),
+            (Some(head), _) => Some(head.forward(&gated_flat, b)?),
+        };
         Ok(PolicyOutput {
             option_logits: self.option_head.forward(&t, b)?,
             action_logits: self.action_head.forward(&t, b)?.reshape(shape)?,
@@ -901,7 +940,7 @@ mod tests {
             .unwrap();
         let grads = loss.backward().unwrap();
         let fitted = live.fitted_vars(Fit::ResourcesOnly);
-        assert_eq!(fitted.len(), 2 * 5);
+        assert_eq!(fitted.len(), 2 * 2);
         for (name, var) in live.named_vars() {
             let trains = fitted
                 .iter()
@@ -911,7 +950,7 @@ mod tests {
                 trains,
                 "{name}: a gradient exactly where the resource columns are"
             );
-            assert_eq!(trains, name.starts_with("resource_detector."), "{name}");
+            assert_eq!(trains, name.starts_with("resource_head."), "{name}");
         }
     }
 
