@@ -66,6 +66,11 @@ pub struct PlayStyle {
     /// 35% of the decisions on which the shipped bot's heads saw an enemy on the held-out
     /// maps (5-minute traces, seed 1).
     pub attack_on_sight: bool,
+    /// Hands the play to the Resources Collector whenever the heads see a pickup and no
+    /// enemy, cutting short a Navigator's option, as the labeller does for a needed item
+    /// (the heads tell no kind, and some weapon is nearly always missing). Only a model
+    /// with resource columns sees pickups.
+    pub collect_on_sight: bool,
 }
 
 impl Default for PlayStyle {
@@ -74,6 +79,7 @@ impl Default for PlayStyle {
             aim: Aim::Coarse,
             fire_after: 1,
             attack_on_sight: false,
+            collect_on_sight: false,
         }
     }
 }
@@ -218,16 +224,22 @@ pub enum Handover {
     ToController,
     /// The Attacker takes over at once, whatever the controller would pick.
     ToAttacker,
+    /// The Resources Collector takes over at once.
+    ToCollector,
 }
 
 /// The handover after a decision on which the `running` worker's option `ended` or not,
 /// with the heads having `sighted` an enemy (and attack on sight asked for,
-/// [`PlayStyle::attack_on_sight`]). A sighting hands any other worker's option to the
-/// Attacker, ended or not; a running Attacker keeps its option.
-pub fn handover(running: Option<Worker>, ended: bool, sighted: bool) -> Handover {
+/// [`PlayStyle::attack_on_sight`]) or else a `pickup` (and collect on sight asked for,
+/// [`PlayStyle::collect_on_sight`]). A sighted enemy hands any other worker's option to
+/// the Attacker, ended or not; a running Attacker keeps its option. A pickup hands an
+/// ended option, or a Navigator's, to the Collector.
+pub fn handover(running: Option<Worker>, ended: bool, sighted: bool, pickup: bool) -> Handover {
     match running {
         Some(Worker::Attacker) if sighted && !ended => Handover::Keep,
         _ if sighted => Handover::ToAttacker,
+        None | Some(Worker::EnemiesNavigator) if pickup => Handover::ToCollector,
+        Some(_) if pickup && ended => Handover::ToCollector,
         Some(_) if !ended => Handover::Keep,
         _ => Handover::ToController,
     }
@@ -498,10 +510,17 @@ impl Brain {
             _ => true,
         };
         let running = self.option.map(|(worker, _)| worker);
-        let handover = handover(running, ends, self.style.attack_on_sight && detected);
+        let pickup = self.style.collect_on_sight && resource_bearing.is_some() && !detected;
+        let handover = handover(
+            running,
+            ends,
+            self.style.attack_on_sight && detected,
+            pickup,
+        );
         let worker = match handover {
             Handover::Keep => None,
             Handover::ToAttacker => Some(Worker::Attacker),
+            Handover::ToCollector => Some(Worker::ResourcesCollector),
             Handover::ToController if !self.policy.card().controller => Some(Worker::Attacker),
             Handover::ToController => {
                 let all = [true; d2ah_agent::contract::WORKER_COUNT];
@@ -718,22 +737,59 @@ mod tests {
     fn a_sighting_hands_any_other_option_to_the_attacker() {
         use Handover::*;
         for worker in Worker::ALL {
-            assert_eq!(handover(Some(worker), false, false), Keep, "{worker:?}");
             assert_eq!(
-                handover(Some(worker), true, false),
+                handover(Some(worker), false, false, false),
+                Keep,
+                "{worker:?}"
+            );
+            assert_eq!(
+                handover(Some(worker), true, false, false),
                 ToController,
                 "{worker:?}"
             );
-            assert_eq!(handover(Some(worker), true, true), ToAttacker, "{worker:?}");
-            let cut_short = if worker == Worker::Attacker {
-                Keep
-            } else {
-                ToAttacker
-            };
-            assert_eq!(handover(Some(worker), false, true), cut_short, "{worker:?}");
+            for pickup in [false, true] {
+                assert_eq!(
+                    handover(Some(worker), true, true, pickup),
+                    ToAttacker,
+                    "{worker:?}"
+                );
+                let cut_short = if worker == Worker::Attacker {
+                    Keep
+                } else {
+                    ToAttacker
+                };
+                assert_eq!(
+                    handover(Some(worker), false, true, pickup),
+                    cut_short,
+                    "{worker:?}"
+                );
+            }
         }
-        assert_eq!(handover(None, true, false), ToController);
-        assert_eq!(handover(None, true, true), ToAttacker);
+        assert_eq!(handover(None, true, false, false), ToController);
+        assert_eq!(handover(None, true, true, false), ToAttacker);
+    }
+
+    #[test]
+    fn a_pickup_in_view_hands_an_ended_or_navigating_option_to_the_collector() {
+        use Handover::*;
+        for worker in Worker::ALL {
+            assert_eq!(
+                handover(Some(worker), true, false, true),
+                ToCollector,
+                "{worker:?}"
+            );
+            let cut_short = if worker == Worker::EnemiesNavigator {
+                ToCollector
+            } else {
+                Keep
+            };
+            assert_eq!(
+                handover(Some(worker), false, false, true),
+                cut_short,
+                "{worker:?}"
+            );
+        }
+        assert_eq!(handover(None, true, false, true), ToCollector);
     }
 
     #[test]

@@ -123,7 +123,8 @@ struct PlayArgs {
     json: Option<PathBuf>,
     /// Write one CSV row per decision here: tic, health, the weapon slot in hand and its
     /// ammo, the worker, the aux heads' probabilities, the choice taken in each sub-space,
-    /// the stall watch's view change and whether the heads saw an enemy on that decision.
+    /// the stall watch's view change and whether the heads saw an enemy on that decision;
+    /// then, for a model with resource columns, where they see a pickup.
     #[arg(long)]
     trace: Option<PathBuf>,
 }
@@ -142,6 +143,10 @@ struct StyleArgs {
     /// other worker's option, as the demonstrator's labeller does.
     #[arg(long)]
     attack_on_sight: bool,
+    /// Hand the play to the Resources Collector whenever the heads see a pickup and no
+    /// enemy, cutting short a Navigator's option (a model with resource columns).
+    #[arg(long)]
+    collect_on_sight: bool,
 }
 
 impl StyleArgs {
@@ -150,6 +155,7 @@ impl StyleArgs {
             aim: Aim::fine_if(self.fine_aim),
             fire_after: self.fire_after,
             attack_on_sight: self.attack_on_sight,
+            collect_on_sight: self.collect_on_sight,
         }
     }
 }
