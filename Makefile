@@ -3,7 +3,7 @@ SHELL := /bin/bash
 CARGO ?= cargo
 export CARGO_TERM_COLOR ?= never
 
-.PHONY: setup setup-engine setup-python build run test lint fmt bench bench-engine \
+.PHONY: setup setup-engine setup-python build run test lint fmt bench bench-engine train-deathmatch-resources \
         bench-trainer setup-bench bench-bot maps eval ablation train-deathmatch train-deathmatch-dagger train-deathmatch-default train-deathmatch-mirror train-deathmatch-ppo no-engines-left clean-engines
 
 setup: setup-engine setup-python
@@ -140,6 +140,23 @@ train-deathmatch-default: build
 	  --rollout 32 --frames $(DEFAULT_FRAMES) --lr 3e-5 --ent-coef 0.003 --target-kl 0.02 \
 	  --aux-coef 2 --seed 11 --init-from models/d2ah_deathmatch_dagger.onnx --checkpoint-every 5 \
 	  --run-dir $(DM_DIR)/default $$([ -f $(DM_DIR)/default/config.json ] && echo --resume)
+
+# Session 20's models/d2ah_deathmatch_resources.onnx (not the default): resource columns
+# fitted alone on the shipped model, from two new recordings in which that model drives half
+# the steps; every other weight is kept. Export: DM_DIR/resources/d2ah_deathmatch.onnx
+# (with a minimal card; the shipped file's card is the default's, its command and frames
+# updated).
+RESOURCES_FROM ?= models/d2ah_deathmatch.onnx
+train-deathmatch-resources: build
+	for seed in 201 202; do test -f $(DM_DIR)/resources/rec$$seed/demos.safetensors || \
+	  $(DM_DEMOS) --samples 40000 --seed $$seed --student $(RESOURCES_FROM) --student-share 0.5 \
+	  --out $(DM_DIR)/resources/rec$$seed || exit 1; done
+	test -f $(DM_DIR)/resources/head.safetensors || target/release/d2ah-train pretrain \
+	  --demos $(DM_DIR)/resources/rec201 --demos $(DM_DIR)/resources/rec202 \
+	  --init-from $(RESOURCES_FROM) --resource-columns --resources-only --epochs 4 --batch 128 \
+	  --lr 1e-3 --mirror --seed 23 --out $(DM_DIR)/resources/head.safetensors
+	target/release/d2ah-train export --checkpoint $(DM_DIR)/resources/head.safetensors \
+	  --out $(DM_DIR)/resources/d2ah_deathmatch.onnx
 
 # The shipped default's recipe since session 15 (models/d2ah_deathmatch.onnx): a mirrored
 # DAgger round from the D2AH-PPO model. That model drives 90% of 80k new demonstration steps
