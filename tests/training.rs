@@ -242,6 +242,19 @@ fn pretrain(demos: &[&Path], out: &Path, extra: &[&str]) -> (String, String) {
     (stdout, stderr)
 }
 
+/// `d2ah-train export` of a checkpoint to an ONNX file, with the minimal card.
+fn export(checkpoint: &Path, out: &Path) {
+    let args = [
+        "export",
+        "--checkpoint",
+        checkpoint.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let (code, stdout, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(120));
+    assert_eq!(code, Some(0), "{stdout} {stderr}");
+}
+
 #[test]
 fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_saliency() {
     let dir = tempfile::tempdir().unwrap();
@@ -422,18 +435,7 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
     let report = read_json(&detected.with_extension("json"));
     assert_eq!(report["config"]["detector_only"], true, "{report}");
     let detected_onnx = dir.path().join("detected.onnx");
-    let (code, out, err) = run_bin(
-        "d2ah-train",
-        &[
-            "export",
-            "--checkpoint",
-            detected.to_str().unwrap(),
-            "--out",
-            detected_onnx.to_str().unwrap(),
-        ],
-        Duration::from_secs(120),
-    );
-    assert_eq!(code, Some(0), "{out} {err}");
+    export(&detected, &detected_onnx);
     let before = d2ah_bot::policy::Policy::load(Path::new(student[1])).unwrap();
     let after = d2ah_bot::policy::Policy::load(&detected_onnx).unwrap();
     let screen: Vec<f32> = (0..d2ah_agent::obs::SCREEN_LEN)
@@ -485,18 +487,7 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         assert!((0.0..=1.0).contains(&share), "{key}: {report}");
     }
     let resources_onnx = dir.path().join("resources.onnx");
-    let (code, out, err) = run_bin(
-        "d2ah-train",
-        &[
-            "export",
-            "--checkpoint",
-            resources.to_str().unwrap(),
-            "--out",
-            resources_onnx.to_str().unwrap(),
-        ],
-        Duration::from_secs(120),
-    );
-    assert_eq!(code, Some(0), "{out} {err}");
+    export(&resources, &resources_onnx);
     let after = d2ah_bot::policy::Policy::load(&resources_onnx).unwrap();
     assert!(after.resource_columns() && !before.resource_columns());
     let c = after.run(&screen, &hud).unwrap();

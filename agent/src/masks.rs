@@ -285,6 +285,15 @@ mod tests {
         mask[space.offsets()[at] + index]
     }
 
+    /// The turn choices `worker` may take under `info`.
+    fn turns_allowed(space: &ActionSpace, worker: Worker, info: &MaskInfo) -> Vec<&'static str> {
+        let mask = action_mask(space, worker, info);
+        ["none", "left_fast", "left_slow", "right_slow", "right_fast"]
+            .into_iter()
+            .filter(|&t| allowed_in(space, &mask, TURN, t))
+            .collect()
+    }
+
     #[test]
     fn rule_1_no_walking_into_a_wall() {
         let space = ActionSpace::deathmatch();
@@ -418,13 +427,7 @@ mod tests {
         let space = ActionSpace::deathmatch();
         let mut i = info();
         i.enemy_visible = true;
-        let turns = |i: &MaskInfo, worker| -> Vec<&str> {
-            let mask = action_mask(&space, worker, i);
-            ["none", "left_fast", "left_slow", "right_slow", "right_fast"]
-                .into_iter()
-                .filter(|&t| allowed_in(&space, &mask, TURN, t))
-                .collect()
-        };
+        let turns = |i: &MaskInfo, worker| turns_allowed(&space, worker, i);
         let fires = |i: &MaskInfo| {
             allowed_in(
                 &space,
@@ -459,13 +462,7 @@ mod tests {
     fn rule_6_the_collector_turns_toward_the_pickup_unless_a_wall_is_ahead() {
         let space = ActionSpace::deathmatch();
         let mut i = info();
-        let turns = |i: &MaskInfo, worker| -> Vec<&str> {
-            let mask = action_mask(&space, worker, i);
-            ["none", "left_fast", "left_slow", "right_slow", "right_fast"]
-                .into_iter()
-                .filter(|&t| allowed_in(&space, &mask, TURN, t))
-                .collect()
-        };
+        let turns = |i: &MaskInfo, worker| turns_allowed(&space, worker, i);
         assert_eq!(turns(&i, Worker::ResourcesCollector).len(), 5);
         i.resource_bearing = Some(25.0 / FIELD_OF_VIEW_DEGREES);
         assert_eq!(turns(&i, Worker::ResourcesCollector), ["right_fast"]);
