@@ -501,37 +501,26 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         pickups.iter().any(|&l| l != 0.0),
         "fitted from 0: {pickups:?}"
     );
-    // Fitting them needs a recording with their targets: those from before had none.
-    let (code, _, stderr) = run_bin(
-        "d2ah-train",
-        &[
-            "pretrain",
-            "--demos",
-            dagger.to_str().unwrap(),
-            "--out",
-            resources.to_str().unwrap(),
-            "--resources-only",
-        ],
-        Duration::from_secs(60),
-    );
-    assert_ne!(code, Some(0));
-    assert!(stderr.contains("--resource-columns"), "{stderr}");
-
-    // Fitting the detector alone needs one to fit.
-    let (code, _, stderr) = run_bin(
-        "d2ah-train",
-        &[
-            "pretrain",
-            "--demos",
-            dagger.to_str().unwrap(),
-            "--out",
-            detected.to_str().unwrap(),
-            "--detector-only",
-        ],
-        Duration::from_secs(60),
-    );
-    assert_ne!(code, Some(0));
-    assert!(stderr.contains("--column-detector"), "{stderr}");
+    // Fitting a part alone needs the flag that gives the policy that part.
+    for (alone, part) in [
+        ("--resources-only", "--resource-columns"),
+        ("--detector-only", "--column-detector"),
+    ] {
+        let (code, _, stderr) = run_bin(
+            "d2ah-train",
+            &[
+                "pretrain",
+                "--demos",
+                dagger.to_str().unwrap(),
+                "--out",
+                detected.to_str().unwrap(),
+                alone,
+            ],
+            Duration::from_secs(60),
+        );
+        assert_ne!(code, Some(0), "{alone}");
+        assert!(stderr.contains(part), "{alone}: {stderr}");
+    }
 
     // The student's heads measured on the DAgger recording, step by step.
     let measured = dir.path().join("perception.json");

@@ -177,12 +177,10 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
     // After an abort the engine is gone: the names seen while it ran are all there is.
     if outcome.is_ok() {
         refresh(&mut game, result.tics, &mut players, &mut seen, &mut slots)?;
-        result.engine_frags = game
-            .server_state()?
-            .players
-            .into_iter()
+        result.engine_frags = players
+            .iter()
             .filter(|p| p.name != HOST_NAME)
-            .map(|p| (p.name, p.frags))
+            .map(|p| (p.name.clone(), p.frags))
             .collect();
         if let Some(demo) = &demo {
             // A gentle close stops the recording, which writes the demo. (Dropping a game

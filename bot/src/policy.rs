@@ -142,11 +142,6 @@ impl Policy {
                 ));
             }
         }
-        if out.resource_logits.is_some() != self.resource_columns {
-            return Err(format!(
-                "output {OUTPUT_RESOURCE_LOGITS} listed but not given"
-            ));
-        }
         if let Some(resources) = &out.resource_logits {
             if resources.len() != RESOURCE_COLUMNS {
                 return Err(format!(
@@ -192,11 +187,10 @@ impl Policy {
             values: flat(2)?,
             mask: flat(3)?,
             aux_logits: flat(4)?,
-            resource_logits: if outs.len() > OUTPUTS.len() {
-                Some(flat(OUTPUTS.len())?)
-            } else {
-                None
-            },
+            resource_logits: self
+                .resource_columns
+                .then(|| flat(OUTPUTS.len()))
+                .transpose()?,
         })
     }
 }

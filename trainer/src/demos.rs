@@ -731,8 +731,8 @@ pub struct PretrainConfig {
     #[arg(long, requires = "column_detector")]
     pub detector_only: bool,
     /// Give the policy resource columns (`Policy::with_resource_columns`) if it has none: a
-    /// conv branch from the screen that says which column holds the pickup nearest the
-    /// crosshair, starting at "none". Needs a recording with resource targets.
+    /// small head on the gated feature maps that says which column holds the pickup nearest
+    /// the crosshair, starting at "none". Needs a recording with resource targets.
     #[serde(default)]
     #[arg(long)]
     pub resource_columns: bool,

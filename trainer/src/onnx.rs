@@ -23,9 +23,7 @@ use tract_onnx::pb::{
 };
 
 use crate::kernels::Activation;
-use crate::policy::{
-    ColumnDetector, Conv, Dense, Policy, PolicyConfig, FEATURE_CHANNELS, RESOURCE_HEAD_PATH,
-};
+use crate::policy::{Conv, Dense, Policy, PolicyConfig, FEATURE_CHANNELS, RESOURCE_HEAD_PATH};
 
 /// Default-domain opset of exported models.
 pub const OPSET_VERSION: i64 = 17;
@@ -151,7 +149,23 @@ pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, Expo
         }
         Some(detector) => {
             let dense = g.dense(&policy.aux_head, &t, None)?;
-            let seen = g.column_detector(detector, "detector", None)?;
+            let mut cues = contract::INPUT_SCREEN.to_string();
+            for conv in &detector.convs {
+                cues = g.conv(conv, &conv.w, &conv.b, &cues)?;
+            }
+            let pooled = g.node(
+                "ReduceMax",
+                &[&cues],
+                "detector.pooled",
+                vec![attr_ints("axes", &[2]), attr_int("keepdims", 0)],
+            );
+            let flat = g.node(
+                "Flatten",
+                &[&pooled],
+                "detector.flat",
+                vec![attr_int("axis", 1)],
+            );
+            let seen = g.dense(&detector.mix, &flat, None)?;
             g.node("Add", &[&dense, &seen], contract::OUTPUT_AUX_LOGITS, vec![]);
         }
     }
@@ -516,33 +530,6 @@ impl Graph {
 
     /// Gemm(transB=1) and its activation; `output` names the result when it is a graph
     /// output (heads have no activation).
-    /// A [`ColumnDetector`] on the screen input, its nodes named under `path`: its convs, a
-    /// ReduceMax down the rows, a Flatten and its Gemm (named `output` if given).
-    fn column_detector(
-        &mut self,
-        detector: &ColumnDetector,
-        path: &str,
-        output: Option<&str>,
-    ) -> Result<String, ExportError> {
-        let mut cues = contract::INPUT_SCREEN.to_string();
-        for conv in &detector.convs {
-            cues = self.conv(conv, &conv.w, &conv.b, &cues)?;
-        }
-        let pooled = self.node(
-            "ReduceMax",
-            &[&cues],
-            &format!("{path}.pooled"),
-            vec![attr_ints("axes", &[2]), attr_int("keepdims", 0)],
-        );
-        let flat = self.node(
-            "Flatten",
-            &[&pooled],
-            &format!("{path}.flat"),
-            vec![attr_int("axis", 1)],
-        );
-        self.dense(&detector.mix, &flat, output)
-    }
-
     fn dense(&mut self, d: &Dense, x: &str, output: Option<&str>) -> Result<String, ExportError> {
         debug_assert!(output.is_none() || d.act == Activation::Identity);
         let wn = self.tensor_init(&format!("{}.weight", d.name), &d.w)?;

@@ -336,8 +336,13 @@ impl FragLog {
             .rev()
             .find(|&k| prev[prev.len() - k..] == lines[..k])
             .unwrap_or(0);
-        let names: Vec<String> = players.iter().map(|p| p.name.clone()).collect();
-        for line in &lines[overlap..] {
+        let fresh = &lines[overlap..];
+        // Called every state, nearly always with nothing new: the names only when needed.
+        let names: Vec<String> = match fresh {
+            [] => Vec::new(),
+            _ => players.iter().map(|p| p.name.clone()).collect(),
+        };
+        for line in fresh {
             let Some(obituary) = parse_obituary(line, &names) else {
                 continue;
             };
