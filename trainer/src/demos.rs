@@ -80,10 +80,25 @@ pub struct DemoConfig {
     /// ([`PlayStyle::fire_after`]; 1 in recordings from before it was a setting).
     #[serde(default = "one")]
     pub student_fire_after: u32,
+    /// The engine's screen, width and height, that the recorded screens are resized from
+    /// (160x120, the model card's, in recordings from before it was a setting).
+    #[serde(default = "card_screen")]
+    pub screen: [u32; 2],
 }
 
 fn one() -> u32 {
     1
+}
+
+fn detector_channels() -> usize {
+    crate::policy::DETECTOR_CHANNELS
+}
+
+fn card_screen() -> [u32; 2] {
+    let source = crate::train::model_card(ActionSpace::deathmatch(), Vec::new(), 0, "", 0)
+        .inputs
+        .screen_source;
+    [source.width, source.height]
 }
 
 /// A part of what the demonstrator perceives.
@@ -485,7 +500,11 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
     std::fs::create_dir_all(out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
     let space = ActionSpace::deathmatch();
     let (total, offsets) = (space.total(), space.offsets());
-    let card = crate::train::model_card(space.clone(), config.maps.clone(), config.seed, "", 0);
+    let mut card = crate::train::model_card(space.clone(), config.maps.clone(), config.seed, "", 0);
+    [
+        card.inputs.screen_source.width,
+        card.inputs.screen_source.height,
+    ] = config.screen;
     let arena = deathmatch_arena(
         &config.maps,
         config.bots,
@@ -730,6 +749,10 @@ pub struct PretrainConfig {
     #[serde(default)]
     #[arg(long, requires = "column_detector")]
     pub detector_only: bool,
+    /// Channels of a detector that --column-detector adds (its first conv has half).
+    #[serde(default = "detector_channels")]
+    #[arg(long, default_value_t = crate::policy::DETECTOR_CHANNELS, requires = "column_detector", value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(2..=512))]
+    pub detector_channels: usize,
     /// Give the policy resource columns (`Policy::with_resource_columns`) if it has none: a
     /// small head on the gated feature maps that says which column holds the pickup nearest
     /// the crosshair, starting at "none". Needs a recording with resource targets.
@@ -883,7 +906,7 @@ pub fn pretrain(
             enemy_columns,
             "--column-detector needs a recording with enemy columns"
         );
-        policy.with_column_detector()?
+        policy.with_column_detector(config.detector_channels)?
     } else {
         policy
     };

@@ -218,6 +218,18 @@ impl RunArgs {
 }
 
 /// `WAD[:MAPNN]` arguments, each folder among them replaced by its `.wad` files (sorted).
+/// `WIDTHxHEIGHT`, one of the engine's screen resolutions.
+fn screen_size(text: &str) -> Result<[u32; 2], String> {
+    let size = text
+        .split_once('x')
+        .and_then(|(w, h)| Some([w.parse().ok()?, h.parse().ok()?]))
+        .ok_or_else(|| format!("`{text}` is not WIDTHxHEIGHT, e.g. 320x240"))?;
+    match vizdoom::ScreenResolution::from_size(size[0], size[1]) {
+        Some(_) => Ok(size),
+        None => Err(format!("the engine has no {text} screen resolution")),
+    }
+}
+
 fn expand_maps(args: &[String]) -> Result<Vec<String>> {
     let mut maps = Vec::new();
     for m in args {
@@ -383,6 +395,10 @@ enum Command {
         /// --fire-after`).
         #[arg(long, default_value_t = 1, requires = "student", value_parser = clap::value_parser!(u32).range(1..))]
         student_fire_after: u32,
+        /// The engine's screen, WIDTHxHEIGHT, that recorded screens are resized from (a
+        /// resolution the engine has; the model card's 160x120 by default).
+        #[arg(long, default_value = "160x120", value_parser = screen_size)]
+        screen: [u32; 2],
     },
     /// Pre-train the controller on demonstrations by negative log-likelihood (Eq 2),
     /// reporting held-out accuracy; the result is a checkpoint for `d2ah --init-from`.
@@ -641,6 +657,7 @@ fn main() -> Result<()> {
             roam,
             student_fine_aim,
             student_fire_after,
+            screen,
         } => {
             let config = demos::DemoConfig {
                 maps: expand_maps(&maps)?,
@@ -657,6 +674,7 @@ fn main() -> Result<()> {
                 roam,
                 student_fine_aim,
                 student_fire_after,
+                screen,
             };
             let summary = demos::record(&config, &out, stop_on_ctrl_c()?)?;
             let counts: Vec<String> = summary

@@ -341,6 +341,10 @@ pub fn import_policy(path: &Path) -> Result<Policy, ExportError> {
         mask_hidden: dim("mask.conv1.weight", 0)?,
         enemy_columns: aux == contract::aux_width(true),
         column_detector: found.contains_key("detector.mix.weight"),
+        detector_channels: match found.contains_key("detector.mix.weight") {
+            true => dim("detector.conv2.weight", 0)?,
+            false => crate::policy::DETECTOR_CHANNELS,
+        },
         resource_columns: found.contains_key(&format!("{RESOURCE_HEAD_PATH}.out.weight")),
     };
     let policy = Policy::new(config)?;

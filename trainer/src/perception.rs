@@ -50,6 +50,45 @@ impl Detection {
     }
 }
 
+/// False-alarm rates at which [`PerceptionReport::enemy_curve`] reads the recall.
+pub const CURVE_FALSE_ALARMS: [f64; 4] = [0.03, 0.05, 0.10, 0.15];
+
+/// One point of a detection curve: the recall when the threshold lets `false_alarms` of the
+/// steps without an enemy through.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct RecallAt {
+    pub false_alarms: f64,
+    /// The score above which a step counts as a sighting there.
+    pub threshold: f32,
+    pub recall: f64,
+}
+
+/// The recall at each of `rates` false alarms, from the scores of the steps with the thing
+/// present and without it: a comparison of two models that no choice of threshold sways,
+/// where one operating point can make a model that only sees more, and more phantoms, look
+/// better. Empty when either kind of step is missing.
+pub fn recall_at_false_alarms(present: &[f32], absent: &[f32], rates: &[f64]) -> Vec<RecallAt> {
+    if present.is_empty() || absent.is_empty() {
+        return Vec::new();
+    }
+    let mut absent = absent.to_vec();
+    absent.sort_by(|a, b| b.total_cmp(a));
+    rates
+        .iter()
+        .map(|&rate| {
+            // The score of the first absent step kept out: those above it are the alarms.
+            let kept_out = ((rate * absent.len() as f64) as usize).min(absent.len() - 1);
+            let threshold = absent[kept_out];
+            let hits = present.iter().filter(|&&s| s > threshold).count();
+            RecallAt {
+                false_alarms: rate,
+                threshold,
+                recall: hits as f64 / present.len() as f64,
+            }
+        })
+        .collect()
+}
+
 /// What `d2ah-train perception` measured.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct PerceptionReport {
@@ -66,6 +105,10 @@ pub struct PerceptionReport {
     pub aim_steps: usize,
     pub aim_exact: usize,
     pub aim_within_one: usize,
+    /// The enemy recall at [`CURVE_FALSE_ALARMS`], whatever the threshold, from each step's
+    /// enemy score: the highest of the enemy flag and column logits, which is what the bot
+    /// compares with its threshold.
+    pub enemy_curve: Vec<RecallAt>,
 }
 
 /// Pictures of what the heads made of the enemies: up to `per_kind` steps of each
@@ -197,6 +240,7 @@ pub fn measure(
     let mut screen = Vec::with_capacity(SCREEN_LEN);
     // Per call: the steps, with the columns the heads lit on each.
     let mut calls: Vec<Vec<(usize, Vec<bool>)>> = vec![Vec::new(); EnemyCall::ALL.len()];
+    let (mut scores_present, mut scores_absent) = (Vec::new(), Vec::new());
     for row in 0..recording.len() {
         screen.clear();
         extend_screen(
@@ -212,6 +256,16 @@ pub fn measure(
             view.frame.enemy_visible(),
         );
         report.enemy.add(truth, said);
+        let score = out.aux_logits[AuxHead::EnemyVisible as usize].max(
+            out.aux_logits[AUX_COUNT..]
+                .iter()
+                .copied()
+                .fold(f32::NEG_INFINITY, f32::max),
+        );
+        match truth {
+            true => scores_present.push(score),
+            false => scores_absent.push(score),
+        }
         if let Some(call) = EnemyCall::of(truth, said).filter(|_| pictures.is_some()) {
             let lit = (0..ENEMY_COLUMNS)
                 .map(|c| {
@@ -236,6 +290,8 @@ pub fn measure(
         bar.inc(1);
     }
     bar.finish_and_clear();
+    report.enemy_curve =
+        recall_at_false_alarms(&scores_present, &scores_absent, &CURVE_FALSE_ALARMS);
     let mut written = Vec::new();
     if let Some(Pictures { dir, per_kind }) = pictures {
         std::fs::create_dir_all(dir)
@@ -294,6 +350,17 @@ impl PerceptionReport {
                 self.obstacle.false_alarm_rate()
             ),
         ];
+        if !self.enemy_curve.is_empty() {
+            let points: Vec<String> = self
+                .enemy_curve
+                .iter()
+                .map(|p| format!("{:.3} at {:.0}%", p.recall, 100.0 * p.false_alarms))
+                .collect();
+            lines.push(format!(
+                "enemy recall at fixed false alarms: {}",
+                points.join(", ")
+            ));
+        }
         if self.aim_steps > 0 {
             lines.push(format!(
                 "aim column: exact {:.3}, within one column {:.3} ({} steps)",
@@ -349,5 +416,25 @@ mod tests {
         assert!((d.false_alarm_rate() - 1.0 / 3.0).abs() < 1e-12);
         // No steps of a kind: a rate of 0, not NaN.
         assert_eq!(Detection::default().recall(), 0.0);
+    }
+
+    #[test]
+    fn recall_at_false_alarms_sets_the_threshold_on_the_absent_scores() {
+        // Ten steps without an enemy scored 0..9, four with one.
+        let absent: Vec<f32> = (0..10).map(|i| i as f32).collect();
+        let present = [9.5, 8.5, 4.5, -1.0];
+        let curve = recall_at_false_alarms(&present, &absent, &[0.0, 0.1, 0.5]);
+        // No alarm: only scores above the highest absent one (9) count, 1 of 4.
+        assert_eq!((curve[0].threshold, curve[0].recall), (9.0, 0.25));
+        // One alarm in ten lets the 9 through: above 8, 2 of 4.
+        assert_eq!((curve[1].threshold, curve[1].recall), (8.0, 0.5));
+        // Half: above 4, 3 of 4.
+        assert_eq!((curve[2].threshold, curve[2].recall), (4.0, 0.75));
+        // Every score shifted alike, as by a branch that only sees more and more phantoms: the
+        // same curve.
+        let shift = |v: &[f32]| v.iter().map(|s| s - 3.0).collect::<Vec<_>>();
+        let moved = recall_at_false_alarms(&shift(&present), &shift(&absent), &[0.1, 0.5]);
+        assert_eq!((moved[0].recall, moved[1].recall), (0.5, 0.75));
+        assert!(recall_at_false_alarms(&[], &absent, &[0.1]).is_empty());
     }
 }

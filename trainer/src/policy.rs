@@ -52,6 +52,9 @@ pub struct PolicyConfig {
     /// the aux head's; checkpoints from before it have not.
     #[serde(default)]
     pub column_detector: bool,
+    /// Channels of the column detector's wider convs (half as many in its first).
+    #[serde(default = "default_detector_channels")]
+    pub detector_channels: usize,
     /// Whether the policy has the resource columns (`contract::OUTPUT_RESOURCE_LOGITS`,
     /// [`ResourceHead`]); checkpoints from before them have not.
     #[serde(default)]
@@ -71,9 +74,14 @@ impl PolicyConfig {
             mask_hidden: 32,
             enemy_columns: true,
             column_detector: false,
+            detector_channels: DETECTOR_CHANNELS,
             resource_columns: false,
         }
     }
+}
+
+fn default_detector_channels() -> usize {
+    DETECTOR_CHANNELS
 }
 
 /// Which implementation runs the layers: this crate's kernels, or candle's stock ops (the
@@ -350,6 +358,7 @@ impl ResourceHead {
     }
 }
 /// Channels of the column detector's convolutions.
+/// The column detector's channels unless asked for more (every detector before session 21).
 pub const DETECTOR_CHANNELS: usize = 32;
 /// Cues the column detector pools over each screen column.
 pub const DETECTOR_CUES: usize = 8;
@@ -366,9 +375,9 @@ pub(crate) struct ColumnDetector {
 }
 
 impl ColumnDetector {
-    fn new(vb: &VarBuilder, width: usize) -> candle_core::Result<Self> {
+    fn new(vb: &VarBuilder, width: usize, channels: usize) -> candle_core::Result<Self> {
         let (relu, id) = (Activation::Relu, Activation::Identity);
-        let c = DETECTOR_CHANNELS;
+        let c = channels;
         let convs = [
             Conv::new(
                 &vb.pp("conv1"),
@@ -468,7 +477,9 @@ impl Policy {
         let aux_head = Dense::new(&hvb.pp("aux"), (t, aux_width), id, 1.0)?;
         let detector = config
             .column_detector
-            .then(|| ColumnDetector::new(&vb.pp(DETECTOR_PATH), aux_width))
+            .then(|| {
+                ColumnDetector::new(&vb.pp(DETECTOR_PATH), aux_width, config.detector_channels)
+            })
             .transpose()?;
         let resource_head = config
             .resource_columns
@@ -498,11 +509,13 @@ impl Policy {
         })
     }
 
-    /// This policy with a fresh column detector added (seeded by its seed): every weight
-    /// it had is copied, and the detector's output starts at zero, so it computes the same.
-    pub fn with_column_detector(&self) -> Result<Policy, PolicyError> {
+    /// This policy with a fresh column detector of `channels` added (seeded by its seed):
+    /// every weight it had is copied, and the detector's output starts at zero, so it
+    /// computes the same.
+    pub fn with_column_detector(&self, channels: usize) -> Result<Policy, PolicyError> {
         self.grown(PolicyConfig {
             column_detector: true,
+            detector_channels: channels,
             ..self.config.clone()
         })
     }
@@ -851,7 +864,7 @@ mod tests {
     #[test]
     fn a_column_detector_starts_as_the_policy_was_and_fits_alone() {
         let policy = Policy::new(PolicyConfig::new(24, 3)).unwrap();
-        let with = policy.with_column_detector().unwrap();
+        let with = policy.with_column_detector(DETECTOR_CHANNELS).unwrap();
         assert!(with.config().column_detector && !policy.config().column_detector);
         let (screen, hud) = sample_inputs(2, contract::HUD_DIM, 5).unwrap();
         let (a, b) = (

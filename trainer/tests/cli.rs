@@ -167,3 +167,34 @@ fn retune_sets_the_cards_enemy_threshold_and_keeps_the_network() {
     assert!(err.contains("junk.onnx is not an ONNX model"), "{err}");
     assert_eq!(std::fs::read(&junk).unwrap(), b"not a model");
 }
+
+#[test]
+fn demos_refuses_a_screen_the_engine_has_not_before_starting_a_game() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("rec");
+    for (screen, said) in [
+        ("333x222", "the engine has no 333x222 screen resolution"),
+        ("wide", "`wide` is not WIDTHxHEIGHT"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_d2ah-train"))
+            .args([
+                "demos",
+                "--maps",
+                "maps/test",
+                "--samples",
+                "1",
+                "--screen",
+                screen,
+            ])
+            .args(["--out", out_dir.to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "--screen {screen} was taken");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(said), "{err}");
+        assert!(
+            !out_dir.exists(),
+            "nothing is written for a refused --screen"
+        );
+    }
+}

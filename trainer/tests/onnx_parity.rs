@@ -204,11 +204,16 @@ fn an_exported_model_imports_back_to_the_same_policy() {
     onnx::load_weights_into(&fresh, &path).unwrap();
     let err = onnx::load_weights_into(&other, &path).unwrap_err();
     assert!(format!("{err:#}").contains("p.onnx"), "{err:#}");
-    // A column detector comes back with its weights.
-    let policy = with_live_detectors(config, 4).unwrap();
+    // A column detector, of a width other than the default, comes back with its weights.
+    let wide = PolicyConfig {
+        detector_channels: 12,
+        ..config
+    };
+    let policy = with_live_detectors(wide, 4).unwrap();
     onnx::write_model(&policy, card, &path).unwrap();
     let back = onnx::import_policy(&path).unwrap();
     assert!(back.config().column_detector);
+    assert_eq!(back.config().detector_channels, 12);
     let (a, b) = (
         policy.forward(&screen, &hud).unwrap(),
         back.forward(&screen, &hud).unwrap(),
