@@ -133,6 +133,32 @@ pub struct ModelCard {
     /// enemy cost far more frags than a phantom one (`models/README.md`).
     #[serde(default)]
     pub enemy_threshold: f32,
+    /// How the bot aims and fires with this model unless `play` is told otherwise: the
+    /// play its results were measured with. Cards from before session 21 have none, which
+    /// is the coarse aim that fires at once.
+    #[serde(default)]
+    pub play: CardPlay,
+}
+
+/// The play-time aim and fire settings a model card carries (`play --fine-aim`,
+/// `--fire-after`; `d2ah-train retune` sets them).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct CardPlay {
+    /// Aim between enemy columns as their scores split, and turn onto a near enemy in one
+    /// decision.
+    pub fine_aim: bool,
+    /// Fire only at an enemy seen on this many decisions in a row (1: at once).
+    pub fire_after: u32,
+}
+
+impl Default for CardPlay {
+    fn default() -> CardPlay {
+        CardPlay {
+            fine_aim: false,
+            fire_after: 1,
+        }
+    }
 }
 
 fn yes() -> bool {
@@ -210,6 +236,7 @@ impl ModelCard {
             controller: true,
             action_masks: true,
             enemy_threshold: 0.0,
+            play: CardPlay::default(),
         }
     }
 
@@ -266,6 +293,9 @@ impl ModelCard {
         if self.inputs.frame_skip == 0 {
             return bad("frame skip 0".to_string());
         }
+        if self.play.fire_after == 0 {
+            return bad("fire after 0 sightings".to_string());
+        }
         self.action_space.validate()?;
         let workers: Vec<&str> = Worker::ALL.iter().map(|w| w.name()).collect();
         if self.workers != workers {
@@ -318,6 +348,12 @@ mod tests {
         assert_eq!(back, card);
         back.validate().unwrap();
         assert!(ModelCard::from_json("{\"contract_version\": 1}").is_err());
+        // A card from before the play settings reads as the coarse aim that fires at once.
+        let mut value: serde_json::Value = serde_json::from_str(&json).unwrap();
+        value.as_object_mut().unwrap().remove("play").unwrap();
+        let old = ModelCard::from_json(&value.to_string()).unwrap();
+        assert_eq!(old.play, CardPlay::default());
+        assert_eq!((old.play.fine_aim, old.play.fire_after), (false, 1));
     }
 
     #[test]
@@ -360,6 +396,10 @@ mod tests {
         let mut skip = card();
         skip.inputs.frame_skip = 0;
         assert!(matches!(skip.validate(), Err(Error::BadCard(_))));
+
+        let mut never = card();
+        never.play.fire_after = 0;
+        assert!(matches!(never.validate(), Err(Error::BadCard(_))));
 
         let mut workers = card();
         workers.workers.swap(0, 1);

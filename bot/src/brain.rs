@@ -5,7 +5,7 @@ use crate::policy::Policy;
 use crate::Result;
 use d2ah_agent::actions::TURN;
 use d2ah_agent::actions::{masked_argmax, masked_sample};
-use d2ah_agent::contract::{AuxHead, AUX_COUNT, SCREEN_HEIGHT, SCREEN_WIDTH};
+use d2ah_agent::contract::{AuxHead, CardPlay, AUX_COUNT, SCREEN_HEIGHT, SCREEN_WIDTH};
 use d2ah_agent::masks::{action_mask, fine_aim_per_tic, MaskInfo, Side, FIELD_OF_VIEW_DEGREES};
 use d2ah_agent::obs::Hud;
 use d2ah_agent::options::{Situation, Termination, Worker};
@@ -48,8 +48,9 @@ impl Aim {
 }
 
 /// How the bot plays around what the model decides: the play-time options of `play` and
-/// of a `demos` student. The default is the shipped bot's play; each option was measured in
-/// matches and did not add frags there (`models/README.md`, sessions 17 and 19).
+/// of a `demos` student. A model's card gives its aim and fire settings
+/// ([`PlayStyle::of_card`]); the default is a card's without them (`models/README.md`
+/// measures each option, sessions 17, 19 and 21).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PlayStyle {
     pub aim: Aim,
@@ -75,11 +76,40 @@ pub struct PlayStyle {
 
 impl Default for PlayStyle {
     fn default() -> PlayStyle {
+        PlayStyle::of_card(&CardPlay::default())
+    }
+}
+
+impl PlayStyle {
+    /// The play a model card asks for: its aim and fire settings, and no handing over.
+    pub fn of_card(play: &CardPlay) -> PlayStyle {
         PlayStyle {
-            aim: Aim::Coarse,
-            fire_after: 1,
+            aim: Aim::fine_if(play.fine_aim),
+            fire_after: play.fire_after,
             attack_on_sight: false,
             collect_on_sight: false,
+        }
+    }
+}
+
+/// Play-time options asked for on the command line: each aim or fire setting left unset is
+/// the model card's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct StyleChoice {
+    pub aim: Option<Aim>,
+    pub fire_after: Option<u32>,
+    pub attack_on_sight: bool,
+    pub collect_on_sight: bool,
+}
+
+impl StyleChoice {
+    /// `card`'s play with what was asked for put over it.
+    pub fn over(self, card: PlayStyle) -> PlayStyle {
+        PlayStyle {
+            aim: self.aim.unwrap_or(card.aim),
+            fire_after: self.fire_after.unwrap_or(card.fire_after),
+            attack_on_sight: self.attack_on_sight,
+            collect_on_sight: self.collect_on_sight,
         }
     }
 }
@@ -414,6 +444,7 @@ impl Brain {
         let masks = masks && policy.card().action_masks;
         let frame_skip = policy.card().inputs.frame_skip;
         let enemy_threshold = policy.card().enemy_threshold;
+        let style = PlayStyle::of_card(&policy.card().play);
         let space = policy.card().action_space.clone();
         Brain {
             policy,
@@ -429,12 +460,17 @@ impl Brain {
             stall: StallWatch::default(),
             frame_skip,
             enemy_threshold,
-            style: PlayStyle::default(),
+            style,
             sightings: 0,
         }
     }
 
-    /// Plays in `style` instead of the default [`PlayStyle`].
+    /// How it plays now: its card's [`PlayStyle`] unless set.
+    pub fn style(&self) -> PlayStyle {
+        self.style
+    }
+
+    /// Plays in `style` instead of its card's [`PlayStyle`].
     pub fn set_style(&mut self, style: PlayStyle) {
         self.style = style;
     }
@@ -714,6 +750,35 @@ mod tests {
         );
         track.turned(9.0);
         assert_eq!(track.update(None), None);
+    }
+
+    #[test]
+    fn a_cards_aim_and_fire_settings_hold_unless_the_command_line_says_otherwise() {
+        let card = PlayStyle::of_card(&CardPlay {
+            fine_aim: true,
+            fire_after: 2,
+        });
+        assert_eq!((card.aim, card.fire_after), (Aim::Fine, 2));
+        assert!(!card.attack_on_sight && !card.collect_on_sight);
+        // A card without them plays as every bot before them did.
+        assert_eq!(
+            PlayStyle::of_card(&CardPlay::default()),
+            PlayStyle::default()
+        );
+        assert_eq!(
+            (PlayStyle::default().aim, PlayStyle::default().fire_after),
+            (Aim::Coarse, 1)
+        );
+        assert_eq!(StyleChoice::default().over(card), card);
+        let asked = StyleChoice {
+            aim: Some(Aim::Coarse),
+            fire_after: None,
+            attack_on_sight: true,
+            collect_on_sight: false,
+        };
+        let played = asked.over(card);
+        assert_eq!((played.aim, played.fire_after), (Aim::Coarse, 2));
+        assert!(played.attack_on_sight);
     }
 
     #[test]

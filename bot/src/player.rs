@@ -1,6 +1,6 @@
 //! `d2ah-bot play`: one bot in one game, local or joined to a host, until the match or
 //! the episodes end.
-use crate::brain::{Brain, Decision, PlayStyle, Sampling};
+use crate::brain::{Brain, Decision, Sampling, StyleChoice};
 use crate::policy::Policy;
 use crate::setup::{pixel_game, use_map, MapRef, Timing};
 use crate::{BotError, Result};
@@ -56,7 +56,7 @@ pub struct PlayConfig {
     pub step_timeout_s: u64,
     /// The rule-based action masks at play time.
     pub masks: bool,
-    pub style: PlayStyle,
+    pub style: StyleChoice,
     /// A CSV of every decision ([`Trace`]), for looking into how the bot plays.
     pub trace: Option<PathBuf>,
 }
@@ -179,7 +179,7 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
         .unwrap_or(brain.policy().card().inputs.frame_skip)
         .max(1);
     brain.set_frame_skip(frame_skip);
-    brain.set_style(config.style);
+    brain.set_style(config.style.over(brain.style()));
     if let Some(logit) = config.enemy_threshold {
         brain.set_enemy_threshold(logit);
     }

@@ -30,7 +30,7 @@ use d2ah_agent::perception::{
 };
 use d2ah_agent::rng::SplitMix64;
 use d2ah_agent::scripted::{scripted_action, Route};
-use d2ah_bot::brain::{Aim, Brain, PlayStyle, Sampling};
+use d2ah_bot::brain::{Aim, Brain, Sampling, StyleChoice};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
@@ -73,21 +73,18 @@ pub struct DemoConfig {
     /// every recording before session 16 (the shipped recipes).
     #[serde(default)]
     pub roam: bool,
-    /// The student aims between its enemy columns ([`Aim::Fine`]).
+    /// The student aims between its enemy columns ([`Aim::Fine`]) whatever its card says.
     #[serde(default)]
     pub student_fine_aim: bool,
     /// The student fires only at an enemy seen on this many decisions in a row
-    /// ([`PlayStyle::fire_after`]; 1 in recordings from before it was a setting).
-    #[serde(default = "one")]
-    pub student_fire_after: u32,
+    /// (`PlayStyle::fire_after`); unset, as its card says (1 in the cards and recordings
+    /// from before it was a setting).
+    #[serde(default)]
+    pub student_fire_after: Option<u32>,
     /// The engine's screen, width and height, that the recorded screens are resized from
     /// (160x120, the model card's, in recordings from before it was a setting).
     #[serde(default = "card_screen")]
     pub screen: [u32; 2],
-}
-
-fn one() -> u32 {
-    1
 }
 
 fn detector_channels() -> usize {
@@ -530,11 +527,12 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                     path.display()
                 );
                 let mut brain = Brain::new(policy, Sampling::Greedy, true);
-                brain.set_style(PlayStyle {
-                    aim: Aim::fine_if(config.student_fine_aim),
+                let asked = StyleChoice {
+                    aim: config.student_fine_aim.then_some(Aim::Fine),
                     fire_after: config.student_fire_after,
-                    ..PlayStyle::default()
-                });
+                    ..StyleChoice::default()
+                };
+                brain.set_style(asked.over(brain.style()));
                 Ok(brain)
             })
             .collect::<Result<Vec<_>>>()?,

@@ -308,14 +308,25 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Set an exported model's play-time enemy threshold in its card (the logit above which
-    /// the bot takes an enemy to be in view); the network is unchanged. Writes OUT, which
-    /// may be MODEL itself.
+    /// Set an exported model's play-time settings in its card: the enemy threshold (the
+    /// logit above which the bot takes an enemy to be in view), the aim and when to fire;
+    /// the network is unchanged. Writes OUT, which may be MODEL itself.
+    #[command(group(clap::ArgGroup::new("setting").required(true).multiple(true)
+        .args(["enemy_threshold", "fine_aim", "coarse_aim", "fire_after"])))]
     Retune {
         #[arg(long)]
         model: PathBuf,
         #[arg(long, allow_hyphen_values = true)]
-        enemy_threshold: f32,
+        enemy_threshold: Option<f32>,
+        /// The bot aims between enemy columns by default (`play --fine-aim`).
+        #[arg(long, conflicts_with = "coarse_aim")]
+        fine_aim: bool,
+        /// The bot aims at the column's centre by default.
+        #[arg(long)]
+        coarse_aim: bool,
+        /// The bot fires only at an enemy seen on this many decisions in a row by default.
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+        fire_after: Option<u32>,
         #[arg(long)]
         out: PathBuf,
     },
@@ -388,13 +399,14 @@ enum Command {
         /// and a coin picks the side, as in the shipped models' recordings).
         #[arg(long)]
         roam: bool,
-        /// The student aims between its enemy columns (`play --fine-aim`).
+        /// The student aims between its enemy columns (`play --fine-aim`), whatever its card
+        /// says.
         #[arg(long, requires = "student")]
         student_fine_aim: bool,
         /// The student fires only at an enemy seen on this many decisions in a row (`play
-        /// --fire-after`).
-        #[arg(long, default_value_t = 1, requires = "student", value_parser = clap::value_parser!(u32).range(1..))]
-        student_fire_after: u32,
+        /// --fire-after`; its card's by default).
+        #[arg(long, requires = "student", value_parser = clap::value_parser!(u32).range(1..))]
+        student_fire_after: Option<u32>,
         /// The engine's screen, WIDTHxHEIGHT, that recorded screens are resized from (a
         /// resolution the engine has; the model card's 160x120 by default).
         #[arg(long, default_value = "160x120", value_parser = screen_size)]
@@ -567,7 +579,7 @@ fn main() -> Result<()> {
                 join_timeout_s: 30,
                 step_timeout_s: 10,
                 masks: true,
-                style: d2ah_bot::brain::PlayStyle::default(),
+                style: d2ah_bot::brain::StyleChoice::default(),
                 trace: None,
             };
             let score = d2ah_bot::player::play(&play)?;
@@ -591,14 +603,22 @@ fn main() -> Result<()> {
         Command::Retune {
             model,
             enemy_threshold,
+            fine_aim,
+            coarse_aim,
+            fire_after,
             out,
         } => {
-            let bytes = onnx::retuned_bytes(&model, enemy_threshold)?;
+            let retune = onnx::Retune {
+                enemy_threshold,
+                fine_aim: (fine_aim || coarse_aim).then_some(fine_aim),
+                fire_after,
+            };
+            let bytes = onnx::retuned_bytes(&model, retune)?;
             d2ah_trainer::write_atomically(&out, |tmp| {
                 std::fs::write(tmp, &bytes).with_context(|| format!("writing {}", tmp.display()))
             })?;
             println!(
-                "{}: enemy threshold {enemy_threshold} in the card of {}",
+                "{}: {retune:?} in the card of {}",
                 out.display(),
                 model.display()
             );

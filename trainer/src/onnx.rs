@@ -249,9 +249,17 @@ pub fn write_model(policy: &Policy, card_json: &str, path: &Path) -> Result<(), 
     })
 }
 
-/// The bytes of the ONNX file at `path` with its model card's play-time enemy threshold set
-/// to `enemy_threshold`; the network and the rest of the card stay as they were.
-pub fn retuned_bytes(path: &Path, enemy_threshold: f32) -> Result<Vec<u8>, ExportError> {
+/// The play-time settings `retune` rewrites in a model card; each one left unset stays.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Retune {
+    pub enemy_threshold: Option<f32>,
+    pub fine_aim: Option<bool>,
+    pub fire_after: Option<u32>,
+}
+
+/// The bytes of the ONNX file at `path` with its model card's play-time settings changed as
+/// `retune` says; the network and the rest of the card stay as they were.
+pub fn retuned_bytes(path: &Path, retune: Retune) -> Result<Vec<u8>, ExportError> {
     let shown = path.display().to_string();
     let mut model = read_model(path)?;
     let entry = card_entry(&mut model, &shown)?;
@@ -260,7 +268,9 @@ pub fn retuned_bytes(path: &Path, enemy_threshold: f32) -> Result<Vec<u8>, Expor
         source,
     };
     let mut card = contract::ModelCard::from_json(&entry.value).map_err(bad_card)?;
-    card.enemy_threshold = enemy_threshold;
+    card.enemy_threshold = retune.enemy_threshold.unwrap_or(card.enemy_threshold);
+    card.play.fine_aim = retune.fine_aim.unwrap_or(card.play.fine_aim);
+    card.play.fire_after = retune.fire_after.unwrap_or(card.play.fire_after);
     entry.value = card.to_json().map_err(bad_card)?;
     Ok(model.encode_to_vec())
 }

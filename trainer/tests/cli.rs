@@ -155,6 +155,26 @@ fn retune_sets_the_cards_enemy_threshold_and_keeps_the_network() {
         tuned.to_str().unwrap(),
     ]);
     assert_eq!(card_of(&read_model(&tuned)).enemy_threshold, 2.0);
+    // The aim and fire settings, each alone; what is not given stays.
+    train(&[
+        "retune",
+        "--model",
+        tuned.to_str().unwrap(),
+        "--fine-aim",
+        "--fire-after",
+        "2",
+        "--out",
+        tuned.to_str().unwrap(),
+    ]);
+    let played = card_of(&read_model(&tuned));
+    assert_eq!((played.play.fine_aim, played.play.fire_after), (true, 2));
+    assert_eq!(played.enemy_threshold, 2.0);
+    let nothing = Command::new(env!("CARGO_BIN_EXE_d2ah-train"))
+        .args(["retune", "--model", tuned.to_str().unwrap()])
+        .args(["--out", tuned.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!nothing.status.success(), "a retune that sets nothing ran");
     let junk = dir.path().join("junk.onnx");
     std::fs::write(&junk, b"not a model").unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_d2ah-train"))
