@@ -102,6 +102,33 @@ pub struct StyleChoice {
     pub collect_on_sight: bool,
 }
 
+/// The aim and fire settings as command-line options (`play`, `d2ah-train retune`); each one
+/// not given is left as the model card has it.
+#[derive(Debug, Clone, Copy, Default, clap::Args)]
+pub struct AimFireArgs {
+    /// Aim between enemy columns as their scores split, and near the enemy turn onto it in
+    /// one decision, instead of at the column's centre with the turn choices' fixed speeds.
+    #[arg(long, conflicts_with = "coarse_aim")]
+    pub fine_aim: bool,
+    /// Aim at the aim column's centre with the turn choices' fixed speeds.
+    #[arg(long)]
+    pub coarse_aim: bool,
+    /// Fire only at an enemy the heads saw on this many decisions in a row (1: at once).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    pub fire_after: Option<u32>,
+}
+
+impl AimFireArgs {
+    /// The aim asked for, if any.
+    pub fn aim(&self) -> Option<Aim> {
+        match (self.fine_aim, self.coarse_aim) {
+            (true, _) => Some(Aim::Fine),
+            (_, true) => Some(Aim::Coarse),
+            _ => None,
+        }
+    }
+}
+
 impl StyleChoice {
     /// `card`'s play with what was asked for put over it.
     pub fn over(self, card: PlayStyle) -> PlayStyle {

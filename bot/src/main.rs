@@ -2,7 +2,7 @@
 #![forbid(unsafe_code)]
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
-use d2ah_bot::brain::{Aim, Sampling, StyleChoice};
+use d2ah_bot::brain::{AimFireArgs, Sampling, StyleChoice};
 use d2ah_bot::harness::{self, Entrant, MatchPlan};
 use d2ah_bot::host::{host, HostConfig};
 use d2ah_bot::player::{play, Arena, PlayConfig};
@@ -133,19 +133,9 @@ struct PlayArgs {
 /// card's unless given, the handovers off unless asked for.
 #[derive(Args)]
 struct StyleArgs {
-    /// Aim between enemy columns as their scores split, and near the enemy turn onto it in
-    /// one decision, instead of at the column's centre with the turn choices' fixed speeds
-    /// (the model card says which by default).
-    #[arg(long, conflicts_with = "coarse_aim")]
-    fine_aim: bool,
-    /// Aim at the aim column's centre with the turn choices' fixed speeds, even where the
-    /// model card asks for the fine aim.
-    #[arg(long)]
-    coarse_aim: bool,
-    /// Fire only at an enemy the heads saw on this many decisions in a row (1: at once;
-    /// the model card's by default).
-    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
-    fire_after: Option<u32>,
+    /// The aim and when to fire (the model card's by default).
+    #[command(flatten)]
+    aim_fire: AimFireArgs,
     /// Hand the play to the Attacker whenever the heads see an enemy, cutting short any
     /// other worker's option, as the demonstrator's labeller does.
     #[arg(long)]
@@ -159,12 +149,8 @@ struct StyleArgs {
 impl StyleArgs {
     fn style(&self) -> StyleChoice {
         StyleChoice {
-            aim: match (self.fine_aim, self.coarse_aim) {
-                (true, _) => Some(Aim::Fine),
-                (_, true) => Some(Aim::Coarse),
-                _ => None,
-            },
-            fire_after: self.fire_after,
+            aim: self.aim_fire.aim(),
+            fire_after: self.aim_fire.fire_after,
             attack_on_sight: self.attack_on_sight,
             collect_on_sight: self.collect_on_sight,
         }

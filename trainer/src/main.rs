@@ -318,15 +318,9 @@ enum Command {
         model: PathBuf,
         #[arg(long, allow_hyphen_values = true)]
         enemy_threshold: Option<f32>,
-        /// The bot aims between enemy columns by default (`play --fine-aim`).
-        #[arg(long, conflicts_with = "coarse_aim")]
-        fine_aim: bool,
-        /// The bot aims at the column's centre by default.
-        #[arg(long)]
-        coarse_aim: bool,
-        /// The bot fires only at an enemy seen on this many decisions in a row by default.
-        #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
-        fire_after: Option<u32>,
+        /// How the bot aims and when it fires with the model by default.
+        #[command(flatten)]
+        aim_fire: d2ah_bot::brain::AimFireArgs,
         #[arg(long)]
         out: PathBuf,
     },
@@ -603,15 +597,13 @@ fn main() -> Result<()> {
         Command::Retune {
             model,
             enemy_threshold,
-            fine_aim,
-            coarse_aim,
-            fire_after,
+            aim_fire,
             out,
         } => {
             let retune = onnx::Retune {
                 enemy_threshold,
-                fine_aim: (fine_aim || coarse_aim).then_some(fine_aim),
-                fire_after,
+                fine_aim: aim_fire.aim().map(|aim| aim == d2ah_bot::brain::Aim::Fine),
+                fire_after: aim_fire.fire_after,
             };
             let bytes = onnx::retuned_bytes(&model, retune)?;
             d2ah_trainer::write_atomically(&out, |tmp| {
