@@ -32,12 +32,13 @@ pub enum Aim {
     Coarse,
     /// Between columns as their scores split ([`aim_bearing`]), and, once near, turning by
     /// what brings the enemy onto the crosshair in one step ([`fine_aim_per_tic`]). It
-    /// halves the aim's error but did not add frags (`models/README.md`, session 17).
+    /// halves the aim's error (session 17); with [`PlayStyle::fire_after`] 2 it added 0.68
+    /// frags a match on the held-out maps (`models/README.md`, session 21).
     Fine,
 }
 
 impl Aim {
-    /// [`Aim::Fine`] when asked for (a `--fine-aim` flag), else [`Aim::Coarse`].
+    /// [`Aim::Fine`] when asked for (a card's `fine_aim`), else [`Aim::Coarse`].
     pub fn fine_if(fine: bool) -> Aim {
         if fine {
             Aim::Fine
