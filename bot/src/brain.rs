@@ -103,6 +103,18 @@ pub struct StyleChoice {
     pub collect_on_sight: bool,
 }
 
+impl StyleChoice {
+    /// `card`'s play with what was asked for put over it.
+    pub fn over(self, card: PlayStyle) -> PlayStyle {
+        PlayStyle {
+            aim: self.aim.unwrap_or(card.aim),
+            fire_after: self.fire_after.unwrap_or(card.fire_after),
+            attack_on_sight: self.attack_on_sight,
+            collect_on_sight: self.collect_on_sight,
+        }
+    }
+}
+
 /// The aim and fire settings as command-line options (`play`, `d2ah-train retune`); each one
 /// not given is left as the model card has it.
 #[derive(Debug, Clone, Copy, Default, clap::Args)]
@@ -126,18 +138,6 @@ impl AimFireArgs {
             (true, _) => Some(Aim::Fine),
             (_, true) => Some(Aim::Coarse),
             _ => None,
-        }
-    }
-}
-
-impl StyleChoice {
-    /// `card`'s play with what was asked for put over it.
-    pub fn over(self, card: PlayStyle) -> PlayStyle {
-        PlayStyle {
-            aim: self.aim.unwrap_or(card.aim),
-            fire_after: self.fire_after.unwrap_or(card.fire_after),
-            attack_on_sight: self.attack_on_sight,
-            collect_on_sight: self.collect_on_sight,
         }
     }
 }

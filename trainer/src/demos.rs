@@ -83,19 +83,12 @@ pub struct DemoConfig {
     pub student_fire_after: Option<u32>,
     /// The engine's screen, width and height, that the recorded screens are resized from
     /// (160x120, the model card's, in recordings from before it was a setting).
-    #[serde(default = "card_screen")]
+    #[serde(default = "training_screen")]
     pub screen: [u32; 2],
 }
 
-fn detector_channels() -> usize {
-    crate::policy::DETECTOR_CHANNELS
-}
-
-fn card_screen() -> [u32; 2] {
-    let source = crate::train::model_card(ActionSpace::deathmatch(), Vec::new(), 0, "", 0)
-        .inputs
-        .screen_source;
-    [source.width, source.height]
+fn training_screen() -> [u32; 2] {
+    crate::train::TRAINING_SCREEN
 }
 
 /// A part of what the demonstrator perceives.
@@ -748,7 +741,7 @@ pub struct PretrainConfig {
     #[arg(long, requires = "column_detector")]
     pub detector_only: bool,
     /// Channels of a detector that --column-detector adds (its first conv has half).
-    #[serde(default = "detector_channels")]
+    #[serde(default = "crate::policy::default_detector_channels")]
     #[arg(long, default_value_t = crate::policy::DETECTOR_CHANNELS, requires = "column_detector", value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(2..=512))]
     pub detector_channels: usize,
     /// Give the policy resource columns (`Policy::with_resource_columns`) if it has none: a

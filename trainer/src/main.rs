@@ -217,7 +217,6 @@ impl RunArgs {
     }
 }
 
-/// `WAD[:MAPNN]` arguments, each folder among them replaced by its `.wad` files (sorted).
 /// `WIDTHxHEIGHT`, one of the engine's screen resolutions.
 fn screen_size(text: &str) -> Result<[u32; 2], String> {
     let size = text
@@ -230,6 +229,7 @@ fn screen_size(text: &str) -> Result<[u32; 2], String> {
     }
 }
 
+/// `WAD[:MAPNN]` arguments, each folder among them replaced by its `.wad` files (sorted).
 fn expand_maps(args: &[String]) -> Result<Vec<String>> {
     let mut maps = Vec::new();
     for m in args {

@@ -112,12 +112,7 @@ pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, Expo
     let one = g.float_init("mask.one", &[], &[1.0]);
     let one_plus = g.node("Add", &[&mask64, &one], "mask.one_plus", vec![]);
     let gated = g.node("Mul", &[&features, &one_plus], "gated", vec![]);
-    let flat = g.node(
-        "Flatten",
-        &[&gated],
-        "gated.flat",
-        vec![attr_int("axis", 1)],
-    );
+    let flat = g.flatten(&gated, "gated.flat");
     let s = g.dense(&policy.screen_fc, &flat, None)?;
     let h = g.dense(&policy.hud_fc, contract::INPUT_HUD, None)?;
     let joined = g.node(
@@ -159,12 +154,7 @@ pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, Expo
                 "detector.pooled",
                 vec![attr_ints("axes", &[2]), attr_int("keepdims", 0)],
             );
-            let flat = g.node(
-                "Flatten",
-                &[&pooled],
-                "detector.flat",
-                vec![attr_int("axis", 1)],
-            );
+            let flat = g.flatten(&pooled, "detector.flat");
             let seen = g.dense(&detector.mix, &flat, None)?;
             g.node("Add", &[&dense, &seen], contract::OUTPUT_AUX_LOGITS, vec![]);
         }
@@ -341,6 +331,7 @@ pub fn import_policy(path: &Path) -> Result<Policy, ExportError> {
             })
     };
     let aux = dim("heads.aux.weight", 0)?;
+    let column_detector = found.contains_key("detector.mix.weight");
     let config = PolicyConfig {
         action_total: dim("heads.action.weight", 0)? / contract::WORKER_COUNT,
         hud_dim: dim("torso.hud.weight", 1)?,
@@ -350,8 +341,8 @@ pub fn import_policy(path: &Path) -> Result<Policy, ExportError> {
         trunk_hidden: dim("torso.trunk.weight", 0)?,
         mask_hidden: dim("mask.conv1.weight", 0)?,
         enemy_columns: aux == contract::aux_width(true),
-        column_detector: found.contains_key("detector.mix.weight"),
-        detector_channels: match found.contains_key("detector.mix.weight") {
+        column_detector,
+        detector_channels: match column_detector {
             true => dim("detector.conv2.weight", 0)?,
             false => crate::policy::DETECTOR_CHANNELS,
         },
@@ -540,6 +531,11 @@ impl Graph {
             attrs,
         );
         Ok(self.activation(conv.act, y, &conv.name))
+    }
+
+    /// `x` flattened to `[N, rest]`.
+    fn flatten(&mut self, x: &str, name: &str) -> String {
+        self.node("Flatten", &[x], name, vec![attr_int("axis", 1)])
     }
 
     /// Gemm(transB=1) and its activation; `output` names the result when it is a graph

@@ -80,7 +80,7 @@ impl PolicyConfig {
     }
 }
 
-fn default_detector_channels() -> usize {
+pub(crate) fn default_detector_channels() -> usize {
     DETECTOR_CHANNELS
 }
 
@@ -357,7 +357,6 @@ impl ResourceHead {
             .forward(&self.hidden.forward(gated_flat, backend)?, backend)
     }
 }
-/// Channels of the column detector's convolutions.
 /// The column detector's channels unless asked for more (every detector before session 21).
 pub const DETECTOR_CHANNELS: usize = 32;
 /// Cues the column detector pools over each screen column.

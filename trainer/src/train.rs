@@ -233,7 +233,10 @@ fn trained_on(config: &TrainConfig) -> Vec<String> {
     }
 }
 
-/// The model card of an exported policy: 160x120 RGB24 screens, frame skip 4.
+/// The engine screen, width and height, that training resizes to the policy's input.
+pub const TRAINING_SCREEN: [u32; 2] = [160, 120];
+
+/// The model card of an exported policy: [`TRAINING_SCREEN`] RGB24 screens, frame skip 4.
 pub fn model_card(
     space: ActionSpace,
     maps: Vec<String>,
@@ -255,8 +258,8 @@ pub fn model_card(
     ModelCard::new(
         space,
         ScreenSource {
-            width: 160,
-            height: 120,
+            width: TRAINING_SCREEN[0],
+            height: TRAINING_SCREEN[1],
             format: "RGB24".into(),
         },
         4,
