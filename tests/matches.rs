@@ -243,3 +243,76 @@ fn our_bot_loads_the_hosts_wad_and_stays_in_the_match_to_its_end() {
         "our bot and two built-in bots: {report}"
     );
 }
+
+/// `d2ah-bot compare` over the committed reports of session 21's play comparison
+/// (`models/results/play_s21`): the paired gain models/README.md states, recomputed.
+#[test]
+fn compare_pairs_the_committed_play_reports_by_map_and_seed() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/results/play_s21");
+    let out = tempfile::tempdir().unwrap();
+    let json = out.path().join("compare.json");
+    let path = |name: &str| dir.join(name).to_str().unwrap().to_string();
+    let (base, base2, probe, probe2) = (
+        path("base.json"),
+        path("base2.json"),
+        path("aimfire.json"),
+        path("aimfire2.json"),
+    );
+    let (code, stdout, stderr) = d2ah_e2e::run_bin(
+        "d2ah-bot",
+        &[
+            "compare",
+            "--base",
+            &base,
+            "--base",
+            &base2,
+            "--probe",
+            &probe,
+            "--probe",
+            &probe2,
+            "--json",
+            json.to_str().unwrap(),
+        ],
+        Duration::from_secs(30),
+    );
+    assert_eq!(code, Some(0), "{stderr}");
+    assert!(stdout.contains("96 pairs"), "{stdout}");
+    let c = d2ah_e2e::read_json(&json);
+    assert_eq!(c["pairs"], 96);
+    assert_eq!(
+        (c["better"].as_u64(), c["worse"].as_u64()),
+        (Some(51), Some(29))
+    );
+    let difference = c["difference"].as_f64().unwrap();
+    let error = c["standard_error"].as_f64().unwrap();
+    assert!((difference - 0.677).abs() < 1e-3, "{difference}");
+    assert!((error - 0.247).abs() < 1e-3, "{error}");
+    assert_eq!(c["maps"].as_array().unwrap().len(), 3);
+
+    // The same base twice is refused by the pair it repeats; a file that is no report, by
+    // its name.
+    let (code, _, stderr) = d2ah_e2e::run_bin(
+        "d2ah-bot",
+        &[
+            "compare", "--base", &base, "--base", &base, "--probe", &probe,
+        ],
+        Duration::from_secs(30),
+    );
+    assert!(code != Some(0) && stderr.contains("twice"), "{stderr}");
+    let cargo = Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml");
+    let (code, _, stderr) = d2ah_e2e::run_bin(
+        "d2ah-bot",
+        &[
+            "compare",
+            "--base",
+            cargo.to_str().unwrap(),
+            "--probe",
+            &probe,
+        ],
+        Duration::from_secs(30),
+    );
+    assert!(
+        code != Some(0) && stderr.contains("Cargo.toml is not a `match --json` report"),
+        "{stderr}"
+    );
+}

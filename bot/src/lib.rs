@@ -4,6 +4,7 @@
 #![forbid(unsafe_code)]
 
 pub mod brain;
+pub mod compare;
 pub mod harness;
 pub mod host;
 pub mod player;

@@ -3,10 +3,12 @@
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use d2ah_bot::brain::{AimFireArgs, Sampling, StyleChoice};
+use d2ah_bot::compare::compare;
 use d2ah_bot::harness::{self, Entrant, MatchPlan};
 use d2ah_bot::host::{host, HostConfig};
 use d2ah_bot::player::{play, Arena, PlayConfig};
 use d2ah_bot::replay::{replay, target as replay_target, ReplayConfig};
+use d2ah_bot::report::{MatchReport, Report};
 use d2ah_bot::setup::{MapRef, Timing};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -35,6 +37,9 @@ enum Command {
     Match(MatchArgs),
     /// Watch a recorded demo, or turn it into a GIF.
     Replay(ReplayArgs),
+    /// Compare two sets of `match --json` reports pair by pair (same map and seed): what a
+    /// change of model or play did to one player's frags.
+    Compare(CompareArgs),
 }
 
 #[derive(Args, Clone, Copy)]
@@ -267,6 +272,22 @@ struct ReplayArgs {
     from: f64,
 }
 
+#[derive(Args)]
+struct CompareArgs {
+    /// The base side's `match --json` report; repeatable (matches are pooled).
+    #[arg(long, required = true)]
+    base: Vec<PathBuf>,
+    /// The probe side's reports, the same maps and seeds played with the change.
+    #[arg(long, required = true)]
+    probe: Vec<PathBuf>,
+    /// The player compared.
+    #[arg(long, default_value = "D2AH")]
+    player: String,
+    /// Also write the comparison as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
 fn scenario_path(runtime: &Runtime, config: &str) -> Result<PathBuf> {
     let direct = PathBuf::from(config);
     if direct.exists() {
@@ -484,6 +505,31 @@ fn run_replay(args: ReplayArgs) -> Result<()> {
     Ok(())
 }
 
+/// Every match of the reports at `paths`, in order.
+fn pooled_matches(paths: &[PathBuf]) -> Result<Vec<MatchReport>> {
+    let mut matches = Vec::new();
+    for path in paths {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let report: Report = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not a `match --json` report", path.display()))?;
+        matches.extend(report.matches);
+    }
+    Ok(matches)
+}
+
+fn run_compare(args: CompareArgs) -> Result<()> {
+    let base = pooled_matches(&args.base)?;
+    let probe = pooled_matches(&args.probe)?;
+    let comparison = compare(&base, &probe, &args.player)?;
+    print!("{}", comparison.table());
+    if let Some(path) = &args.json {
+        d2ah_bot::write_json(path, &comparison)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
@@ -491,6 +537,7 @@ fn main() -> ExitCode {
         Command::Host(args) => run_host(args),
         Command::Match(args) => run_match(args),
         Command::Replay(args) => run_replay(args),
+        Command::Compare(args) => run_compare(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
