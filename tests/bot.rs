@@ -193,7 +193,8 @@ fn the_bot_game_never_turns_on_depth_labels_or_automap() {
     )
     .unwrap();
     let mut game =
-        d2ah_bot::setup::pixel_game(card, Some(&cfg), d2ah_bot::setup::Timing::Sync).unwrap();
+        d2ah_bot::setup::pixel_game(card, Some(&cfg), d2ah_bot::setup::Timing::Sync, false)
+            .unwrap();
     game.init().unwrap();
     game.new_episode().unwrap();
     assert_eq!(game.privileged_buffers().unwrap(), (false, false, false));
@@ -201,6 +202,61 @@ fn the_bot_game_never_turns_on_depth_labels_or_automap() {
     assert!(state.depth.is_none() && state.labels_buffer.is_none() && state.automap.is_none());
     assert!(state.labels.is_empty());
     assert_eq!(state.screen.len(), 160 * 120 * 3);
+}
+
+/// How far the bot's game moves in 12 tics of walking forward, running (`cl_run`) or not.
+fn distance_forward(
+    card: &d2ah_agent::contract::ModelCard,
+    wad: &std::path::Path,
+    run: bool,
+) -> f64 {
+    use vizdoom::{Button, GameVariable};
+    let mut game =
+        d2ah_bot::setup::pixel_game(card, None, d2ah_bot::setup::Timing::Sync, run).unwrap();
+    game.set_doom_scenario_path(wad).unwrap();
+    game.set_available_game_variables(&[GameVariable::PositionX, GameVariable::PositionY])
+        .unwrap();
+    game.init().unwrap();
+    game.new_episode().unwrap();
+    let at = |game: &mut vizdoom::Game| {
+        let state = game.state().unwrap().unwrap();
+        (state.game_variables[0], state.game_variables[1])
+    };
+    let start = at(&mut game);
+    let buttons = card.action_space.buttons();
+    let action: Vec<f64> = buttons
+        .iter()
+        .map(|&b| f64::from(u8::from(b == Button::MoveForward)))
+        .collect();
+    game.make_action(&action, 12).unwrap();
+    let end = at(&mut game);
+    (end.0 - start.0).hypot(end.1 - start.1)
+}
+
+/// `play --run` starts its game running, and a game after it walks again: the engine keeps
+/// cl_run in the working directory's `_vizdoom.ini`, which every game here shares.
+#[test]
+fn a_running_game_moves_twice_as_far_and_the_next_game_walks_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path(), 3);
+    let policy = d2ah_bot::policy::Policy::load(&model).unwrap();
+    let wad = vizdoom::Runtime::locate()
+        .unwrap()
+        .dir()
+        .join("scenarios/basic.wad");
+    let walked = distance_forward(policy.card(), &wad, false);
+    let ran = distance_forward(policy.card(), &wad, true);
+    let walked_after = distance_forward(policy.card(), &wad, false);
+    assert!(walked > 10.0, "walking forward moved {walked} units");
+    let ratio = ran / walked;
+    assert!(
+        (1.8..2.2).contains(&ratio),
+        "ran {ran} against walked {walked}"
+    );
+    assert!(
+        (walked_after - walked).abs() < 1e-6,
+        "{walked_after} after running, {walked} before"
+    );
 }
 
 #[test]

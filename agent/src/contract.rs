@@ -140,8 +140,8 @@ pub struct ModelCard {
     pub play: CardPlay,
 }
 
-/// The play-time aim and fire settings a model card carries (`play --fine-aim`,
-/// `--fire-after`; `d2ah-train retune` sets them).
+/// The play-time aim, fire and movement settings a model card carries (`play --fine-aim`,
+/// `--fire-after`, `--run`; `d2ah-train retune` sets them).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct CardPlay {
@@ -150,6 +150,9 @@ pub struct CardPlay {
     pub fine_aim: bool,
     /// Fire only at an enemy seen on this many decisions in a row (1: at once).
     pub fire_after: u32,
+    /// Always run (the engine's `cl_run`): every move and strafe at twice the walking
+    /// speed, as ZDoom's built-in bots move. The demonstrations were recorded walking.
+    pub run: bool,
 }
 
 impl Default for CardPlay {
@@ -157,6 +160,7 @@ impl Default for CardPlay {
         CardPlay {
             fine_aim: false,
             fire_after: 1,
+            run: false,
         }
     }
 }

@@ -73,6 +73,8 @@ pub struct PlayStyle {
     /// (the heads tell no kind, and some weapon is nearly always missing). Only a model
     /// with resource columns sees pickups.
     pub collect_on_sight: bool,
+    /// Always runs (`cl_run`), which the game is started with.
+    pub run: bool,
 }
 
 impl Default for PlayStyle {
@@ -82,23 +84,26 @@ impl Default for PlayStyle {
 }
 
 impl PlayStyle {
-    /// The play a model card asks for: its aim and fire settings, and no handing over.
+    /// The play a model card asks for: its aim, fire and movement settings, and no handing
+    /// over.
     pub fn of_card(play: &CardPlay) -> PlayStyle {
         PlayStyle {
             aim: Aim::fine_if(play.fine_aim),
             fire_after: play.fire_after,
             attack_on_sight: false,
             collect_on_sight: false,
+            run: play.run,
         }
     }
 }
 
-/// Play-time options asked for on the command line: each aim or fire setting left unset is
-/// the model card's.
+/// Play-time options asked for on the command line: each aim, fire or movement setting
+/// left unset is the model card's.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct StyleChoice {
     pub aim: Option<Aim>,
     pub fire_after: Option<u32>,
+    pub run: Option<bool>,
     pub attack_on_sight: bool,
     pub collect_on_sight: bool,
 }
@@ -111,14 +116,15 @@ impl StyleChoice {
             fire_after: self.fire_after.unwrap_or(card.fire_after),
             attack_on_sight: self.attack_on_sight,
             collect_on_sight: self.collect_on_sight,
+            run: self.run.unwrap_or(card.run),
         }
     }
 }
 
-/// The aim and fire settings as command-line options (`play`, `d2ah-train retune`); each one
-/// not given is left as the model card has it.
+/// A model card's play settings ([`CardPlay`]) as command-line options (`play`, `d2ah-train
+/// retune`); each one not given is left as the model card has it.
 #[derive(Debug, Clone, Copy, Default, clap::Args)]
-pub struct AimFireArgs {
+pub struct CardPlayArgs {
     /// Aim between enemy columns as their scores split, and near the enemy turn onto it in
     /// one decision, instead of at the column's centre with the turn choices' fixed speeds.
     #[arg(long, conflicts_with = "coarse_aim")]
@@ -129,14 +135,29 @@ pub struct AimFireArgs {
     /// Fire only at an enemy the heads saw on this many decisions in a row (1: at once).
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     pub fire_after: Option<u32>,
+    /// Always run: every move and strafe at twice the walking speed (`cl_run`).
+    #[arg(long, conflicts_with = "walk")]
+    pub run: bool,
+    /// Walk, as the demonstrations were recorded.
+    #[arg(long)]
+    pub walk: bool,
 }
 
-impl AimFireArgs {
+impl CardPlayArgs {
     /// The aim asked for, if any.
     pub fn aim(&self) -> Option<Aim> {
         match (self.fine_aim, self.coarse_aim) {
             (true, _) => Some(Aim::Fine),
             (_, true) => Some(Aim::Coarse),
+            _ => None,
+        }
+    }
+
+    /// Running or walking, if asked for.
+    pub fn run(&self) -> Option<bool> {
+        match (self.run, self.walk) {
+            (true, _) => Some(true),
+            (_, true) => Some(false),
             _ => None,
         }
     }
@@ -785,8 +806,9 @@ mod tests {
         let card = PlayStyle::of_card(&CardPlay {
             fine_aim: true,
             fire_after: 2,
+            run: true,
         });
-        assert_eq!((card.aim, card.fire_after), (Aim::Fine, 2));
+        assert_eq!((card.aim, card.fire_after, card.run), (Aim::Fine, 2, true));
         assert!(!card.attack_on_sight && !card.collect_on_sight);
         // A card without them plays as every bot before them did.
         assert_eq!(
@@ -794,18 +816,26 @@ mod tests {
             PlayStyle::default()
         );
         assert_eq!(
-            (PlayStyle::default().aim, PlayStyle::default().fire_after),
-            (Aim::Coarse, 1)
+            (
+                PlayStyle::default().aim,
+                PlayStyle::default().fire_after,
+                PlayStyle::default().run
+            ),
+            (Aim::Coarse, 1, false)
         );
         assert_eq!(StyleChoice::default().over(card), card);
         let asked = StyleChoice {
             aim: Some(Aim::Coarse),
             fire_after: None,
+            run: Some(false),
             attack_on_sight: true,
             collect_on_sight: false,
         };
         let played = asked.over(card);
-        assert_eq!((played.aim, played.fire_after), (Aim::Coarse, 2));
+        assert_eq!(
+            (played.aim, played.fire_after, played.run),
+            (Aim::Coarse, 2, false)
+        );
         assert!(played.attack_on_sight);
     }
 

@@ -2,7 +2,7 @@
 #![forbid(unsafe_code)]
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
-use d2ah_bot::brain::{AimFireArgs, Sampling, StyleChoice};
+use d2ah_bot::brain::{CardPlayArgs, Sampling, StyleChoice};
 use d2ah_bot::compare::compare;
 use d2ah_bot::harness::{self, Entrant, MatchPlan};
 use d2ah_bot::host::{host, HostConfig};
@@ -138,9 +138,9 @@ struct PlayArgs {
 /// card's unless given, the handovers off unless asked for.
 #[derive(Args)]
 struct StyleArgs {
-    /// The aim and when to fire (the model card's by default).
+    /// The aim, when to fire, running or walking (the model card's by default).
     #[command(flatten)]
-    aim_fire: AimFireArgs,
+    card_play: CardPlayArgs,
     /// Hand the play to the Attacker whenever the heads see an enemy, cutting short any
     /// other worker's option, as the demonstrator's labeller does.
     #[arg(long)]
@@ -154,8 +154,9 @@ struct StyleArgs {
 impl StyleArgs {
     fn style(&self) -> StyleChoice {
         StyleChoice {
-            aim: self.aim_fire.aim(),
-            fire_after: self.aim_fire.fire_after,
+            aim: self.card_play.aim(),
+            fire_after: self.card_play.fire_after,
+            run: self.card_play.run(),
             attack_on_sight: self.attack_on_sight,
             collect_on_sight: self.collect_on_sight,
         }

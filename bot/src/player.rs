@@ -103,7 +103,7 @@ fn start(config: &PlayConfig, brain: &Brain) -> Result<Game> {
         Arena::Scenario { config, .. } => Some(config.as_path()),
         _ => None,
     };
-    let mut game = pixel_game(card, scenario, config.timing)?;
+    let mut game = pixel_game(card, scenario, config.timing, brain.style().run)?;
     if let Some(seed) = config.seed {
         game.set_seed(seed)?;
     }

@@ -73,9 +73,15 @@ impl Timing {
 }
 
 /// A game configured as the model was trained: its screen source, its buttons, the HUD
-/// variables, and no privileged buffers. `config` is a `.cfg` to start from (scenario,
-/// rewards, timeout); the model's settings override its screen and buttons.
-pub fn pixel_game(card: &ModelCard, config: Option<&Path>, timing: Timing) -> Result<Game> {
+/// variables, and no privileged buffers; running (`cl_run`) or walking as `run` says.
+/// `config` is a `.cfg` to start from (scenario, rewards, timeout); the model's settings
+/// override its screen and buttons.
+pub fn pixel_game(
+    card: &ModelCard,
+    config: Option<&Path>,
+    timing: Timing,
+    run: bool,
+) -> Result<Game> {
     let mut game = Game::new()?;
     if let Some(config) = config {
         game.load_config(config)?;
@@ -105,6 +111,9 @@ pub fn pixel_game(card: &ModelCard, config: Option<&Path>, timing: Timing) -> Re
     game.set_render_messages(false)?;
     // Obituaries are on-screen messages a human reads too; they give the bot its score.
     game.set_notifications_buffer(true, notification_tics(card.inputs.frame_skip))?;
+    // Always said: the engine keeps cl_run in the working directory's _vizdoom.ini, so a
+    // game that ran would make the next one there run too.
+    game.add_game_args(&format!("+cl_run {}", u8::from(run)));
     forbid_privileged(&mut game)?;
     Ok(game)
 }

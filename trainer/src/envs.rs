@@ -279,7 +279,8 @@ fn make_game(
         Arena::Scenario(path) => Some(path.as_path()),
         Arena::Deathmatch { .. } => None,
     };
-    let mut game = pixel_game(card, config, Timing::Sync).map_err(to_engine)?;
+    // Walking, as every demonstration and training run so far.
+    let mut game = pixel_game(card, config, Timing::Sync, false).map_err(to_engine)?;
     game.set_available_game_variables(&variables())?;
     game.set_seed(
         seed.wrapping_add(index as u32 * 7919)

@@ -309,18 +309,18 @@ enum Command {
         out: PathBuf,
     },
     /// Set an exported model's play-time settings in its card: the enemy threshold (the
-    /// logit above which the bot takes an enemy to be in view), the aim and when to fire;
+    /// logit above which the bot takes an enemy to be in view), the aim, when to fire, running;
     /// the network is unchanged. Writes OUT, which may be MODEL itself.
     #[command(group(clap::ArgGroup::new("setting").required(true).multiple(true)
-        .args(["enemy_threshold", "fine_aim", "coarse_aim", "fire_after"])))]
+        .args(["enemy_threshold", "fine_aim", "coarse_aim", "fire_after", "run", "walk"])))]
     Retune {
         #[arg(long)]
         model: PathBuf,
         #[arg(long, allow_hyphen_values = true)]
         enemy_threshold: Option<f32>,
-        /// How the bot aims and when it fires with the model by default.
+        /// How the bot aims, when it fires and whether it runs with the model by default.
         #[command(flatten)]
-        aim_fire: d2ah_bot::brain::AimFireArgs,
+        card_play: d2ah_bot::brain::CardPlayArgs,
         #[arg(long)]
         out: PathBuf,
     },
@@ -597,13 +597,14 @@ fn main() -> Result<()> {
         Command::Retune {
             model,
             enemy_threshold,
-            aim_fire,
+            card_play,
             out,
         } => {
             let retune = onnx::Retune {
                 enemy_threshold,
-                fine_aim: aim_fire.aim().map(|aim| aim == d2ah_bot::brain::Aim::Fine),
-                fire_after: aim_fire.fire_after,
+                fine_aim: card_play.aim().map(|aim| aim == d2ah_bot::brain::Aim::Fine),
+                fire_after: card_play.fire_after,
+                run: card_play.run(),
             };
             let bytes = onnx::retuned_bytes(&model, retune)?;
             d2ah_trainer::write_atomically(&out, |tmp| {

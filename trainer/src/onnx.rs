@@ -245,6 +245,7 @@ pub struct Retune {
     pub enemy_threshold: Option<f32>,
     pub fine_aim: Option<bool>,
     pub fire_after: Option<u32>,
+    pub run: Option<bool>,
 }
 
 /// The bytes of the ONNX file at `path` with its model card's play-time settings changed as
@@ -261,6 +262,7 @@ pub fn retuned_bytes(path: &Path, retune: Retune) -> Result<Vec<u8>, ExportError
     card.enemy_threshold = retune.enemy_threshold.unwrap_or(card.enemy_threshold);
     card.play.fine_aim = retune.fine_aim.unwrap_or(card.play.fine_aim);
     card.play.fire_after = retune.fire_after.unwrap_or(card.play.fire_after);
+    card.play.run = retune.run.unwrap_or(card.play.run);
     entry.value = card.to_json().map_err(bad_card)?;
     Ok(model.encode_to_vec())
 }

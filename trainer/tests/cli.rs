@@ -167,8 +167,25 @@ fn retune_sets_the_cards_enemy_threshold_and_keeps_the_network() {
         tuned.to_str().unwrap(),
     ]);
     let played = card_of(&read_model(&tuned));
-    assert_eq!((played.play.fine_aim, played.play.fire_after), (true, 2));
+    assert_eq!(
+        (
+            played.play.fine_aim,
+            played.play.fire_after,
+            played.play.run
+        ),
+        (true, 2, false)
+    );
     assert_eq!(played.enemy_threshold, 2.0);
+    train(&[
+        "retune",
+        "--model",
+        tuned.to_str().unwrap(),
+        "--run",
+        "--out",
+        tuned.to_str().unwrap(),
+    ]);
+    let running = card_of(&read_model(&tuned));
+    assert!(running.play.run && running.play.fine_aim && running.play.fire_after == 2);
     let nothing = Command::new(env!("CARGO_BIN_EXE_d2ah-train"))
         .args(["retune", "--model", tuned.to_str().unwrap()])
         .args(["--out", tuned.to_str().unwrap()])
