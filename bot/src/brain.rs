@@ -49,7 +49,7 @@ impl Aim {
 }
 
 /// How the bot plays around what the model decides: the play-time options of `play` and
-/// of a `demos` student. A model's card gives its aim and fire settings
+/// of a `demos` student. A model's card gives its aim, fire and run settings
 /// ([`PlayStyle::of_card`]); the default is a card's without them (`models/README.md`
 /// measures each option, sessions 17, 19 and 21).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -73,7 +73,8 @@ pub struct PlayStyle {
     /// (the heads tell no kind, and some weapon is nearly always missing). Only a model
     /// with resource columns sees pickups.
     pub collect_on_sight: bool,
-    /// Always runs (`cl_run`), which the game is started with.
+    /// Always runs (`cl_run`), which the game is started with. A `demos` student walks
+    /// whatever its card says: it shares its games with the demonstrator, which walks.
     pub run: bool,
 }
 

@@ -134,7 +134,7 @@ struct PlayArgs {
     trace: Option<PathBuf>,
 }
 
-/// The play-time options ([`StyleChoice`]): the aim and fire settings are the model
+/// The play-time options ([`StyleChoice`]): the aim, fire and run settings are the model
 /// card's unless given, the handovers off unless asked for.
 #[derive(Args)]
 struct StyleArgs {
