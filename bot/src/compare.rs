@@ -125,12 +125,15 @@ pub struct Comparison {
     pub maps: Vec<MapDifference>,
 }
 
+/// A side's standings by map and seed.
+type ByMapAndSeed<'a> = BTreeMap<(&'a str, u32), Standing>;
+
 /// Each completed, seeded match `player` finished, by map and seed; the count of the rest.
 fn keyed<'a>(
     side: &'static str,
     reports: &'a [MatchReport],
     player: &str,
-) -> Result<(BTreeMap<(&'a str, u32), Standing>, usize), CompareError> {
+) -> Result<(ByMapAndSeed<'a>, usize), CompareError> {
     let mut by_key = BTreeMap::new();
     let mut left_out = 0;
     for report in reports {
