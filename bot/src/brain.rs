@@ -144,23 +144,21 @@ pub struct CardPlayArgs {
     pub walk: bool,
 }
 
+/// A pair of opposite flags (clap lets only one be given): `Some(true)` for the first,
+/// `Some(false)` for the second, `None` for neither.
+fn flag_pair(on: bool, off: bool) -> Option<bool> {
+    (on || off).then_some(on)
+}
+
 impl CardPlayArgs {
     /// The aim asked for, if any.
     pub fn aim(&self) -> Option<Aim> {
-        match (self.fine_aim, self.coarse_aim) {
-            (true, _) => Some(Aim::Fine),
-            (_, true) => Some(Aim::Coarse),
-            _ => None,
-        }
+        flag_pair(self.fine_aim, self.coarse_aim).map(Aim::fine_if)
     }
 
     /// Running or walking, if asked for.
     pub fn run(&self) -> Option<bool> {
-        match (self.run, self.walk) {
-            (true, _) => Some(true),
-            (_, true) => Some(false),
-            _ => None,
-        }
+        flag_pair(self.run, self.walk)
     }
 }
 
