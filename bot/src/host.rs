@@ -59,8 +59,8 @@ pub struct HostedMatch {
     pub tics: u32,
     pub timelimit_tics: u32,
     pub players: Vec<PlayerRow>,
-    /// The engine's own frag count per player still in the game at the end of a completed
-    /// match, as a cross-check of the rows' obituary count.
+    /// The engine's own frag count per player who played a completed match out (no
+    /// forfeit), as the host last saw it: a cross-check of the rows' obituary count.
     #[serde(default)]
     pub engine_frags: std::collections::BTreeMap<String, i32>,
     pub demo: Option<PathBuf>,
@@ -140,9 +140,8 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
     add_bots(&mut game, config.bots)?;
 
     let mut log = FragLog::default();
-    // Everyone seen in the match, including players who left before its end, with the
-    // last tic each was seen in the game.
-    let mut seen: Vec<(String, u32)> = Vec::new();
+    // Everyone seen in the match, including players who left before its end.
+    let mut seen: Vec<Seen> = Vec::new();
     // Who held each player number, for the demo's sidecar.
     let mut slots: Vec<DemoPlayer> = Vec::new();
     let mut players: Vec<PlayerSlot> = Vec::new();
@@ -174,13 +173,21 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
             MatchStatus::Aborted
         }
     };
+    // A player gone from a completed match more than a few game seconds before its end
+    // left it early: a forfeit, as a crash is. (Players who stay to the end may quit on
+    // its last tic, before the host's last look; after an abort nobody can tell who
+    // would have stayed.)
+    let left_early = |last: u32| outcome.is_ok() && last + LEAVE_GRACE_TICS < result.tics;
     // After an abort the engine is gone: the names seen while it ran are all there is.
     if outcome.is_ok() {
         refresh(&mut game, result.tics, &mut players, &mut seen, &mut slots)?;
-        result.engine_frags = players
+        // From the host's last look at each player who played the match out: one who quit
+        // on the last tic is already gone from the final look (a frag comes with an
+        // obituary, which makes the host look, so the count is the final one).
+        result.engine_frags = seen
             .iter()
-            .filter(|p| p.name != HOST_NAME)
-            .map(|p| (p.name.clone(), p.frags))
+            .filter(|s| s.name != HOST_NAME && !left_early(s.last_tic))
+            .map(|s| (s.name.clone(), s.frags))
             .collect();
         if let Some(demo) = &demo {
             // A gentle close stops the recording, which writes the demo. (Dropping a game
@@ -200,17 +207,12 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
             }
         }
     }
-    // A player gone from a completed match more than a few game seconds before its end
-    // left it early: a forfeit, as a crash is. (Players who stay to the end may quit on
-    // its last tic, before the host's last look; after an abort nobody can tell who
-    // would have stayed.)
-    let left_early = |last: u32| outcome.is_ok() && last + LEAVE_GRACE_TICS < result.tics;
     result.players = seen
         .iter()
-        .filter(|(name, _)| name.as_str() != HOST_NAME)
-        .map(|(name, last)| PlayerRow {
-            forfeit: left_early(*last),
-            ..PlayerRow::from_record(name, &log.get(name))
+        .filter(|s| s.name != HOST_NAME)
+        .map(|s| PlayerRow {
+            forfeit: left_early(s.last_tic),
+            ..PlayerRow::from_record(&s.name, &log.get(&s.name))
         })
         .collect();
     progress(result.tics, timelimit_tics);
@@ -261,7 +263,7 @@ fn refresh(
     game: &mut Game,
     tic: u32,
     players: &mut Vec<PlayerSlot>,
-    seen: &mut Vec<(String, u32)>,
+    seen: &mut Vec<Seen>,
     slots: &mut Vec<DemoPlayer>,
 ) -> Result<()> {
     *players = game.server_state()?.players;
@@ -280,11 +282,54 @@ fn refresh(
     Ok(())
 }
 
-fn remember(seen: &mut Vec<(String, u32)>, players: &[PlayerSlot], tic: u32) {
-    for PlayerSlot { name, .. } in players {
-        match seen.iter_mut().find(|(seen_name, _)| seen_name == name) {
-            Some((_, last)) => *last = tic,
-            None => seen.push((name.clone(), tic)),
+/// A player the host has seen in the game: at which tic last, and with what frag count.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct Seen {
+    name: String,
+    last_tic: u32,
+    frags: i32,
+}
+
+fn remember(seen: &mut Vec<Seen>, players: &[PlayerSlot], tic: u32) {
+    for p in players {
+        let now = Seen {
+            name: p.name.clone(),
+            last_tic: tic,
+            frags: p.frags,
+        };
+        match seen.iter_mut().find(|s| s.name == p.name) {
+            Some(earlier) => *earlier = now,
+            None => seen.push(now),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn slot(name: &str, frags: i32) -> PlayerSlot {
+        PlayerSlot {
+            slot: 0,
+            name: name.into(),
+            frags,
+            afk: false,
+        }
+    }
+
+    #[test]
+    fn a_player_gone_from_the_last_look_keeps_the_tic_and_frags_it_was_last_seen_with() {
+        let mut seen = Vec::new();
+        remember(&mut seen, &[slot("Loader", 0), slot("Bot1", 1)], 35);
+        remember(&mut seen, &[slot("Loader", 2), slot("Bot1", 1)], 2065);
+        // Loader quit on the last tic: the host's final look has only the built-in bot.
+        remember(&mut seen, &[slot("Bot1", 3)], 2100);
+        let by_name = |n: &str| seen.iter().find(|s| s.name == n).unwrap().clone();
+        assert_eq!(seen.len(), 2);
+        assert_eq!(
+            (by_name("Loader").last_tic, by_name("Loader").frags),
+            (2065, 2)
+        );
+        assert_eq!((by_name("Bot1").last_tic, by_name("Bot1").frags), (2100, 3));
     }
 }
