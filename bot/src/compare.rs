@@ -3,7 +3,7 @@
 //! what the map and the built-in bots' luck put into one match, which is why a gain of 0.7
 //! frags that 18-match averages could not show stood out over 96 pairs (session 21).
 use crate::host::MatchStatus;
-use crate::report::{fd_ratio, MatchReport};
+use crate::report::{fd_ratio, mean_and_spread, MatchReport};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write;
@@ -74,16 +74,12 @@ impl SideSummary {
     fn of(standings: &[Standing]) -> SideSummary {
         let n = standings.len() as f64;
         let mean = |f: fn(&Standing) -> f64| standings.iter().map(f).sum::<f64>() / n;
-        let frags = mean(|s| s.frags);
+        let frag_counts: Vec<f64> = standings.iter().map(|s| s.frags).collect();
+        let (frags, frags_std) = mean_and_spread(&frag_counts).expect("a side has pairs");
         let deaths = mean(|s| s.deaths);
-        let var = standings
-            .iter()
-            .map(|s| (s.frags - frags).powi(2))
-            .sum::<f64>()
-            / n;
         SideSummary {
             frags,
-            frags_std: var.sqrt(),
+            frags_std,
             kills: mean(|s| s.kills),
             suicides: mean(|s| s.suicides),
             deaths,

@@ -2,6 +2,7 @@
 //! the episodes end.
 use crate::brain::{Brain, Decision, Sampling, StyleChoice};
 use crate::policy::Policy;
+use crate::report::mean_and_spread;
 use crate::setup::{pixel_game, use_map, MapRef, Timing};
 use crate::{BotError, Result};
 use d2ah_agent::contract::{
@@ -78,22 +79,11 @@ pub struct Score {
 
 impl Score {
     pub fn mean_return(&self) -> Option<f64> {
-        let n = self.episode_returns.len();
-        (n > 0).then(|| self.episode_returns.iter().sum::<f64>() / n as f64)
+        mean_and_spread(&self.episode_returns).map(|(mean, _)| mean)
     }
 
     pub fn std_return(&self) -> Option<f64> {
-        let mean = self.mean_return()?;
-        let n = self.episode_returns.len() as f64;
-        Some(
-            (self
-                .episode_returns
-                .iter()
-                .map(|r| (r - mean).powi(2))
-                .sum::<f64>()
-                / n)
-                .sqrt(),
-        )
+        mean_and_spread(&self.episode_returns).map(|(_, spread)| spread)
     }
 }
 

@@ -39,6 +39,15 @@ pub fn fd_ratio(frags: f64, deaths: f64) -> f64 {
     frags / deaths.max(1.0)
 }
 
+/// The mean of `values` and their spread about it (the population standard deviation), as
+/// the tables give them; `None` for no values.
+pub fn mean_and_spread(values: &[f64]) -> Option<(f64, f64)> {
+    let n = values.len() as f64;
+    let mean = (!values.is_empty()).then(|| values.iter().sum::<f64>() / n)?;
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+    Some((mean, var.sqrt()))
+}
+
 impl PlayerRow {
     pub fn from_record(name: &str, record: &PlayerRecord) -> PlayerRow {
         let frags = record.frags() as f64;
@@ -122,9 +131,10 @@ impl Report {
             .map(|(name, rows)| {
                 let n = rows.len() as f64;
                 let mean = |f: fn(&PlayerRow) -> f64| rows.iter().map(|r| f(r)).sum::<f64>() / n;
-                let frags = mean(|r| r.frags);
+                let frag_counts: Vec<f64> = rows.iter().map(|r| r.frags).collect();
+                let (frags, frags_std) =
+                    mean_and_spread(&frag_counts).expect("a player is in some match");
                 let deaths = mean(|r| r.deaths);
-                let var = rows.iter().map(|r| (r.frags - frags).powi(2)).sum::<f64>() / n;
                 let mut suicide_causes = BTreeMap::new();
                 for (cause, count) in rows.iter().flat_map(|r| &r.suicide_causes) {
                     *suicide_causes.entry(cause.clone()).or_default() += count;
@@ -138,7 +148,7 @@ impl Report {
                     deaths,
                     forfeit: rows.iter().any(|r| r.forfeit),
                     matches: rows.len(),
-                    frags_std: var.sqrt(),
+                    frags_std,
                     suicide_causes,
                 }
             })
@@ -202,6 +212,15 @@ impl Report {
 mod tests {
     use super::*;
     use crate::host::MatchStatus;
+
+    #[test]
+    fn mean_and_spread_is_the_population_standard_deviation() {
+        assert_eq!(mean_and_spread(&[]), None);
+        assert_eq!(mean_and_spread(&[3.0]), Some((3.0, 0.0)));
+        let (mean, spread) = mean_and_spread(&[1.0, 2.0, 6.0]).unwrap();
+        assert!((mean - 3.0).abs() < 1e-12);
+        assert!((spread - (14.0f64 / 3.0).sqrt()).abs() < 1e-12);
+    }
 
     fn row(name: &str, kills: u32, suicides: u32, deaths: u32) -> PlayerRow {
         PlayerRow::from_record(
