@@ -6,7 +6,7 @@ mod bot;
 mod engine;
 /// The committed deathmatch maps: manifest, starts, pickups, 1-minute bot matches.
 mod maps;
-/// `d2ah-bot match`: Table I reports, outside bots, forfeits.
+/// `d2ah-bot match`: Table I reports, outside bots, the privileged demonstrator, forfeits.
 mod matches;
 /// Host and clients in separate processes over 127.0.0.1; a peer killed mid-match.
 mod multiplayer;

@@ -1,4 +1,4 @@
-use d2ah_e2e::{play_match, random_model, venv_python};
+use d2ah_e2e::{free_port, play_match, random_model, run_bin, venv_python, workspace_bin, Peer};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -87,6 +87,68 @@ fn an_outside_python_bot_joins_through_agent_and_appears_in_the_report() {
     assert!(!rando["forfeit"].as_bool().unwrap(), "{report}");
     assert_eq!(rows(&report).len(), 3);
     assert_frags_are_kills_minus_suicides(&report);
+}
+
+#[test]
+fn the_privileged_demonstrator_plays_a_match_out_on_a_host_that_allows_its_buffers() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path(), 13);
+    let agent = format!(
+        "Teacher={} demonstrator --join {{host}}:{{port}} --name {{name}} --colorset {{colorset}} --map {{wad}}:{{map}}",
+        workspace_bin("d2ah-train").display(),
+    );
+    let (report, _) = play_match(
+        &model,
+        "2",
+        "1",
+        &["--agent", &agent, "--allow-privileged"],
+        &dir.path().join("report.json"),
+        Duration::from_secs(240),
+    );
+    assert_eq!(report["matches"][0]["status"], "completed", "{report}");
+    // Not a forfeit: the host saw it in the game to the end of the minute.
+    assert!(
+        !row(&report, "Teacher")["forfeit"].as_bool().unwrap(),
+        "{report}"
+    );
+    assert_eq!(rows(&report).len(), 4, "{report}");
+    assert_frags_are_kills_minus_suicides(&report);
+}
+
+#[test]
+fn the_demonstrator_refuses_a_host_that_forbids_its_buffers_and_says_why() {
+    let port = free_port().to_string();
+    let _host = Peer::spawn(
+        workspace_bin("d2ah-bot").to_str().unwrap(),
+        &[
+            "host",
+            "--map",
+            "cig.wad:map01",
+            "--players",
+            "1",
+            "--timelimit",
+            "1",
+            "--port",
+            &port,
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let (code, out, err) = run_bin(
+        "d2ah-train",
+        &[
+            "demonstrator",
+            "--join",
+            &format!("127.0.0.1:{port}"),
+            "--map",
+            "cig.wad:map01",
+        ],
+        Duration::from_secs(120),
+    );
+    assert_ne!(code, Some(0), "{out} {err}");
+    assert!(
+        err.contains("forbids the depth and labels buffers") && err.contains("--allow-privileged"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -53,6 +53,8 @@ pub struct MatchPlan {
     pub out_dir: PathBuf,
     /// Extra arguments for our own bots (`--frame-skip 4`...).
     pub bot_args: Vec<String>,
+    /// Host with the depth and labels buffers allowed (`host --allow-privileged`).
+    pub allow_privileged: bool,
 }
 
 /// A child in its own process group, killed with its whole group when dropped.
@@ -176,6 +178,9 @@ fn play_match(
         .stderr(Stdio::null());
     if let Some(dir) = &plan.record {
         host_cmd.args(["--record", &dir.display().to_string()]);
+    }
+    if plan.allow_privileged {
+        host_cmd.arg("--allow-privileged");
     }
     let mut host = Managed::spawn("host", host_cmd)?;
     let progress = host.child.stdout.take().expect("piped stdout");

@@ -33,6 +33,10 @@ pub struct HostConfig {
     /// Write a demo of the match into this folder.
     pub record: Option<PathBuf>,
     pub seed: Option<u32>,
+    /// Hosts with `viz_nocheat 0`, so that a player may turn on the depth and labels
+    /// buffers (the trainer's demonstrator does). Competition hosts forbid them, as every
+    /// other match here does; our bot never turns them on either way.
+    pub allow_privileged: bool,
 }
 
 /// How a hosted match ended.
@@ -96,6 +100,7 @@ pub fn host(config: &HostConfig, mut progress: impl FnMut(u32, u32)) -> Result<H
         timelimit_minutes: config.timelimit_minutes,
         spectator: true,
         connect_timeout_s: config.join_timeout_s,
+        nocheat: !config.allow_privileged,
         ..Default::default()
     };
     settings.apply(&mut game);

@@ -9,7 +9,7 @@ use d2ah_bot::host::{host, HostConfig};
 use d2ah_bot::player::{play, Arena, PlayConfig};
 use d2ah_bot::replay::{replay, target as replay_target, ReplayConfig};
 use d2ah_bot::report::{MatchReport, Report};
-use d2ah_bot::setup::{MapRef, Timing};
+use d2ah_bot::setup::{MapRef, TimingArgs};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -40,26 +40,6 @@ enum Command {
     /// Compare two sets of `match --json` reports pair by pair (same map and seed): what a
     /// change of model or play did to one player's frags.
     Compare(CompareArgs),
-}
-
-#[derive(Args, Clone, Copy)]
-struct TimingArgs {
-    /// Lock-step: as fast as every player can go (default).
-    #[arg(long, conflicts_with = "async_")]
-    sync: bool,
-    /// Real time, 35 tics per second, as in the competition.
-    #[arg(long = "async", id = "async_")]
-    async_: bool,
-}
-
-impl TimingArgs {
-    fn timing(self) -> Timing {
-        if self.async_ {
-            Timing::Async
-        } else {
-            Timing::Sync
-        }
-    }
 }
 
 #[derive(Args)]
@@ -198,6 +178,10 @@ struct HostArgs {
     /// Print `progress TIC TOTAL` lines as game time passes.
     #[arg(long)]
     progress: bool,
+    /// Let players turn on the depth and labels buffers (`viz_nocheat 0`), as the
+    /// trainer's demonstrator needs; competition hosts forbid them.
+    #[arg(long)]
+    allow_privileged: bool,
 }
 
 #[derive(Args)]
@@ -245,6 +229,10 @@ struct MatchArgs {
     /// `--play-arg=--fine-aim`, or `--play-arg=--fire-after=2`.
     #[arg(long, allow_hyphen_values = true)]
     play_arg: Vec<String>,
+    /// Host with the depth and labels buffers allowed (`host --allow-privileged`), for an
+    /// outside player that sees through them: `d2ah-train demonstrator`.
+    #[arg(long)]
+    allow_privileged: bool,
 }
 
 #[derive(Args)]
@@ -380,6 +368,7 @@ fn run_host(args: HostArgs) -> Result<()> {
         step_timeout_s: args.step_timeout,
         record: args.record,
         seed: args.seed,
+        allow_privileged: args.allow_privileged,
     };
     let show = args.progress;
     let result = host(&config, |tic, total| {
@@ -455,6 +444,7 @@ fn run_match(args: MatchArgs) -> Result<()> {
         base_port: args.port,
         out_dir,
         bot_args: args.play_arg.clone(),
+        allow_privileged: args.allow_privileged,
     };
     let interrupted = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&interrupted);

@@ -100,27 +100,13 @@ fn start(config: &PlayConfig, brain: &Brain) -> Result<Game> {
     let step = Duration::from_secs(config.step_timeout_s);
     match &config.arena {
         Arena::Join { host, port, map } => {
-            use_map(&mut game, map)?;
             let join = JoinSettings {
                 host: host.clone(),
                 port: *port,
                 name: config.name.clone(),
                 colorset: config.colorset,
             };
-            join.apply(&mut game)?;
-            game.set_timeouts(Timeouts {
-                init: Duration::from_secs(config.join_timeout_s),
-                step,
-            });
-            game.init().map_err(|e| match e {
-                vizdoom::Error::Timeout { .. } | vizdoom::Error::EngineExited(_) => {
-                    BotError::Unreachable {
-                        address: format!("{host}:{port}"),
-                        why: "no host answered, or it is full or already playing".into(),
-                    }
-                }
-                other => other.into(),
-            })?;
+            join_host(&mut game, &join, map, config.join_timeout_s, step)?;
         }
         Arena::Deathmatch {
             map,
@@ -160,6 +146,145 @@ fn start(config: &PlayConfig, brain: &Brain) -> Result<Game> {
     Ok(game)
 }
 
+/// Starts `game` joined to the host `join` names, on the host's WAD `map`: an init that
+/// times out or whose engine gives up is an unreachable host, said so.
+pub fn join_host(
+    game: &mut Game,
+    join: &JoinSettings,
+    map: &MapRef,
+    join_timeout_s: u64,
+    step: Duration,
+) -> Result<()> {
+    use_map(game, map)?;
+    join.apply(game)?;
+    game.set_timeouts(Timeouts {
+        init: Duration::from_secs(join_timeout_s),
+        step,
+    });
+    game.init().map_err(|e| match e {
+        vizdoom::Error::Timeout { .. } | vizdoom::Error::EngineExited(_) => BotError::Unreachable {
+            address: format!("{}:{}", join.host, join.port),
+            why: "no host answered, or it is full or already playing".into(),
+        },
+        other => other.into(),
+    })?;
+    Ok(())
+}
+
+/// What picks the buttons on each step a player is alive: `play`'s pixels-only [`Brain`],
+/// or any other player [`play_out`] can drive (the trainer's privileged demonstrator).
+pub trait Controller {
+    /// The buttons for `state`, a step on which the player is alive.
+    fn act(&mut self, state: &vizdoom::State) -> Result<Vec<f64>>;
+    /// A new life or episode begins: forget what the last one saw.
+    fn reset(&mut self);
+}
+
+/// How long [`play_out`] plays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Length {
+    /// A multiplayer game, to its end; scored by its obituaries.
+    Match,
+    /// This many episodes of a single-player scenario; scored by their returns.
+    Episodes(usize),
+}
+
+/// Steps a started `game` with `controller`, `frame_skip` tics a decision, for `length`,
+/// and scores the player `name`. The game is left open.
+pub fn play_out(
+    game: &mut Game,
+    controller: &mut impl Controller,
+    name: &str,
+    length: Length,
+    frame_skip: u32,
+) -> Result<Score> {
+    let multiplayer = length == Length::Match;
+    let mut log = FragLog::default();
+    let mut players: Vec<vizdoom::PlayerSlot> = Vec::new();
+    let mut score = Score {
+        name: name.to_string(),
+        ..Score::default()
+    };
+    loop {
+        if game.is_episode_finished()? {
+            match length {
+                Length::Match => break,
+                Length::Episodes(episodes) => {
+                    score.episode_returns.push(game.total_reward()?);
+                    if score.episode_returns.len() >= episodes {
+                        break;
+                    }
+                    game.new_episode()?;
+                    controller.reset();
+                    continue;
+                }
+            }
+        }
+        let dead = game.is_player_dead()?;
+        let mut buttons = None;
+        if let Some(state) = game.state()? {
+            // Read while dead too: the obituary of our own death, and of a kill by a rocket
+            // still in flight, is shown while we wait to respawn (10 s in the competition's
+            // settings), and would be gone by the time we are back.
+            let notes = state.notifications.clone().into_owned();
+            if !dead {
+                buttons = Some(controller.act(&state)?);
+            }
+            if multiplayer {
+                // Names change as players join, frag counts as they score; read them only
+                // when there is news.
+                if !notes.is_empty() {
+                    players = game.server_state()?.players;
+                }
+                log.record(&notes, &players);
+            }
+        }
+        if dead {
+            game.respawn_player()?;
+            controller.reset();
+            continue;
+        }
+        let Some(buttons) = buttons else { continue };
+        game.make_action(&buttons, frame_skip)?;
+        score.decisions += 1;
+    }
+    if multiplayer {
+        let record = log.get(name);
+        score.kills = record.kills;
+        score.suicides = record.suicides;
+        score.deaths = record.deaths;
+        score.frags = record.frags();
+        score.engine_frags = game.game_variable(vizdoom::GameVariable::Fragcount)? as i64;
+    }
+    Ok(score)
+}
+
+/// The bot as a [`Controller`]: the screen as the model takes it, the HUD, the brain's
+/// decision, and the decision traced when asked.
+struct PixelPlayer {
+    brain: Brain,
+    screen: Vec<f32>,
+    source: (usize, usize, vizdoom::ScreenFormat),
+    trace: Option<Trace>,
+}
+
+impl Controller for PixelPlayer {
+    fn act(&mut self, state: &vizdoom::State) -> Result<Vec<f64>> {
+        let (width, height, format) = self.source;
+        screen_to_input(state.screen, width, height, format, &mut self.screen)?;
+        let hud = Hud::from_values(state.game_variables)?;
+        let decision = self.brain.decide(&self.screen, &hud.features(), hud)?;
+        if let Some(trace) = &mut self.trace {
+            trace.write(state.tic, &hud, &decision)?;
+        }
+        Ok(decision.buttons)
+    }
+
+    fn reset(&mut self) {
+        self.brain.reset();
+    }
+}
+
 /// Plays until the match ends (multiplayer) or the episodes are done, and scores it.
 pub fn play(config: &PlayConfig) -> Result<Score> {
     let policy = Policy::load(&config.model)?;
@@ -174,83 +299,25 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
         brain.set_enemy_threshold(logit);
     }
     // Before the engine starts, so an unwritable path fails at once.
-    let mut trace = match &config.trace {
+    let trace = match &config.trace {
         Some(path) => Some(Trace::create(path, brain.policy())?),
         None => None,
     };
     let mut game = start(config, &brain)?;
-    let multiplayer = !matches!(config.arena, Arena::Scenario { .. });
-    let episodes = match config.arena {
-        Arena::Scenario { episodes, .. } => episodes,
-        _ => 1,
+    let length = match config.arena {
+        Arena::Scenario { episodes, .. } => Length::Episodes(episodes),
+        _ => Length::Match,
     };
     let (width, height, _) = game.screen_shape()?;
-    let format = game.screen_format()?;
-    let mut screen = vec![0f32; SCREEN_CHANNELS * SCREEN_HEIGHT * SCREEN_WIDTH];
-    let mut log = FragLog::default();
-    let mut players: Vec<vizdoom::PlayerSlot> = Vec::new();
-    let mut score = Score {
-        name: config.name.clone(),
-        ..Score::default()
+    let mut player = PixelPlayer {
+        brain,
+        screen: vec![0f32; SCREEN_CHANNELS * SCREEN_HEIGHT * SCREEN_WIDTH],
+        source: (width, height, game.screen_format()?),
+        trace,
     };
-
-    loop {
-        if game.is_episode_finished()? {
-            if !multiplayer {
-                score.episode_returns.push(game.total_reward()?);
-                if score.episode_returns.len() >= episodes {
-                    break;
-                }
-                game.new_episode()?;
-                brain.reset();
-                continue;
-            }
-            break;
-        }
-        let dead = game.is_player_dead()?;
-        let mut alive = None;
-        if let Some(state) = game.state()? {
-            // Read while dead too: the obituary of our own death, and of a kill by a rocket
-            // still in flight, is shown while we wait to respawn (10 s in the competition's
-            // settings), and would be gone by the time we are back.
-            let notes = state.notifications.into_owned();
-            if !dead {
-                screen_to_input(state.screen, width, height, format, &mut screen)?;
-                alive = Some((Hud::from_values(state.game_variables)?, state.tic));
-            }
-            if multiplayer {
-                // Names change as players join, frag counts as they score; read them only
-                // when there is news.
-                if !notes.is_empty() {
-                    players = game.server_state()?.players;
-                }
-                log.record(&notes, &players);
-            }
-        }
-        if dead {
-            game.respawn_player()?;
-            brain.reset();
-            continue;
-        }
-        let Some((hud, tic)) = alive else { continue };
-        let features = hud.features();
-        let decision = brain.decide(&screen, &features, hud)?;
-        if let Some(trace) = &mut trace {
-            trace.write(tic, &hud, &decision)?;
-        }
-        game.make_action(&decision.buttons, frame_skip)?;
-        score.decisions += 1;
-    }
-    if multiplayer {
-        let record = log.get(&config.name);
-        score.kills = record.kills;
-        score.suicides = record.suicides;
-        score.deaths = record.deaths;
-        score.frags = record.frags();
-        score.engine_frags = game.game_variable(vizdoom::GameVariable::Fragcount)? as i64;
-    }
+    let score = play_out(&mut game, &mut player, &config.name, length, frame_skip)?;
     game.close()?;
-    if let Some(trace) = trace {
+    if let Some(trace) = player.trace {
         trace.finish()?;
     }
     Ok(score)

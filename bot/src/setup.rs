@@ -72,6 +72,27 @@ impl Timing {
     }
 }
 
+/// `--sync` / `--async` on the command line.
+#[derive(clap::Args, Clone, Copy)]
+pub struct TimingArgs {
+    /// Lock-step: as fast as every player can go (default).
+    #[arg(long, conflicts_with = "async_")]
+    sync: bool,
+    /// Real time, 35 tics per second, as in the competition.
+    #[arg(long = "async", id = "async_")]
+    async_: bool,
+}
+
+impl TimingArgs {
+    pub fn timing(self) -> Timing {
+        if self.async_ {
+            Timing::Async
+        } else {
+            Timing::Sync
+        }
+    }
+}
+
 /// A game configured as the model was trained: its screen source, its buttons, the HUD
 /// variables, and no privileged buffers; running (`cl_run`) or walking as `run` says.
 /// `config` is a `.cfg` to start from (scenario, rewards, timeout); the model's settings

@@ -104,7 +104,11 @@ pub enum Percept {
 
 /// `frame` with the `parts` of `seen` (a student's reading of the same frame) in place of
 /// the labelled ones.
-fn perceived_with(mut frame: FrameInfo, seen: &FrameInfo, parts: &[Percept]) -> FrameInfo {
+pub(crate) fn perceived_with(
+    mut frame: FrameInfo,
+    seen: &FrameInfo,
+    parts: &[Percept],
+) -> FrameInfo {
     if parts.contains(&Percept::Enemies) {
         let depth = frame.target_enemy().map_or(u8::MAX, |e| e.depth);
         frame.enemies = seen
@@ -489,7 +493,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
     ensure!(config.envs > 0, "--envs must be at least 1");
     std::fs::create_dir_all(out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
     let space = ActionSpace::deathmatch();
-    let (total, offsets) = (space.total(), space.offsets());
+    let total = space.total();
     let mut card = crate::train::model_card(space.clone(), config.maps.clone(), config.seed, "", 0);
     [
         card.inputs.screen_source.width,
@@ -604,23 +608,13 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
             });
             let buttons = match student {
                 Some(buttons) => buttons,
-                None => {
-                    let executed: Vec<usize> = expert
-                        .iter()
-                        .zip(&offsets)
-                        .zip(&space.sub_spaces)
-                        .map(|((&pick, &start), sub)| {
-                            if rng.unit() < config.explore {
-                                let end = start + sub.choices.len();
-                                let uniform = vec![0f32; sub.choices.len()];
-                                masked_sample(&uniform, &allowed[start..end], rng.unit())
-                            } else {
-                                pick
-                            }
-                        })
-                        .collect();
-                    space.decode(&executed)?
-                }
+                None => space.decode(&explored(
+                    &space,
+                    &expert,
+                    &allowed,
+                    config.explore,
+                    &mut rng,
+                ))?,
             };
             if demos.len() < config.samples {
                 demos.screen.extend(
@@ -683,6 +677,31 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
     };
     d2ah_bot::write_json(&out_dir.join(SUMMARY_FILE), &summary)?;
     Ok(summary)
+}
+
+/// The demonstrator's choices as executed: in each sub-space, with chance `explore`, a
+/// random allowed choice instead (the recorded label stays the demonstrator's).
+pub(crate) fn explored(
+    space: &ActionSpace,
+    expert: &[usize],
+    allowed: &[bool],
+    explore: f32,
+    rng: &mut SplitMix64,
+) -> Vec<usize> {
+    expert
+        .iter()
+        .zip(space.offsets())
+        .zip(&space.sub_spaces)
+        .map(|((&pick, start), sub)| {
+            if rng.unit() < explore {
+                let end = start + sub.choices.len();
+                let uniform = vec![0f32; sub.choices.len()];
+                masked_sample(&uniform, &allowed[start..end], rng.unit())
+            } else {
+                pick
+            }
+        })
+        .collect()
 }
 
 /// `d2ah-train pretrain`'s settings; also recorded in the report.

@@ -65,7 +65,7 @@ impl ObsLayout {
 
 /// The game variables the trainer reads: the HUD's, the reward table's and the position,
 /// each once (the engine drops repeats).
-fn variables() -> Vec<GameVariable> {
+pub(crate) fn variables() -> Vec<GameVariable> {
     let mut vars: Vec<GameVariable> = Vec::new();
     let wanted = HUD_VARIABLES
         .iter()
@@ -79,14 +79,14 @@ fn variables() -> Vec<GameVariable> {
     vars
 }
 
-const POSITION: [GameVariable; 3] = [
+pub(crate) const POSITION: [GameVariable; 3] = [
     GameVariable::PositionX,
     GameVariable::PositionY,
     GameVariable::PositionZ,
 ];
 
 /// Where each of `wanted` sits in [`variables`].
-fn positions(wanted: &[GameVariable]) -> Vec<usize> {
+pub(crate) fn positions(wanted: &[GameVariable]) -> Vec<usize> {
     let all = variables();
     wanted
         .iter()
@@ -147,21 +147,7 @@ pub fn vector_env(
                 if keep_depth {
                     small_depth = Some(nearest_resize(depth, w, h, SCREEN_WIDTH, SCREEN_HEIGHT));
                 }
-                let objects: Vec<SeenObject> = state
-                    .labels
-                    .iter()
-                    .map(|l| SeenObject {
-                        object_id: l.object_id,
-                        name: l.object_name.clone(),
-                        category: l.object_category.clone(),
-                        label_value: l.value,
-                        x: l.x,
-                        y: l.y,
-                        width: l.width,
-                        height: l.height,
-                        position: l.position,
-                    })
-                    .collect();
+                let objects = seen_objects(&state.labels);
                 let own = pick(&position_at);
                 let frame = Frame {
                     width: w,
@@ -202,6 +188,30 @@ pub fn vector_env(
         engine_per_episode: rotates_maps(arena_maps, envs),
     };
     VecEnv::new(config, factory, observer)
+}
+
+/// The engine's labels as perception takes them.
+pub(crate) fn seen_objects(labels: &[vizdoom::Label]) -> Vec<SeenObject> {
+    labels
+        .iter()
+        .map(|l| SeenObject {
+            object_id: l.object_id,
+            name: l.object_name.clone(),
+            category: l.object_category.clone(),
+            label_value: l.value,
+            x: l.x,
+            y: l.y,
+            width: l.width,
+            height: l.height,
+            position: l.position,
+        })
+        .collect()
+}
+
+/// Turns on the buffers privileged perception reads: depth and labels (never the bot's).
+pub(crate) fn enable_privileged(game: &mut Game) -> vizdoom::Result<()> {
+    game.set_depth_buffer_enabled(true)?;
+    game.set_labels_buffer_enabled(true)
 }
 
 /// Samples a `w x h` single-channel image at `out_w x out_h`, each output pixel taking the
@@ -287,8 +297,7 @@ fn make_game(
             .wrapping_add((episode as u32).wrapping_mul(104_729)),
     )?;
     if privileged {
-        game.set_depth_buffer_enabled(true)?;
-        game.set_labels_buffer_enabled(true)?;
+        enable_privileged(&mut game)?;
     }
     game.set_timeouts(Timeouts {
         init: Duration::from_secs(60),

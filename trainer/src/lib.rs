@@ -2,6 +2,7 @@
 //! training-step benchmark.
 #![forbid(unsafe_code)]
 pub mod bench;
+pub mod demonstrator;
 pub mod demos;
 pub mod envs;
 pub mod kernels;

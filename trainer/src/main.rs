@@ -4,9 +4,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use d2ah_agent::scripted::Route;
 use d2ah_trainer::train::{self, TrainConfig};
 use d2ah_trainer::{
-    bench, demos, onnx, perception, policy::Policy, policy::PolicyConfig, saliency,
+    bench, demonstrator, demos, onnx, perception, policy::Policy, policy::PolicyConfig, saliency,
 };
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -406,6 +407,53 @@ enum Command {
         #[arg(long, default_value = "160x120", value_parser = screen_size)]
         screen: [u32; 2],
     },
+    /// Play the scripted demonstrator in a match, joined to a host (`d2ah-bot match
+    /// --agent` fields it), to the match's end: what the imitation rounds' teacher scores
+    /// under the match's own conditions. It sees through the depth and labels buffers,
+    /// which the bot never turns on.
+    Demonstrator {
+        /// The host, HOST[:PORT] (port 5029 by default).
+        #[arg(long)]
+        join: String,
+        /// The host's WAD[:MAPNN], which every player must load.
+        #[arg(long)]
+        map: String,
+        /// Player name shown to the others.
+        #[arg(long, default_value = "Demonstrator")]
+        name: String,
+        /// Player colour, 0-7.
+        #[arg(long, default_value_t = 0)]
+        colorset: u32,
+        #[command(flatten)]
+        timing: d2ah_bot::setup::TimingArgs,
+        /// The Navigator roams along the open way (`demos --roam`).
+        #[arg(long)]
+        roam: bool,
+        /// Chance per sub-space of a random allowed choice (`demos --explore`).
+        #[arg(long, default_value_t = 0.0)]
+        explore: f32,
+        /// Seeds the Navigator's random turns and the exploration.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Seconds to wait for the host.
+        #[arg(long, default_value_t = 30)]
+        join_timeout: u64,
+        /// Seconds a step may stall before the game is given up (longer than a `match`
+        /// host waits on a stalled peer, so that the host calls a broken match off first).
+        #[arg(long, default_value_t = 30)]
+        step_timeout: u64,
+        /// Also write the score as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// An exported policy whose pixel reading the demonstrator acts on, for the
+        /// percepts of --student-perception (the student never drives).
+        #[arg(long, requires = "student_perception")]
+        student: Option<PathBuf>,
+        /// What the demonstrator sees through the student's heads instead of its labels
+        /// (comma-separated): what that perception costs in a match.
+        #[arg(long, value_delimiter = ',', requires = "student")]
+        student_perception: Vec<demos::Percept>,
+    },
     /// Pre-train the controller on demonstrations by negative log-likelihood (Eq 2),
     /// reporting held-out accuracy; the result is a checkpoint for `d2ah --init-from`.
     Pretrain {
@@ -654,6 +702,50 @@ fn main() -> Result<()> {
             let card = card_json(card.as_deref(), policy.config().seed)?;
             onnx::write_model(&policy, &card, &out)?;
             println!("wrote {} from {}", out.display(), checkpoint.display());
+        }
+        Command::Demonstrator {
+            join,
+            map,
+            name,
+            colorset,
+            timing,
+            roam,
+            explore,
+            seed,
+            join_timeout,
+            step_timeout,
+            json,
+            student,
+            student_perception,
+        } => {
+            let (host, port) = vizdoom::multiplayer::JoinSettings::parse_address(&join)?;
+            let runtime = vizdoom::Runtime::locate()?;
+            let config = demonstrator::DemonstratorConfig {
+                join: vizdoom::multiplayer::JoinSettings {
+                    host,
+                    port,
+                    name,
+                    colorset,
+                },
+                map: d2ah_bot::setup::MapRef::parse(&map, &runtime)?,
+                timing: timing.timing(),
+                route: if roam { Route::Roam } else { Route::Wander },
+                explore,
+                seed,
+                join_timeout_s: join_timeout,
+                step_timeout_s: step_timeout,
+                student,
+                percepts: student_perception,
+            };
+            let score = demonstrator::play(&config)?;
+            println!(
+                "{}: frags {} kills {} suicides {} deaths {}",
+                score.name, score.frags, score.kills, score.suicides, score.deaths
+            );
+            if let Some(path) = json {
+                d2ah_bot::write_json(&path, &score)
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
         }
         Command::Demos {
             maps,

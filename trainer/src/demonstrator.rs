@@ -1,0 +1,192 @@
+//! `d2ah-train demonstrator`: the scripted demonstrator as a player that joins a host, so
+//! that `d2ah-bot match --agent` scores the teacher of every imitation round under the
+//! match's own conditions (the host's length, its 10-second respawn delay, the held-out
+//! maps) in the same Table I as the bot. Only the trainer can field it: it sees through the
+//! depth and labels buffers, which the bot never turns on.
+use crate::demos::{explored, perceived_with, Percept};
+use crate::envs::{enable_privileged, positions, seen_objects, variables, POSITION};
+use anyhow::{Context, Result};
+use d2ah_agent::actions::ActionSpace;
+use d2ah_agent::masks::{action_mask, MaskInfo};
+use d2ah_agent::obs::{screen_to_input, Hud, HUD_VARIABLES, SCREEN_LEN};
+use d2ah_agent::options::label_option;
+use d2ah_agent::perception::{perceive, Frame};
+use d2ah_agent::rng::SplitMix64;
+use d2ah_agent::scripted::{scripted_action, Route};
+use d2ah_bot::brain::{Brain, Sampling};
+use d2ah_bot::player::{join_host, play_out, Controller, Length, Score};
+use d2ah_bot::setup::{pixel_game, MapRef, Timing};
+use d2ah_bot::BotError;
+use std::time::Duration;
+use vizdoom::multiplayer::JoinSettings;
+
+/// Where and how the demonstrator plays.
+#[derive(Debug, Clone)]
+pub struct DemonstratorConfig {
+    pub join: JoinSettings,
+    /// The host's WAD and level, which the joining player must load.
+    pub map: MapRef,
+    pub timing: Timing,
+    pub route: Route,
+    /// Chance per sub-space of a random allowed choice, as `demos --explore` (0: the
+    /// demonstrator's own choices throughout).
+    pub explore: f32,
+    /// Seeds the Navigator's random turns and the exploration.
+    pub seed: u64,
+    pub join_timeout_s: u64,
+    pub step_timeout_s: u64,
+    /// A probe of what a student's perception costs in a match: an exported policy whose
+    /// pixel reading of these `percepts` the demonstrator acts on instead of its labels
+    /// (`demos --student-perception`, with the student never driving).
+    pub student: Option<std::path::PathBuf>,
+    pub percepts: Vec<Percept>,
+}
+
+/// A student's pixel reading of each screen, as the bot reads it with its card's play.
+struct StudentSight {
+    brain: Brain,
+    screen: Vec<f32>,
+    format: vizdoom::ScreenFormat,
+    percepts: Vec<Percept>,
+}
+
+/// The demonstrator as a [`Controller`]: privileged perception of each state, the labeller's
+/// worker, that worker's masks and scripted choices.
+struct Demonstrator {
+    space: ActionSpace,
+    hud_at: Vec<usize>,
+    position_at: Vec<usize>,
+    source: (usize, usize),
+    route: Route,
+    explore: f32,
+    rng: SplitMix64,
+    student: Option<StudentSight>,
+}
+
+impl Controller for Demonstrator {
+    fn act(&mut self, state: &vizdoom::State) -> d2ah_bot::Result<Vec<f64>> {
+        let vars = state.game_variables;
+        let pick = |at: &[usize]| -> Vec<f64> { at.iter().map(|&i| vars[i]).collect() };
+        let hud = Hud::from_values(&pick(&self.hud_at))?;
+        let (Some(depth), Some(labels)) = (state.depth, state.labels_buffer) else {
+            return Err(BotError::Engine(vizdoom::Error::Engine(
+                "the state has no depth or labels buffer, which the demonstrator sees by".into(),
+            )));
+        };
+        let objects = seen_objects(&state.labels);
+        let own = pick(&self.position_at);
+        let (width, height) = self.source;
+        let mut frame = perceive(&Frame {
+            width,
+            height,
+            depth,
+            labels,
+            objects: &objects,
+            player_id: None,
+            own_position: Some([own[0], own[1], own[2]]),
+        })?;
+        if let Some(sight) = &mut self.student {
+            screen_to_input(state.screen, width, height, sight.format, &mut sight.screen)?;
+            let decision = sight.brain.decide(&sight.screen, &hud.features(), hud)?;
+            frame = perceived_with(frame, &decision.seen, &sight.percepts);
+        }
+        let worker = label_option(&frame, &hud);
+        let allowed = action_mask(&self.space, worker, &MaskInfo::privileged(&frame, hud));
+        let expert = scripted_action(
+            &self.space,
+            worker,
+            &frame,
+            &hud,
+            self.rng.unit(),
+            self.route,
+        );
+        let executed = explored(&self.space, &expert, &allowed, self.explore, &mut self.rng);
+        Ok(self.space.decode(&executed)?)
+    }
+
+    fn reset(&mut self) {
+        if let Some(sight) = &mut self.student {
+            sight.brain.reset();
+        }
+    }
+}
+
+/// Joins the host, plays the match to its end and scores it, as `d2ah-bot play --join`.
+pub fn play(config: &DemonstratorConfig) -> Result<Score> {
+    anyhow::ensure!(
+        (0.0..=1.0).contains(&config.explore),
+        "--explore must lie in [0, 1], got {}",
+        config.explore
+    );
+    anyhow::ensure!(
+        config.percepts.is_empty() || config.student.is_some(),
+        "--student-perception needs a --student whose heads to see with"
+    );
+    let space = ActionSpace::deathmatch();
+    // The card the demonstrations are recorded with: their screen, buttons and frame skip.
+    let card = crate::train::model_card(space.clone(), Vec::new(), config.seed, "", 0);
+    let student = match &config.student {
+        Some(path) => {
+            let policy = d2ah_bot::policy::Policy::load(path)?;
+            anyhow::ensure!(
+                policy.card().inputs == card.inputs,
+                "student {}: its inputs (screen, frame skip) are not the demonstrator's",
+                path.display()
+            );
+            let mut brain = Brain::new(policy, Sampling::Greedy, true);
+            brain.set_frame_skip(card.inputs.frame_skip);
+            Some(brain)
+        }
+        None => None,
+    };
+    // Walking, as in every recording.
+    let mut game = pixel_game(&card, None, config.timing, false)?;
+    game.set_available_game_variables(&variables())?;
+    enable_privileged(&mut game)?;
+    let step = Duration::from_secs(config.step_timeout_s);
+    join_host(
+        &mut game,
+        &config.join,
+        &config.map,
+        config.join_timeout_s,
+        step,
+    )?;
+    // The host decides: with viz_nocheat it turns the buffers off for every player.
+    let (depth, labels, _) = game.privileged_buffers()?;
+    if !(depth && labels) {
+        game.close()?;
+        anyhow::bail!(
+            "the host at {}:{} forbids the depth and labels buffers the demonstrator sees by \
+             (viz_nocheat); host with `d2ah-bot host --allow-privileged` or `d2ah-bot match \
+             --allow-privileged`",
+            config.join.host,
+            config.join.port
+        );
+    }
+    let (width, height, _) = game.screen_shape()?;
+    let mut demonstrator = Demonstrator {
+        space,
+        hud_at: positions(&HUD_VARIABLES),
+        position_at: positions(&POSITION),
+        source: (width, height),
+        route: config.route,
+        explore: config.explore,
+        rng: SplitMix64::new(config.seed ^ 0xd3e0),
+        student: student.map(|brain| StudentSight {
+            brain,
+            screen: vec![0f32; SCREEN_LEN],
+            format: game.screen_format().unwrap_or(vizdoom::ScreenFormat::Rgb24),
+            percepts: config.percepts.clone(),
+        }),
+    };
+    let score = play_out(
+        &mut game,
+        &mut demonstrator,
+        &config.join.name,
+        Length::Match,
+        card.inputs.frame_skip,
+    )
+    .with_context(|| format!("playing as {}", config.join.name))?;
+    game.close()?;
+    Ok(score)
+}
