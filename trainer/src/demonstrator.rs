@@ -27,6 +27,8 @@ pub struct DemonstratorConfig {
     /// The host's WAD and level, which the joining player must load.
     pub map: MapRef,
     pub timing: Timing,
+    /// The engine's always-run (`cl_run`), as the built-in bots move; every recording walked.
+    pub run: bool,
     pub route: Route,
     /// Chance per sub-space of a random allowed choice, as `demos --explore` (0: the
     /// demonstrator's own choices throughout).
@@ -139,8 +141,7 @@ pub fn play(config: &DemonstratorConfig) -> Result<Score> {
         }
         None => None,
     };
-    // Walking, as in every recording.
-    let mut game = pixel_game(&card, None, config.timing, false)?;
+    let mut game = pixel_game(&card, None, config.timing, config.run)?;
     game.set_available_game_variables(&variables())?;
     enable_privileged(&mut game)?;
     let step = Duration::from_secs(config.step_timeout_s);

@@ -429,6 +429,10 @@ enum Command {
         /// The Navigator roams along the open way (`demos --roam`).
         #[arg(long)]
         roam: bool,
+        /// Play with the engine's always-run (`cl_run`), as the built-in bots move (every
+        /// recording walked).
+        #[arg(long)]
+        run: bool,
         /// Chance per sub-space of a random allowed choice (`demos --explore`).
         #[arg(long, default_value_t = 0.0)]
         explore: f32,
@@ -710,6 +714,7 @@ fn main() -> Result<()> {
             colorset,
             timing,
             roam,
+            run,
             explore,
             seed,
             join_timeout,
@@ -729,6 +734,7 @@ fn main() -> Result<()> {
                 },
                 map: d2ah_bot::setup::MapRef::parse(&map, &runtime)?,
                 timing: timing.timing(),
+                run,
                 route: if roam { Route::Roam } else { Route::Wander },
                 explore,
                 seed,
