@@ -1,4 +1,6 @@
-use d2ah_e2e::{engines_of, free_port, random_model, read_json, run_bin, workspace_bin, Peer};
+use d2ah_e2e::{
+    engines_of, free_port, random_model, read_json, run_bin, spawn_host, workspace_bin, Peer,
+};
 use std::time::Duration;
 
 fn one_line_error(code: Option<i32>, stderr: &str, expect: &str) {
@@ -112,25 +114,20 @@ fn play_joins_a_host_on_loopback_and_finishes_a_one_minute_match() {
     let model = random_model(dir.path(), 7);
     let port = free_port().to_string();
     let host_json = dir.path().join("host.json");
-    let host = Peer::spawn(
-        workspace_bin("d2ah-bot").to_str().unwrap(),
-        &[
-            "host",
-            "--map",
-            "cig.wad:map01",
-            "--players",
-            "1",
-            "--bots",
-            "2",
-            "--timelimit",
-            "1",
-            "--port",
-            &port,
-            "--json",
-            host_json.to_str().unwrap(),
-        ],
-    );
-    std::thread::sleep(Duration::from_millis(300));
+    let host = spawn_host(&[
+        "--map",
+        "cig.wad:map01",
+        "--players",
+        "1",
+        "--bots",
+        "2",
+        "--timelimit",
+        "1",
+        "--port",
+        &port,
+        "--json",
+        host_json.to_str().unwrap(),
+    ]);
     let score = dir.path().join("score.json");
     let (code, out, err) = run_bin(
         "d2ah-bot",

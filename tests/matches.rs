@@ -1,4 +1,6 @@
-use d2ah_e2e::{free_port, play_match, random_model, run_bin, venv_python, workspace_bin, Peer};
+use d2ah_e2e::{
+    free_port, play_match, random_model, run_bin, spawn_host, venv_python, workspace_bin,
+};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -118,21 +120,16 @@ fn the_privileged_demonstrator_plays_a_match_out_on_a_host_that_allows_its_buffe
 #[test]
 fn the_demonstrator_refuses_a_host_that_forbids_its_buffers_and_says_why() {
     let port = free_port().to_string();
-    let _host = Peer::spawn(
-        workspace_bin("d2ah-bot").to_str().unwrap(),
-        &[
-            "host",
-            "--map",
-            "cig.wad:map01",
-            "--players",
-            "1",
-            "--timelimit",
-            "1",
-            "--port",
-            &port,
-        ],
-    );
-    std::thread::sleep(Duration::from_millis(300));
+    let _host = spawn_host(&[
+        "--map",
+        "cig.wad:map01",
+        "--players",
+        "1",
+        "--timelimit",
+        "1",
+        "--port",
+        &port,
+    ]);
     let (code, out, err) = run_bin(
         "d2ah-train",
         &[

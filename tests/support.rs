@@ -120,6 +120,15 @@ pub fn venv_python() -> std::path::PathBuf {
     python
 }
 
+/// `d2ah-bot host ARGS` in its own process, given a moment to open its port.
+pub fn spawn_host(args: &[&str]) -> Peer {
+    let mut all = vec!["host"];
+    all.extend_from_slice(args);
+    let host = Peer::spawn(workspace_bin("d2ah-bot").to_str().unwrap(), &all);
+    std::thread::sleep(Duration::from_millis(300));
+    host
+}
+
 /// Runs a workspace binary to completion; returns (exit code, stdout, stderr).
 pub fn run_bin(name: &str, args: &[&str], limit: Duration) -> (Option<i32>, String, String) {
     let bin = workspace_bin(name);
