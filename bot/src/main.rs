@@ -337,10 +337,7 @@ fn run_play(args: PlayArgs) -> Result<()> {
             score.name,
             score.episode_returns.len()
         ),
-        _ => println!(
-            "{}: frags {} kills {} suicides {} deaths {}",
-            score.name, score.frags, score.kills, score.suicides, score.deaths
-        ),
+        _ => println!("{}", score.tally()),
     }
     if let Some(path) = args.json {
         let mut json = serde_json::to_value(&score)?;

@@ -78,6 +78,14 @@ pub struct Score {
 }
 
 impl Score {
+    /// One line of a match's score: `NAME: frags F kills K suicides S deaths D`.
+    pub fn tally(&self) -> String {
+        format!(
+            "{}: frags {} kills {} suicides {} deaths {}",
+            self.name, self.frags, self.kills, self.suicides, self.deaths
+        )
+    }
+
     pub fn mean_return(&self) -> Option<f64> {
         mean_and_spread(&self.episode_returns).map(|(mean, _)| mean)
     }

@@ -48,7 +48,6 @@ pub struct DemonstratorConfig {
 struct StudentSight {
     brain: Brain,
     screen: Vec<f32>,
-    format: vizdoom::ScreenFormat,
     percepts: Vec<Percept>,
 }
 
@@ -58,7 +57,7 @@ struct Demonstrator {
     space: ActionSpace,
     hud_at: Vec<usize>,
     position_at: Vec<usize>,
-    source: (usize, usize),
+    source: (usize, usize, vizdoom::ScreenFormat),
     route: Route,
     explore: f32,
     rng: SplitMix64,
@@ -77,7 +76,7 @@ impl Controller for Demonstrator {
         };
         let objects = seen_objects(&state.labels);
         let own = pick(&self.position_at);
-        let (width, height) = self.source;
+        let (width, height, format) = self.source;
         let mut frame = perceive(&Frame {
             width,
             height,
@@ -88,7 +87,7 @@ impl Controller for Demonstrator {
             own_position: Some([own[0], own[1], own[2]]),
         })?;
         if let Some(sight) = &mut self.student {
-            screen_to_input(state.screen, width, height, sight.format, &mut sight.screen)?;
+            screen_to_input(state.screen, width, height, format, &mut sight.screen)?;
             let decision = sight.brain.decide(&sight.screen, &hud.features(), hud)?;
             frame = perceived_with(frame, &decision.seen, &sight.percepts);
         }
@@ -135,9 +134,8 @@ pub fn play(config: &DemonstratorConfig) -> Result<Score> {
                 "student {}: its inputs (screen, frame skip) are not the demonstrator's",
                 path.display()
             );
-            let mut brain = Brain::new(policy, Sampling::Greedy, true);
-            brain.set_frame_skip(card.inputs.frame_skip);
-            Some(brain)
+            // Its frame skip is its card's, which the check above makes the demonstrator's.
+            Some(Brain::new(policy, Sampling::Greedy, true))
         }
         None => None,
     };
@@ -169,14 +167,13 @@ pub fn play(config: &DemonstratorConfig) -> Result<Score> {
         space,
         hud_at: positions(&HUD_VARIABLES),
         position_at: positions(&POSITION),
-        source: (width, height),
+        source: (width, height, game.screen_format()?),
         route: config.route,
         explore: config.explore,
         rng: SplitMix64::new(config.seed ^ 0xd3e0),
         student: student.map(|brain| StudentSight {
             brain,
             screen: vec![0f32; SCREEN_LEN],
-            format: game.screen_format().unwrap_or(vizdoom::ScreenFormat::Rgb24),
             percepts: config.percepts.clone(),
         }),
     };

@@ -744,10 +744,7 @@ fn main() -> Result<()> {
                 percepts: student_perception,
             };
             let score = demonstrator::play(&config)?;
-            println!(
-                "{}: frags {} kills {} suicides {} deaths {}",
-                score.name, score.frags, score.kills, score.suicides, score.deaths
-            );
+            println!("{}", score.tally());
             if let Some(path) = json {
                 d2ah_bot::write_json(&path, &score)
                     .with_context(|| format!("writing {}", path.display()))?;
