@@ -575,6 +575,16 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
             assert!(out.contains(file), "{out}");
         }
     }
+    // The recording keeps each step's largest enemy, so every enemy step falls in one size
+    // bin, none below the 20 pixels the labels count from.
+    let bins = p["enemy_by_size"].as_array().unwrap();
+    let binned: u64 = bins.iter().map(|b| b["steps"].as_u64().unwrap()).sum();
+    assert_eq!(binned, count("enemy", "present"), "{p}");
+    for bin in bins {
+        assert!(bin["min_pixels"].as_u64().unwrap() >= 20, "{bin}");
+        let recall = bin["recall"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&recall), "{bin}");
+    }
     // Every labelled enemy lights its column, so each step with one is an aiming step.
     assert_eq!(p["aim_steps"], p["enemy"]["present"], "{p}");
     assert!(

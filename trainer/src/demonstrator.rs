@@ -42,6 +42,9 @@ pub struct DemonstratorConfig {
     /// (`demos --student-perception`, with the student never driving).
     pub student: Option<std::path::PathBuf>,
     pub percepts: Vec<Percept>,
+    /// A probe of what the small enemies are worth: enemies covering fewer source pixels
+    /// than this are not seen (0: every enemy the labels count, from `min_enemy_pixels`).
+    pub min_enemy_pixels: usize,
 }
 
 /// A student's pixel reading of each screen, as the bot reads it with its card's play.
@@ -62,6 +65,7 @@ struct Demonstrator {
     explore: f32,
     rng: SplitMix64,
     student: Option<StudentSight>,
+    min_enemy_pixels: usize,
 }
 
 impl Controller for Demonstrator {
@@ -86,6 +90,7 @@ impl Controller for Demonstrator {
             player_id: None,
             own_position: Some([own[0], own[1], own[2]]),
         })?;
+        frame.enemies.retain(|e| e.pixels >= self.min_enemy_pixels);
         if let Some(sight) = &mut self.student {
             screen_to_input(state.screen, width, height, format, &mut sight.screen)?;
             let decision = sight.brain.decide(&sight.screen, &hud.features(), hud)?;
@@ -176,6 +181,7 @@ pub fn play(config: &DemonstratorConfig) -> Result<Score> {
             screen: vec![0f32; SCREEN_LEN],
             percepts: config.percepts.clone(),
         }),
+        min_enemy_pixels: config.min_enemy_pixels,
     };
     let score = play_out(
         &mut game,

@@ -205,6 +205,10 @@ pub struct Demos {
     /// Resource-column targets ([`resource_targets`]), `RESOURCE_COLUMNS` per row;
     /// recordings from before them have none.
     pub resource: Option<Vec<f32>>,
+    /// Per row, the source-screen pixels of the largest enemy in view (0 for none), so
+    /// `perception` can tell which enemies the heads miss by their size; recordings from
+    /// before session 26 have none.
+    pub enemy_pixels: Option<Vec<u32>>,
     pub sub_spaces: usize,
     pub total: usize,
 }
@@ -242,6 +246,14 @@ impl Demos {
                 "demonstrations with and without resource-column targets cannot be pooled"
             ),
         }
+        // The sizes only feed a report, so a pool with some rows unsized keeps none.
+        self.enemy_pixels = match (self.enemy_pixels.take(), other.enemy_pixels) {
+            (Some(mut mine), Some(theirs)) => {
+                mine.extend(theirs);
+                Some(mine)
+            }
+            _ => None,
+        };
         self.screen.extend(other.screen);
         self.hud.extend(other.hud);
         self.option.extend(other.option);
@@ -283,6 +295,9 @@ impl Demos {
                 Tensor::from_slice(resource, (n, RESOURCE_COLUMNS), dev)?,
             );
         }
+        if let Some(pixels) = &self.enemy_pixels {
+            tensors.insert("enemy_pixels".into(), Tensor::from_slice(pixels, n, dev)?);
+        }
         write_atomically(path, |tmp| {
             Ok(candle_core::safetensors::save(&tensors, tmp)?)
         })
@@ -312,6 +327,12 @@ impl Demos {
         );
         let n = option.dim(0)?;
         let resource = t.remove("resource");
+        let enemy_pixels = t.remove("enemy_pixels");
+        ensure!(
+            enemy_pixels.as_ref().is_none_or(|p| p.dims() == [n]),
+            "{}: the enemy sizes are not one per step",
+            file.display()
+        );
         ensure!(
             resource
                 .as_ref()
@@ -340,6 +361,7 @@ impl Demos {
             aux_width: aux.dim(1)?,
             aux: aux.flatten_all()?.to_vec1()?,
             resource: resource.map(|r| r.flatten_all()?.to_vec1()).transpose()?,
+            enemy_pixels: enemy_pixels.map(|p| p.to_vec1()).transpose()?,
         })
     }
 
@@ -552,6 +574,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         aux: Vec::new(),
         aux_width: aux_width(true),
         resource: Some(Vec::new()),
+        enemy_pixels: Some(Vec::new()),
         sub_spaces: space.sub_spaces.len(),
         total,
     };
@@ -584,6 +607,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
             // The targets are the labels' whatever the demonstrator was made to see.
             let targets = aux_targets(&labelled, true);
             let resource_targets = resource_targets(&labelled);
+            let enemy_pixels = labelled.enemies.iter().map(|e| e.pixels).max().unwrap_or(0);
             if let Some(aimed) = decision.as_ref().and_then(|d| d.seen.target_enemy()) {
                 aim_offs.extend(aim_off(aimed.bearing, &labelled.enemies));
             }
@@ -629,6 +653,9 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                 demos.aux.extend(targets);
                 if let Some(resource) = demos.resource.as_mut() {
                     resource.extend(resource_targets);
+                }
+                if let Some(pixels) = demos.enemy_pixels.as_mut() {
+                    pixels.push(enemy_pixels as u32);
                 }
                 counts[worker.index()] += 1;
             }

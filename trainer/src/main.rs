@@ -457,6 +457,10 @@ enum Command {
         /// (comma-separated): what that perception costs in a match.
         #[arg(long, value_delimiter = ',', requires = "student")]
         student_perception: Vec<demos::Percept>,
+        /// Leave unseen the enemies covering fewer pixels of the 160x120 source than this
+        /// (the labels count from 20): what the small, far enemies are worth in a match.
+        #[arg(long, default_value_t = 0)]
+        min_enemy_pixels: usize,
     },
     /// Pre-train the controller on demonstrations by negative log-likelihood (Eq 2),
     /// reporting held-out accuracy; the result is a checkpoint for `d2ah --init-from`.
@@ -722,6 +726,7 @@ fn main() -> Result<()> {
             json,
             student,
             student_perception,
+            min_enemy_pixels,
         } => {
             let (host, port) = vizdoom::multiplayer::JoinSettings::parse_address(&join)?;
             let runtime = vizdoom::Runtime::locate()?;
@@ -742,6 +747,7 @@ fn main() -> Result<()> {
                 step_timeout_s: step_timeout,
                 student,
                 percepts: student_perception,
+                min_enemy_pixels,
             };
             let score = demonstrator::play(&config)?;
             println!("{}", score.tally());

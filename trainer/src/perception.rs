@@ -89,6 +89,52 @@ pub fn recall_at_false_alarms(present: &[f32], absent: &[f32], rates: &[f64]) ->
         .collect()
 }
 
+/// Lower bounds, in source-screen pixels, of the enemy sizes [`PerceptionReport::enemy_by_size`]
+/// reads the recall over; each bin doubles, from the smallest enemy the labels count
+/// (`min_enemy_pixels`, 20 at 160x120).
+pub const SIZE_BINS: [usize; 6] = [20, 40, 80, 160, 320, 640];
+
+/// The recall over the steps whose largest enemy in view covers `min_pixels` up to the next
+/// bin's bound: at the threshold the heads were read with, and at 5% false alarms.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SizeRecall {
+    pub min_pixels: usize,
+    /// The next bin's lower bound; `None` for the last bin.
+    pub below_pixels: Option<usize>,
+    pub steps: usize,
+    pub recall: f64,
+    pub recall_at_5_percent: f64,
+}
+
+/// [`SizeRecall`] per [`SIZE_BINS`] bin from each enemy step's (pixels, said, score), the
+/// score compared with `threshold_at_5`; bins without steps are left out.
+pub fn recall_by_size(steps: &[(u32, bool, f32)], threshold_at_5: f32) -> Vec<SizeRecall> {
+    SIZE_BINS
+        .iter()
+        .enumerate()
+        .filter_map(|(i, &min)| {
+            let below = SIZE_BINS.get(i + 1).copied();
+            let bin: Vec<_> = steps
+                .iter()
+                .filter(|(p, ..)| {
+                    let p = *p as usize;
+                    (i == 0 || p >= min) && below.is_none_or(|b| p < b)
+                })
+                .collect();
+            let share = |hit: &dyn Fn(&(u32, bool, f32)) -> bool| {
+                bin.iter().filter(|s| hit(s)).count() as f64 / bin.len() as f64
+            };
+            (!bin.is_empty()).then(|| SizeRecall {
+                min_pixels: min,
+                below_pixels: below,
+                steps: bin.len(),
+                recall: share(&|s| s.1),
+                recall_at_5_percent: share(&|s| s.2 > threshold_at_5),
+            })
+        })
+        .collect()
+}
+
 /// What `d2ah-train perception` measured.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct PerceptionReport {
@@ -109,6 +155,9 @@ pub struct PerceptionReport {
     /// enemy score: the highest of the enemy flag and column logits, which is what the bot
     /// compares with its threshold.
     pub enemy_curve: Vec<RecallAt>,
+    /// The enemy recall by the size of the largest enemy in view, for recordings that keep
+    /// the sizes (`demos` since session 26): which enemies the heads miss.
+    pub enemy_by_size: Vec<SizeRecall>,
 }
 
 /// Pictures of what the heads made of the enemies: up to `per_kind` steps of each
@@ -241,6 +290,7 @@ pub fn measure(
     // Per call: the steps, with the columns the heads lit on each.
     let mut calls: Vec<Vec<(usize, Vec<bool>)>> = vec![Vec::new(); EnemyCall::ALL.len()];
     let (mut scores_present, mut scores_absent) = (Vec::new(), Vec::new());
+    let mut sized = Vec::new();
     for row in 0..recording.len() {
         screen.clear();
         extend_screen(
@@ -265,6 +315,9 @@ pub fn measure(
         match truth {
             true => scores_present.push(score),
             false => scores_absent.push(score),
+        }
+        if let Some(pixels) = recording.enemy_pixels.as_ref().filter(|_| truth) {
+            sized.push((pixels[row], said, score));
         }
         if let Some(call) = EnemyCall::of(truth, said).filter(|_| pictures.is_some()) {
             let lit = (0..ENEMY_COLUMNS)
@@ -292,6 +345,9 @@ pub fn measure(
     bar.finish_and_clear();
     report.enemy_curve =
         recall_at_false_alarms(&scores_present, &scores_absent, &CURVE_FALSE_ALARMS);
+    if let Some(at_5) = recall_at_false_alarms(&scores_present, &scores_absent, &[0.05]).first() {
+        report.enemy_by_size = recall_by_size(&sized, at_5.threshold);
+    }
     let mut written = Vec::new();
     if let Some(Pictures { dir, per_kind }) = pictures {
         std::fs::create_dir_all(dir)
@@ -361,6 +417,16 @@ impl PerceptionReport {
                 points.join(", ")
             ));
         }
+        for bin in &self.enemy_by_size {
+            let range = match bin.below_pixels {
+                Some(below) => format!("{}-{}", bin.min_pixels, below - 1),
+                None => format!("{}+", bin.min_pixels),
+            };
+            lines.push(format!(
+                "enemies of {range} source pixels: {} steps, recall {:.3}, at 5% false alarms {:.3}",
+                bin.steps, bin.recall, bin.recall_at_5_percent
+            ));
+        }
         if self.aim_steps > 0 {
             lines.push(format!(
                 "aim column: exact {:.3}, within one column {:.3} ({} steps)",
@@ -402,6 +468,31 @@ mod tests {
         let five = grid(&vec![t; 5]);
         assert_eq!(five.width(), 4 * w + 3 * PICTURE_GAP);
         assert_eq!(five.height(), 2 * (h + 2 * BAR) + PICTURE_GAP);
+    }
+
+    #[test]
+    fn recall_by_size_bins_each_enemy_step_by_its_largest_enemy() {
+        let steps = [
+            (20, true, 1.0),
+            (39, false, -1.0),
+            (40, true, 0.5),
+            (700, true, 3.0),
+            (5000, false, 2.0),
+        ];
+        let bins = recall_by_size(&steps, 1.5);
+        let got: Vec<_> = bins
+            .iter()
+            .map(|b| (b.min_pixels, b.below_pixels, b.steps))
+            .collect();
+        assert_eq!(
+            got,
+            vec![(20, Some(40), 2), (40, Some(80), 1), (640, None, 2)]
+        );
+        assert_eq!(bins[0].recall, 0.5);
+        assert_eq!(bins[0].recall_at_5_percent, 0.0);
+        assert_eq!(bins[2].recall, 0.5);
+        assert_eq!(bins[2].recall_at_5_percent, 1.0);
+        assert!(recall_by_size(&[], 0.0).is_empty());
     }
 
     #[test]
