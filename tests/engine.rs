@@ -21,21 +21,25 @@ fn basic_episode_runs_to_its_end_with_rewards() {
         buttons,
         vec![Button::MoveLeft, Button::MoveRight, Button::Attack]
     );
-    let mut summed = 0.0;
-    let mut steps = 0;
+    let mut rewards = Vec::new();
     while !game.is_episode_finished().unwrap() {
         // Hold still and fire: the basic monster stands in front at random offsets.
-        summed += game.make_action(&[0.0, 0.0, 1.0], 4).unwrap();
-        steps += 1;
-        assert!(steps < 200, "basic episodes last at most 300 tics");
+        rewards.push(game.make_action(&[0.0, 0.0, 1.0], 4).unwrap());
+        assert!(rewards.len() < 200, "basic episodes last at most 300 tics");
     }
     let total = game.total_reward().unwrap();
+    let summed: f64 = rewards.iter().sum();
     assert!(
         (summed - total).abs() < 1e-6,
         "step rewards {summed} sum to the total {total}"
     );
-    // Living reward -1 per tic, shots -5: a nonzero return.
-    assert!(total != 0.0);
+    // Every step is rewarded: -1 a tic alive, -5 a missed shot, +101 the kill (steps of
+    // -4, -9, 97 or 99). The return itself is 0 in about 2% of episodes (6 of 300, a
+    // kill after enough misses), so it is not what this checks.
+    assert!(
+        rewards.iter().all(|&r| r != 0.0),
+        "a step without its living reward: {rewards:?}"
+    );
     assert!(
         game.state().unwrap().is_none(),
         "no state once the episode is over"
