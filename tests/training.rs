@@ -575,16 +575,44 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
             assert!(out.contains(file), "{out}");
         }
     }
-    // The recording keeps each step's largest enemy, so every enemy step falls in one size
-    // bin, none below the 20 pixels the labels count from.
-    let bins = p["enemy_by_size"].as_array().unwrap();
+    // Recordings keep each step's largest enemy, so every enemy step falls in one size bin,
+    // none below the 20 pixels the labels count from. The demonstrator's recording is the
+    // one with enemies in view (the student's 300 steps here may have none).
+    let sized = dir.path().join("sized.json");
+    let chart = dir.path().join("sizes.png");
+    let (code, out, err) = run_bin(
+        "d2ah-train",
+        &[
+            "perception",
+            "--model",
+            run.join("model.onnx").to_str().unwrap(),
+            "--demos",
+            demos.to_str().unwrap(),
+            "--json",
+            sized.to_str().unwrap(),
+            "--size-chart",
+            chart.to_str().unwrap(),
+        ],
+        Duration::from_secs(120),
+    );
+    assert_eq!(code, Some(0), "{out} {err}");
+    let s = read_json(&sized);
+    let present = s["enemy"]["present"].as_u64().unwrap();
+    assert!(present > 0, "{s}");
+    let bins = s["enemy_by_size"].as_array().unwrap();
     let binned: u64 = bins.iter().map(|b| b["steps"].as_u64().unwrap()).sum();
-    assert_eq!(binned, count("enemy", "present"), "{p}");
+    assert_eq!(binned, present, "{s}");
     for bin in bins {
         assert!(bin["min_pixels"].as_u64().unwrap() >= 20, "{bin}");
         let recall = bin["recall"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&recall), "{bin}");
     }
+    assert!(
+        out.contains("source pixels") && out.contains("sizes.png"),
+        "{out}"
+    );
+    let drawn = image::open(&chart).unwrap();
+    assert_eq!((drawn.width(), drawn.height()), (1000, 620));
     // Every labelled enemy lights its column, so each step with one is an aiming step.
     assert_eq!(p["aim_steps"], p["enemy"]["present"], "{p}");
     assert!(

@@ -499,6 +499,10 @@ enum Command {
         /// Screens per picture, spread evenly over the steps of its kind.
         #[arg(long, default_value_t = 16, value_parser = clap::value_parser!(u64).range(1..))]
         pictures_per_kind: u64,
+        /// Also draw the enemy recall by enemy size as a PNG here (recordings since session
+        /// 26 keep the sizes).
+        #[arg(long)]
+        size_chart: Option<PathBuf>,
     },
     /// Fig. 4: screen | depth | m(s) | |grad_s m(s)| as PNGs, from a trainer checkpoint or
     /// an exported model.
@@ -847,6 +851,7 @@ fn main() -> Result<()> {
             json,
             pictures,
             pictures_per_kind,
+            size_chart,
         } => {
             let pictures = pictures.as_deref().map(|dir| perception::Pictures {
                 dir,
@@ -859,6 +864,10 @@ fn main() -> Result<()> {
             }
             if let Some(path) = json {
                 d2ah_bot::write_json(&path, &report)?;
+            }
+            if let Some(path) = size_chart {
+                perception::size_chart(&report, &path)?;
+                println!("wrote {}", path.display());
             }
         }
         Command::Saliency {

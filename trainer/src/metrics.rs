@@ -716,6 +716,108 @@ fn draw_bands(out_png: &Path, title: &str, y_desc: &str, bands: &[Band]) -> Draw
     Ok(())
 }
 
+/// One row of values in [0, 1], one per bin of [`plot_bins`], and its legend.
+pub struct BinSeries<'a> {
+    pub label: &'a str,
+    pub values: Vec<f64>,
+}
+
+/// Draws values in [0, 1] over named bins: `bars` as light bars (each bin's share of the
+/// steps, say) under each of `lines` as a line with a point per bin.
+pub fn plot_bins(
+    out_png: &Path,
+    title: &str,
+    x_desc: &str,
+    bins: &[String],
+    bars: &BinSeries,
+    lines: &[BinSeries],
+) -> Result<(), MetricsError> {
+    let widths = std::iter::once(bars).chain(lines).map(|s| s.values.len());
+    if bins.is_empty() || widths.into_iter().any(|w| w != bins.len()) {
+        return Err(plot_err(
+            out_png,
+            format!(
+                "every series needs one value for each of {} bins",
+                bins.len()
+            ),
+        ));
+    }
+    draw_bins(out_png, title, x_desc, bins, bars, lines).map_err(|e| plot_err(out_png, e))
+}
+
+fn draw_bins(
+    out_png: &Path,
+    title: &str,
+    x_desc: &str,
+    bins: &[String],
+    bars: &BinSeries,
+    lines: &[BinSeries],
+) -> DrawResult {
+    let root = BitMapBackend::new(out_png, RUNS_PLOT).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, (FONT, 22))
+        .margin(14)
+        .x_label_area_size(52)
+        .y_label_area_size(78)
+        // A segmented a..b has a segment for b too: the last bin's is `bins.len() - 1`.
+        .build_cartesian_2d((0..bins.len() as u32 - 1).into_segmented(), 0f64..1.05f64)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc("share")
+        .x_labels(bins.len())
+        .x_label_formatter(&|v| match v {
+            SegmentValue::CenterOf(i) | SegmentValue::Exact(i) => {
+                bins.get(*i as usize).cloned().unwrap_or_default()
+            }
+            SegmentValue::Last => String::new(),
+        })
+        .y_labels(6)
+        .y_label_formatter(&|y| fmt_value(*y))
+        .label_style((FONT, 16))
+        .axis_desc_style((FONT, 18))
+        .light_line_style(RGBColor(240, 240, 240))
+        .draw()?;
+    let grey = RGBColor(205, 205, 205);
+    chart
+        .draw_series(
+            Histogram::vertical(&chart)
+                .style(grey.filled())
+                .margin(24)
+                .data(bars.values.iter().enumerate().map(|(i, &v)| (i as u32, v))),
+        )?
+        .label(bars.label)
+        .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 24, y + 6)], grey.filled()));
+    for (k, line) in lines.iter().enumerate() {
+        let color = PALETTE[k % PALETTE.len()];
+        let points: Vec<(SegmentValue<u32>, f64)> = line
+            .values
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| (SegmentValue::CenterOf(i as u32), v))
+            .collect();
+        chart
+            .draw_series(LineSeries::new(points.clone(), color.stroke_width(3)))?
+            .label(line.label)
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 24, y)], color.stroke_width(3)));
+        chart.draw_series(
+            points
+                .into_iter()
+                .map(|p| Circle::new(p, 5, color.filled())),
+        )?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .label_font((FONT, 18))
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(160, 160, 160))
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
 /// Per group: each seed's final score (mean of its last 10% of values), their mean and sample
 /// std across seeds, the frames all seeds reached, and the runs that never logged `name`.
 pub fn summarize_runs(
@@ -1032,6 +1134,39 @@ mod tests {
         if let Ok(dir) = std::env::var("D2AH_METRICS_KEEP_DIR") {
             fs::copy(path, Path::new(&dir).join(path.file_name().unwrap())).unwrap();
         }
+    }
+
+    #[test]
+    fn plot_bins_draws_one_value_per_bin_and_refuses_a_ragged_series() {
+        let dir = tempfile::tempdir().unwrap();
+        let png = dir.path().join("bins.png");
+        let bins: Vec<String> = ["20-39", "40-79", "80+"].map(String::from).to_vec();
+        let bars = BinSeries {
+            label: "share",
+            values: vec![0.2, 0.3, 0.5],
+        };
+        let line = BinSeries {
+            label: "recall",
+            values: vec![0.35, 0.6, 0.9],
+        };
+        plot_bins(&png, "recall by size", "pixels", &bins, &bars, &[line]).unwrap();
+        assert_png(&png);
+        assert_eq!(
+            image::image_dimensions(&png).unwrap(),
+            (RUNS_PLOT.0, RUNS_PLOT.1)
+        );
+        keep(&png);
+        let short = BinSeries {
+            label: "recall",
+            values: vec![0.35],
+        };
+        let err = plot_bins(&png, "t", "x", &bins, &bars, &[short]).unwrap_err();
+        assert!(
+            err.to_string().contains("one value for each of 3 bins"),
+            "{err}"
+        );
+        let err = plot_bins(&png, "t", "x", &[], &bars, &[]).unwrap_err();
+        assert!(err.to_string().contains("0 bins"), "{err}");
     }
 
     #[test]

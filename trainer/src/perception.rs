@@ -18,6 +18,7 @@ use serde::Serialize;
 use d2ah_agent::obs::SCREEN_LEN;
 
 use crate::demos::{extend_screen, Demos};
+use crate::metrics::BinSeries;
 
 /// Counts behind a hit rate and a false-alarm rate.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
@@ -155,9 +156,9 @@ pub struct PerceptionReport {
     /// enemy score: the highest of the enemy flag and column logits, which is what the bot
     /// compares with its threshold.
     pub enemy_curve: Vec<RecallAt>,
-    /// The enemy recall by the size of the largest enemy in view, for recordings that keep
-    /// the sizes (`demos` since session 26): which enemies the heads miss.
-    pub enemy_by_size: Vec<SizeRecall>,
+    /// The enemy recall by the size of the largest enemy in view: which enemies the heads
+    /// miss. `None` for recordings that keep no sizes (`demos` keeps them since session 26).
+    pub enemy_by_size: Option<Vec<SizeRecall>>,
 }
 
 /// Pictures of what the heads made of the enemies: up to `per_kind` steps of each
@@ -345,8 +346,13 @@ pub fn measure(
     bar.finish_and_clear();
     report.enemy_curve =
         recall_at_false_alarms(&scores_present, &scores_absent, &CURVE_FALSE_ALARMS);
-    if let Some(at_5) = recall_at_false_alarms(&scores_present, &scores_absent, &[0.05]).first() {
-        report.enemy_by_size = recall_by_size(&sized, at_5.threshold);
+    if recording.enemy_pixels.is_some() {
+        // Without steps of both kinds there is no 5% threshold, nor anything to bin.
+        let at_5 = recall_at_false_alarms(&scores_present, &scores_absent, &[0.05]);
+        report.enemy_by_size = Some(
+            at_5.first()
+                .map_or_else(Vec::new, |at| recall_by_size(&sized, at.threshold)),
+        );
     }
     let mut written = Vec::new();
     if let Some(Pictures { dir, per_kind }) = pictures {
@@ -383,6 +389,57 @@ pub fn measure(
     Ok((report, written))
 }
 
+/// Draws [`PerceptionReport::enemy_by_size`]: each bin's share of the enemy steps as bars,
+/// the recall at the report's threshold and at 5% false alarms as lines.
+pub fn size_chart(report: &PerceptionReport, out: &Path) -> Result<()> {
+    let Some(bins) = &report.enemy_by_size else {
+        anyhow::bail!(
+            "--size-chart: {} keeps no enemy sizes (recordings from before session 26 have \
+             none; record it again with `demos`)",
+            report.demos
+        );
+    };
+    ensure!(
+        !bins.is_empty(),
+        "--size-chart: {} has no step with an enemy in view (and one without) to chart",
+        report.demos
+    );
+    let steps: usize = bins.iter().map(|b| b.steps).sum();
+    let names: Vec<String> = bins.iter().map(SizeRecall::range).collect();
+    let threshold = format!("recall at the threshold, {}", report.enemy_threshold);
+    crate::metrics::plot_bins(
+        out,
+        &format!("enemy recall by the size of the largest enemy in view ({steps} steps)"),
+        "pixels of the source screen",
+        &names,
+        &BinSeries {
+            label: "share of the enemy steps",
+            values: bins.iter().map(|b| b.steps as f64 / steps as f64).collect(),
+        },
+        &[
+            BinSeries {
+                label: &threshold,
+                values: bins.iter().map(|b| b.recall).collect(),
+            },
+            BinSeries {
+                label: "recall at 5% false alarms",
+                values: bins.iter().map(|b| b.recall_at_5_percent).collect(),
+            },
+        ],
+    )?;
+    Ok(())
+}
+
+impl SizeRecall {
+    /// The bin's pixels as `20-39`, or `640+` for the last.
+    pub fn range(&self) -> String {
+        match self.below_pixels {
+            Some(below) => format!("{}-{}", self.min_pixels, below - 1),
+            None => format!("{}+", self.min_pixels),
+        }
+    }
+}
+
 impl PerceptionReport {
     /// The report as a few lines for a person.
     pub fn summary(&self) -> String {
@@ -417,14 +474,13 @@ impl PerceptionReport {
                 points.join(", ")
             ));
         }
-        for bin in &self.enemy_by_size {
-            let range = match bin.below_pixels {
-                Some(below) => format!("{}-{}", bin.min_pixels, below - 1),
-                None => format!("{}+", bin.min_pixels),
-            };
+        for bin in self.enemy_by_size.iter().flatten() {
             lines.push(format!(
-                "enemies of {range} source pixels: {} steps, recall {:.3}, at 5% false alarms {:.3}",
-                bin.steps, bin.recall, bin.recall_at_5_percent
+                "enemies of {} source pixels: {} steps, recall {:.3}, at 5% false alarms {:.3}",
+                bin.range(),
+                bin.steps,
+                bin.recall,
+                bin.recall_at_5_percent
             ));
         }
         if self.aim_steps > 0 {
@@ -493,6 +549,28 @@ mod tests {
         assert_eq!(bins[2].recall, 0.5);
         assert_eq!(bins[2].recall_at_5_percent, 1.0);
         assert!(recall_by_size(&[], 0.0).is_empty());
+    }
+
+    #[test]
+    fn a_size_chart_needs_a_recording_that_kept_the_sizes() {
+        let dir = tempfile::tempdir().unwrap();
+        let png = dir.path().join("sizes.png");
+        let mut report = PerceptionReport {
+            demos: "runs/old".into(),
+            ..PerceptionReport::default()
+        };
+        let err = size_chart(&report, &png).unwrap_err().to_string();
+        assert!(err.contains("runs/old keeps no enemy sizes"), "{err}");
+        assert!(!png.exists());
+        report.enemy_by_size = Some(Vec::new());
+        let err = size_chart(&report, &png).unwrap_err().to_string();
+        assert!(err.contains("no step with an enemy in view"), "{err}");
+        let bins = recall_by_size(&[(30, true, 1.0), (900, false, 0.0)], 0.5);
+        assert_eq!(bins[0].range(), "20-39");
+        assert_eq!(bins[1].range(), "640+");
+        report.enemy_by_size = Some(bins);
+        size_chart(&report, &png).unwrap();
+        assert!(image::open(&png).unwrap().width() > 0);
     }
 
     #[test]
