@@ -108,7 +108,9 @@ pub struct SizeRecall {
 }
 
 /// [`SizeRecall`] per [`SIZE_BINS`] bin from each enemy step's (pixels, said, score), the
-/// score compared with `threshold_at_5`; bins without steps are left out.
+/// score compared with `threshold_at_5`; bins without steps are left out. The first bin
+/// also takes any smaller enemy, which the labels of a source coarser than 160x120 count
+/// (their floor is a share of the screen).
 pub fn recall_by_size(steps: &[(u32, bool, f32)], threshold_at_5: f32) -> Vec<SizeRecall> {
     SIZE_BINS
         .iter()
