@@ -243,6 +243,22 @@ fn pretrain(demos: &[&Path], out: &Path, extra: &[&str]) -> (String, String) {
 }
 
 /// `d2ah-train export` of a checkpoint to an ONNX file, with the minimal card.
+/// `d2ah-train perception` of `model` on the recording `demos`, plus `extra`, asserted to
+/// succeed; returns its stdout.
+fn perception(model: &Path, demos: &Path, extra: &[&str]) -> String {
+    let mut args = vec![
+        "perception",
+        "--model",
+        model.to_str().unwrap(),
+        "--demos",
+        demos.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let (code, out, err) = run_bin("d2ah-train", &args, Duration::from_secs(120));
+    assert_eq!(code, Some(0), "{out} {err}");
+    out
+}
+
 fn export(checkpoint: &Path, out: &Path) {
     let args = [
         "export",
@@ -524,24 +540,19 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
 
     // The student's heads measured on the DAgger recording, step by step.
     let measured = dir.path().join("perception.json");
-    let (code, out, err) = run_bin(
-        "d2ah-train",
+    let calls_dir = dir.path().join("calls");
+    let out = perception(
+        &run.join("model.onnx"),
+        &dagger,
         &[
-            "perception",
-            "--model",
-            run.join("model.onnx").to_str().unwrap(),
-            "--demos",
-            dagger.to_str().unwrap(),
             "--json",
             measured.to_str().unwrap(),
             "--pictures",
-            dir.path().join("calls").to_str().unwrap(),
+            calls_dir.to_str().unwrap(),
             "--pictures-per-kind",
             "5",
         ],
-        Duration::from_secs(120),
     );
-    assert_eq!(code, Some(0), "{out} {err}");
     assert!(
         out.contains("enemy in view") && out.contains("obstacle ahead"),
         "{out}"
@@ -564,7 +575,7 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         ("false_alarms.png", count("enemy", "false_alarms")),
     ];
     for (file, steps) in calls {
-        let path = dir.path().join("calls").join(file);
+        let path = calls_dir.join(file);
         assert_eq!(path.exists(), steps > 0, "{file} for {steps} steps");
         if steps > 0 {
             let img = image::open(&path).unwrap();
@@ -580,22 +591,16 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
     // one with enemies in view (the student's 300 steps here may have none).
     let sized = dir.path().join("sized.json");
     let chart = dir.path().join("sizes.png");
-    let (code, out, err) = run_bin(
-        "d2ah-train",
+    let out = perception(
+        &run.join("model.onnx"),
+        &demos,
         &[
-            "perception",
-            "--model",
-            run.join("model.onnx").to_str().unwrap(),
-            "--demos",
-            demos.to_str().unwrap(),
             "--json",
             sized.to_str().unwrap(),
             "--size-chart",
             chart.to_str().unwrap(),
         ],
-        Duration::from_secs(120),
     );
-    assert_eq!(code, Some(0), "{out} {err}");
     let s = read_json(&sized);
     let present = s["enemy"]["present"].as_u64().unwrap();
     assert!(present > 0, "{s}");

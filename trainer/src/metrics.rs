@@ -9,6 +9,7 @@ use std::io::{self, BufWriter, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
+use plotters::coord::ranged1d::AsRangedCoord;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
@@ -442,8 +443,8 @@ fn bounds(values: impl Iterator<Item = f64>) -> (f64, f64) {
 
 // ---- Plots ---------------------------------------------------------------------------------
 
-type Chart<'a, 'b> =
-    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+type ChartOver<'a, 'b, X, Y> = ChartContext<'a, BitMapBackend<'b>, Cartesian2d<X, Y>>;
+type Chart<'a, 'b> = ChartOver<'a, 'b, RangedCoordf64, RangedCoordf64>;
 type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
 type DrawResult = Result<(), Box<dyn Error>>;
 
@@ -491,18 +492,33 @@ fn draw_mesh(chart: &mut Chart<'_, '_>, y_desc: &str) -> DrawResult {
     Ok(())
 }
 
-fn build_chart<'a, 'b>(
+/// A titled chart over `x` and `y` (ranges of numbers, or segmented bins) on `area`.
+fn build_chart<'a, 'b, X: AsRangedCoord, Y: AsRangedCoord>(
     area: &'a Area<'b>,
     title: &str,
-    x: std::ops::Range<f64>,
-    y: std::ops::Range<f64>,
-) -> Result<Chart<'a, 'b>, Box<dyn Error>> {
+    x: X,
+    y: Y,
+) -> Result<ChartOver<'a, 'b, X::CoordDescType, Y::CoordDescType>, Box<dyn Error>> {
     Ok(ChartBuilder::on(area)
         .caption(title, (FONT, 22))
         .margin(14)
         .x_label_area_size(52)
         .y_label_area_size(78)
         .build_cartesian_2d(x, y)?)
+}
+
+/// The series' legend, boxed in the upper left.
+fn draw_legend<'a, 'b: 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, BitMapBackend<'b>, CT>,
+) -> DrawResult {
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .label_font((FONT, 18))
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(160, 160, 160))
+        .draw()?;
+    Ok(())
 }
 
 /// The label under the title: the name's last path part (`losses/value_loss` → `value_loss`).
@@ -705,13 +721,7 @@ fn draw_bands(out_png: &Path, title: &str, y_desc: &str, bands: &[Band]) -> Draw
             .label(&band.label)
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 24, y)], color.stroke_width(3)));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .label_font((FONT, 18))
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(160, 160, 160))
-        .draw()?;
+    draw_legend(&mut chart)?;
     root.present()?;
     Ok(())
 }
@@ -732,8 +742,10 @@ pub fn plot_bins(
     bars: &BinSeries,
     lines: &[BinSeries],
 ) -> Result<(), MetricsError> {
-    let widths = std::iter::once(bars).chain(lines).map(|s| s.values.len());
-    if bins.is_empty() || widths.into_iter().any(|w| w != bins.len()) {
+    let ragged = std::iter::once(bars)
+        .chain(lines)
+        .any(|s| s.values.len() != bins.len());
+    if bins.is_empty() || ragged {
         return Err(plot_err(
             out_png,
             format!(
@@ -755,13 +767,9 @@ fn draw_bins(
 ) -> DrawResult {
     let root = BitMapBackend::new(out_png, RUNS_PLOT).into_drawing_area();
     root.fill(&WHITE)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, (FONT, 22))
-        .margin(14)
-        .x_label_area_size(52)
-        .y_label_area_size(78)
-        // A segmented a..b has a segment for b too: the last bin's is `bins.len() - 1`.
-        .build_cartesian_2d((0..bins.len() as u32 - 1).into_segmented(), 0f64..1.05f64)?;
+    // A segmented a..b has a segment for b too: the last bin's is `bins.len() - 1`.
+    let x = (0..bins.len() as u32 - 1).into_segmented();
+    let mut chart = build_chart(&root, title, x, 0f64..1.05f64)?;
     chart
         .configure_mesh()
         .x_desc(x_desc)
@@ -807,13 +815,7 @@ fn draw_bins(
                 .map(|p| Circle::new(p, 5, color.filled())),
         )?;
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .label_font((FONT, 18))
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(160, 160, 160))
-        .draw()?;
+    draw_legend(&mut chart)?;
     root.present()?;
     Ok(())
 }

@@ -51,8 +51,11 @@ impl Detection {
     }
 }
 
+/// The false-alarm rate at which [`PerceptionReport::enemy_by_size`] also reads the recall.
+pub const SIZE_FALSE_ALARMS: f64 = 0.05;
+
 /// False-alarm rates at which [`PerceptionReport::enemy_curve`] reads the recall.
-pub const CURVE_FALSE_ALARMS: [f64; 4] = [0.03, 0.05, 0.10, 0.15];
+pub const CURVE_FALSE_ALARMS: [f64; 4] = [0.03, SIZE_FALSE_ALARMS, 0.10, 0.15];
 
 /// One point of a detection curve: the recall when the threshold lets `false_alarms` of the
 /// steps without an enemy through.
@@ -349,12 +352,13 @@ pub fn measure(
     report.enemy_curve =
         recall_at_false_alarms(&scores_present, &scores_absent, &CURVE_FALSE_ALARMS);
     if recording.enemy_pixels.is_some() {
-        // Without steps of both kinds there is no 5% threshold, nor anything to bin.
-        let at_5 = recall_at_false_alarms(&scores_present, &scores_absent, &[0.05]);
-        report.enemy_by_size = Some(
-            at_5.first()
-                .map_or_else(Vec::new, |at| recall_by_size(&sized, at.threshold)),
-        );
+        // Without steps of both kinds there is no curve, so no 5% threshold to bin by.
+        let at_5 = report
+            .enemy_curve
+            .iter()
+            .find(|p| p.false_alarms == SIZE_FALSE_ALARMS);
+        report.enemy_by_size =
+            Some(at_5.map_or_else(Vec::new, |at| recall_by_size(&sized, at.threshold)));
     }
     let mut written = Vec::new();
     if let Some(Pictures { dir, per_kind }) = pictures {
