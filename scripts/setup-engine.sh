@@ -36,6 +36,18 @@ if grep -q 'if (this->gameState->DEMO_RECORDING)' "$controller"; then
   rm -f "$deps/engine.stamp"
 fi
 
+# The host reads each guest's name and colours from every setup packet, but a guest that
+# knows the host has its info sends a 10-byte packet without them, and the host then
+# reads the rest of its buffer: the last long packet, often another guest's. With two or
+# more guests joining at once, a player takes another's name for the whole match (seen
+# in 4-5% of loaded 2-guest matches). Read the info only from packets that carry it.
+netcode="$src/src/vizdoom/src/d_net.cpp"
+if grep -q '^			D_ReadUserInfoStrings (netbuffer\[1\], &stream, false);' "$netcode"; then
+  echo "setup: patching D_ArbitrateNetStart (userinfo read from short setup packets)"
+  sed -i 's/^			D_ReadUserInfoStrings (netbuffer\[1\], &stream, false);/			if (netbuffer[0] == NCMD_SETUP+1 || doomcom.datalength > 10) D_ReadUserInfoStrings (netbuffer[1], \&stream, false);/' "$netcode"
+  rm -f "$deps/engine.stamp"
+fi
+
 build="$src/build"
 if [ ! -f "$deps/engine.stamp" ]; then
   echo "setup: building the ViZDoom engine and libvizdoom (about 7 minutes on 2 cores)"
