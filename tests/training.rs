@@ -271,6 +271,69 @@ fn export(checkpoint: &Path, out: &Path) {
     assert_eq!(code, Some(0), "{stdout} {stderr}");
 }
 
+/// A model trained on a band of the screen (`demos --rows`, `export --rows`) sees that band
+/// in perception and in play; a model of the whole screen is refused that recording.
+#[test]
+fn a_recording_of_a_screen_band_trains_a_model_that_plays_seeing_that_band() {
+    let dir = tempfile::tempdir().unwrap();
+    let band = dir.path().join("band");
+    record_demos(&train01(), "1300", &band, &["--rows", "24:96"]);
+    assert_eq!(
+        read_json(&band.join("demos.json"))["config"]["rows"],
+        serde_json::json!([24, 96])
+    );
+    let checkpoint = dir.path().join("band.safetensors");
+    pretrain(&[&band], &checkpoint, &["--epochs", "1", "--workers"]);
+    let model = dir.path().join("band.onnx");
+    let args = [
+        "export",
+        "--checkpoint",
+        checkpoint.to_str().unwrap(),
+        "--rows",
+        "24:96",
+        "--out",
+        model.to_str().unwrap(),
+    ];
+    let (code, stdout, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(120));
+    assert_eq!(code, Some(0), "{stdout} {stderr}");
+    let policy = d2ah_bot::policy::Policy::load(&model).unwrap();
+    assert_eq!(policy.card().inputs.screen_source.rows, Some([24, 96]));
+    assert!(perception(&model, &band, &[]).contains("enemy"));
+
+    let whole = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/d2ah_deathmatch.onnx");
+    let args = [
+        "perception",
+        "--model",
+        whole.to_str().unwrap(),
+        "--demos",
+        band.to_str().unwrap(),
+    ];
+    let (code, _, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(120));
+    assert_ne!(code, Some(0));
+    assert!(
+        stderr.contains("screen rows None") && stderr.contains("Some([24, 96])"),
+        "{stderr}"
+    );
+
+    // The bot crops the engine's screen to the card's band and plays the match out.
+    let (report, _) = d2ah_e2e::play_match(
+        &model,
+        "1",
+        "1",
+        &[],
+        &dir.path().join("report.json"),
+        Duration::from_secs(180),
+    );
+    assert_eq!(report["matches"][0]["status"], "completed", "{report}");
+    let ours = report["players"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "D2AH")
+        .unwrap();
+    assert_eq!(ours["forfeit"], false, "{report}");
+}
+
 #[test]
 fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_saliency() {
     let dir = tempfile::tempdir().unwrap();

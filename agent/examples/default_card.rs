@@ -9,6 +9,7 @@ fn main() {
             width: 160,
             height: 120,
             format: "RGB24".into(),
+            rows: None,
         },
         4,
         TrainingRun {

@@ -193,6 +193,21 @@ pub struct ScreenSource {
     pub height: u32,
     /// The engine's format name, e.g. `RGB24`.
     pub format: String,
+    /// The source rows the policy sees, `[top, bottom)`, resized to the input: a band
+    /// about the horizon gives each enemy more input rows than the whole, squeezed screen
+    /// does. None: the whole screen (every model before session 27).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rows: Option<[u32; 2]>,
+}
+
+impl ScreenSource {
+    /// The rows the policy sees, as the first and the count.
+    pub fn view(&self) -> (usize, usize) {
+        match self.rows {
+            Some([top, bottom]) => (top as usize, bottom.saturating_sub(top) as usize),
+            None => (0, self.height as usize),
+        }
+    }
 }
 
 /// Where the model came from.
@@ -290,6 +305,14 @@ impl ModelCard {
         if source.width == 0 || source.height == 0 {
             return bad(format!("screen source {}x{}", source.width, source.height));
         }
+        if let Some([top, bottom]) = source.rows {
+            if top >= bottom || bottom > source.height {
+                return bad(format!(
+                    "screen rows {top}..{bottom} are not a band of the {} source rows",
+                    source.height
+                ));
+            }
+        }
         match ScreenFormat::from_name(&source.format) {
             Some(ScreenFormat::Rgb24 | ScreenFormat::Bgr24 | ScreenFormat::Gray8) => {}
             _ => return bad(format!("screen format `{}` is not readable", source.format)),
@@ -327,6 +350,7 @@ mod tests {
                 width: 160,
                 height: 120,
                 format: "RGB24".to_string(),
+                rows: None,
             },
             4,
             TrainingRun {
@@ -358,6 +382,17 @@ mod tests {
         let old = ModelCard::from_json(&value.to_string()).unwrap();
         assert_eq!(old.play, CardPlay::default());
         assert_eq!((old.play.fine_aim, old.play.fire_after), (false, 1));
+        // A card without rows sees the whole screen; one with a band sees that band.
+        assert!(!json.contains("\"rows\""));
+        assert_eq!(old.inputs.screen_source.view(), (0, 120));
+        let mut band = card.clone();
+        band.inputs.screen_source.rows = Some([24, 96]);
+        band.validate().unwrap();
+        assert_eq!(band.inputs.screen_source.view(), (24, 72));
+        assert_eq!(
+            ModelCard::from_json(&band.to_json().unwrap()).unwrap(),
+            band
+        );
     }
 
     #[test]
@@ -396,6 +431,15 @@ mod tests {
         let mut format = card();
         format.inputs.screen_source.format = "RGBA32".to_string();
         assert!(matches!(format.validate(), Err(Error::BadCard(_))));
+
+        for rows in [[60, 60], [24, 121], [96, 24]] {
+            let mut band = card();
+            band.inputs.screen_source.rows = Some(rows);
+            assert!(
+                matches!(band.validate(), Err(Error::BadCard(_))),
+                "{rows:?}"
+            );
+        }
 
         let mut skip = card();
         skip.inputs.frame_skip = 0;

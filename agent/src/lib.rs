@@ -23,6 +23,12 @@ pub enum Error {
     UnsupportedFormat(String),
     #[error("screen size {width}x{height} is empty")]
     EmptyScreen { width: usize, height: usize },
+    #[error("the view's rows {top}..{bottom} lie outside a {height}-row buffer")]
+    BandOutside {
+        top: usize,
+        bottom: usize,
+        height: usize,
+    },
     #[error("screen width {width} is wider than the {max} pixels preprocessing takes")]
     ScreenTooWide { width: usize, max: usize },
     #[error("the action space has no sub-spaces")]

@@ -157,6 +157,19 @@ pub fn screen_to_input(
     Ok(())
 }
 
+/// Rows `top..top + count` of a row-major engine buffer (screen, depth or labels) whose rows
+/// are `row_len` values long: the band that a card's `rows` let the policy see
+/// (`ScreenSource::view`), handed on as a whole buffer of `count` rows.
+pub fn band<T>(buffer: &[T], row_len: usize, (top, count): (usize, usize)) -> Result<&[T]> {
+    buffer
+        .get(top * row_len..(top + count) * row_len)
+        .ok_or(Error::BandOutside {
+            top,
+            bottom: top + count,
+            height: buffer.len() / row_len.max(1),
+        })
+}
+
 /// Appends the left-right mirror image of a CHW screen (rows of [`SCREEN_WIDTH`] values,
 /// bytes or floats) to `out`.
 pub fn extend_mirrored<T: Copy>(out: &mut Vec<T>, screen: &[T]) {
@@ -318,6 +331,38 @@ pub fn hud_features(values: &[f64]) -> Result<[f32; HUD_DIM]> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_band_is_its_rows_and_one_outside_the_buffer_is_refused() {
+        let buffer: Vec<u8> = (0..12).collect();
+        assert_eq!(band(&buffer, 3, (1, 2)).unwrap(), &[3, 4, 5, 6, 7, 8]);
+        assert_eq!(band(&buffer, 3, (0, 4)).unwrap(), &buffer[..]);
+        assert!(matches!(
+            band(&buffer, 3, (3, 2)),
+            Err(Error::BandOutside {
+                top: 3,
+                bottom: 5,
+                height: 4
+            })
+        ));
+        // The band of a screen resizes as a screen of its rows would.
+        let (w, h) = (160, 120);
+        let pixels: Vec<u8> = (0..w * h * 3).map(|i| (i / (w * 3)) as u8).collect();
+        let mut whole = vec![0f32; SCREEN_LEN];
+        let mut middle = vec![0f32; SCREEN_LEN];
+        screen_to_input(&pixels, w, h, ScreenFormat::Rgb24, &mut whole).unwrap();
+        let rows = band(&pixels, w * 3, (24, 72)).unwrap();
+        screen_to_input(rows, w, 72, ScreenFormat::Rgb24, &mut middle).unwrap();
+        // Row values are the source row number: the band's first input row is source row
+        // 24, the whole screen's first is the mean of rows 0 and 1 (and a bit of 2).
+        assert!(
+            (middle[0] * 255.0 - 24.0).abs() < 1e-3,
+            "{}",
+            middle[0] * 255.0
+        );
+        assert!(whole[0] * 255.0 < 2.0);
+        assert!((middle[71 * SCREEN_WIDTH] * 255.0 - 95.0).abs() < 1e-3);
+    }
 
     #[test]
     fn a_mirrored_screen_reverses_every_row_of_every_plane() {

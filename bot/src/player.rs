@@ -9,7 +9,7 @@ use d2ah_agent::contract::{
     AUX_HEADS, ENEMY_COLUMNS, SCREEN_CHANNELS, SCREEN_HEIGHT, SCREEN_WIDTH,
 };
 use d2ah_agent::masks::FIELD_OF_VIEW_DEGREES;
-use d2ah_agent::obs::{screen_to_input, Hud};
+use d2ah_agent::obs::{band, screen_to_input, Hud};
 use serde::Serialize;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -273,13 +273,16 @@ struct PixelPlayer {
     brain: Brain,
     screen: Vec<f32>,
     source: (usize, usize, vizdoom::ScreenFormat),
+    /// The band of rows the model sees (its card's `ScreenSource::view`).
+    view: (usize, usize),
     trace: Option<Trace>,
 }
 
 impl Controller for PixelPlayer {
     fn act(&mut self, state: &vizdoom::State) -> Result<Vec<f64>> {
-        let (width, height, format) = self.source;
-        screen_to_input(state.screen, width, height, format, &mut self.screen)?;
+        let (width, _, format) = self.source;
+        let pixels = band(state.screen, width * format.channels(), self.view)?;
+        screen_to_input(pixels, width, self.view.1, format, &mut self.screen)?;
         let hud = Hud::from_values(state.game_variables)?;
         let decision = self.brain.decide(&self.screen, &hud.features(), hud)?;
         if let Some(trace) = &mut self.trace {
@@ -317,7 +320,9 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
         _ => Length::Match,
     };
     let (width, height, _) = game.screen_shape()?;
+    let view = brain.policy().card().inputs.screen_source.view();
     let mut player = PixelPlayer {
+        view,
         brain,
         screen: vec![0f32; SCREEN_CHANNELS * SCREEN_HEIGHT * SCREEN_WIDTH],
         source: (width, height, game.screen_format()?),

@@ -85,6 +85,10 @@ pub struct DemoConfig {
     /// (160x120, the model card's, in recordings from before it was a setting).
     #[serde(default = "training_screen")]
     pub screen: [u32; 2],
+    /// The band of source rows the recorded screens, labels and D(s) show
+    /// (`ScreenSource::rows`); none: the whole screen.
+    #[serde(default)]
+    pub rows: Option<[u32; 2]>,
 }
 
 fn training_screen() -> [u32; 2] {
@@ -209,6 +213,9 @@ pub struct Demos {
     /// `perception` can tell which enemies the heads miss by their size; recordings from
     /// before session 26 have none.
     pub enemy_pixels: Option<Vec<u32>>,
+    /// The band of source rows the screens show (`ScreenSource::rows`); none: the whole
+    /// screen. A model must see the same band to learn from or be measured on them.
+    pub rows: Option<[u32; 2]>,
     pub sub_spaces: usize,
     pub total: usize,
 }
@@ -238,6 +245,12 @@ impl Demos {
              from before the enemy columns cannot be pooled with newer ones",
             self.aux_width,
             other.aux_width
+        );
+        ensure!(
+            self.rows == other.rows,
+            "demonstrations of different screen bands (rows {:?} against {:?}) cannot be pooled",
+            self.rows,
+            other.rows
         );
         match (&mut self.resource, other.resource) {
             (Some(mine), Some(theirs)) => mine.extend(theirs),
@@ -298,6 +311,9 @@ impl Demos {
         if let Some(pixels) = &self.enemy_pixels {
             tensors.insert("enemy_pixels".into(), Tensor::from_slice(pixels, n, dev)?);
         }
+        if let Some(rows) = &self.rows {
+            tensors.insert("rows".into(), Tensor::from_slice(rows, 2, dev)?);
+        }
         write_atomically(path, |tmp| {
             Ok(candle_core::safetensors::save(&tensors, tmp)?)
         })
@@ -328,6 +344,18 @@ impl Demos {
         let n = option.dim(0)?;
         let resource = t.remove("resource");
         let enemy_pixels = t.remove("enemy_pixels");
+        let rows = match t.remove("rows") {
+            Some(rows) => {
+                let rows: Vec<u32> = rows
+                    .to_vec1()
+                    .with_context(|| format!("{}: the screen band", file.display()))?;
+                let band: [u32; 2] = rows.try_into().map_err(|rows: Vec<u32>| {
+                    anyhow::anyhow!("{}: a screen band of {} values", file.display(), rows.len())
+                })?;
+                Some(band)
+            }
+            None => None,
+        };
         ensure!(
             enemy_pixels.as_ref().is_none_or(|p| p.dims() == [n]),
             "{}: the enemy sizes are not one per step",
@@ -362,6 +390,7 @@ impl Demos {
             aux: aux.flatten_all()?.to_vec1()?,
             resource: resource.map(|r| r.flatten_all()?.to_vec1()).transpose()?,
             enemy_pixels: enemy_pixels.map(|p| p.to_vec1()).transpose()?,
+            rows,
         })
     }
 
@@ -521,6 +550,14 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         card.inputs.screen_source.width,
         card.inputs.screen_source.height,
     ] = config.screen;
+    card.inputs.screen_source.rows = config.rows;
+    card.validate().map_err(|e| {
+        anyhow::anyhow!(
+            "--screen {:?} with --rows {:?}: {e}",
+            config.screen,
+            config.rows
+        )
+    })?;
     let arena = deathmatch_arena(
         &config.maps,
         config.bots,
@@ -544,6 +581,13 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                     policy.card().action_space == space,
                     "student {}: its action space is not the deathmatch space",
                     path.display()
+                );
+                ensure!(
+                    policy.card().inputs.screen_source.rows == config.rows,
+                    "student {}: it sees the screen rows {:?}, the recording {:?} (--rows)",
+                    path.display(),
+                    policy.card().inputs.screen_source.rows,
+                    config.rows
                 );
                 let mut brain = Brain::new(policy, Sampling::Greedy, true);
                 let asked = StyleChoice {
@@ -575,6 +619,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         aux_width: aux_width(true),
         resource: Some(Vec::new()),
         enemy_pixels: Some(Vec::new()),
+        rows: config.rows,
         sub_spaces: space.sub_spaces.len(),
         total,
     };
@@ -1282,6 +1327,43 @@ mod tests {
             depth,
             pixels: 40,
         }
+    }
+
+    /// `n` steps of an all-zero recording that shows the band `rows`.
+    fn blank(n: usize, rows: Option<[u32; 2]>) -> Demos {
+        let space = ActionSpace::deathmatch();
+        Demos {
+            screen: vec![0; n * SCREEN_LEN],
+            hud: vec![0.0; n * HUD_DIM],
+            option: vec![0; n],
+            joint: vec![0; n * space.sub_spaces.len()],
+            allowed: vec![1; n * space.total()],
+            aux: vec![0.0; n * aux_width(true)],
+            aux_width: aux_width(true),
+            resource: None,
+            enemy_pixels: None,
+            rows,
+            sub_spaces: space.sub_spaces.len(),
+            total: space.total(),
+        }
+    }
+
+    #[test]
+    fn a_recording_keeps_its_screen_band_and_pools_only_with_the_same_band() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join(DEMOS_FILE);
+        blank(3, Some([24, 96])).save(&file).unwrap();
+        let back = Demos::load(&file).unwrap();
+        assert_eq!((back.rows, back.len()), (Some([24, 96]), 3));
+        blank(2, None).save(&file).unwrap();
+        assert_eq!(Demos::load(&file).unwrap().rows, None);
+
+        let mut band = blank(2, Some([24, 96]));
+        band.extend(blank(1, Some([24, 96]))).unwrap();
+        assert_eq!(band.len(), 3);
+        let refused = band.extend(blank(1, None)).unwrap_err().to_string();
+        assert!(refused.contains("different screen bands"), "{refused}");
+        assert_eq!(band.len(), 3, "a refused pool adds nothing");
     }
 
     #[test]

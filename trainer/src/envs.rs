@@ -2,7 +2,7 @@
 //! buffers that only the trainer sees, turned into privileged perception and the
 //! depth-detection target D(s)·s in each env's own thread.
 use d2ah_agent::contract::{ModelCard, HUD_DIM, SCREEN_HEIGHT, SCREEN_WIDTH};
-use d2ah_agent::obs::{screen_to_input, Hud, HUD_VARIABLES, SCREEN_LEN};
+use d2ah_agent::obs::{band, screen_to_input, Hud, HUD_VARIABLES, SCREEN_LEN};
 use d2ah_agent::perception::{
     depth_detection_map, nearest_source, perceive, Frame, FrameInfo, SeenObject,
 };
@@ -127,13 +127,18 @@ pub fn vector_env(
     let extrinsic_at = positions(&EXTRINSIC_VARIABLES);
     let position_at = positions(&POSITION);
     let source = &card.inputs.screen_source;
-    let (w, h) = (source.width as usize, source.height as usize);
     let format =
         vizdoom::ScreenFormat::from_name(&source.format).unwrap_or(vizdoom::ScreenFormat::Rgb24);
+    // The policy, its D(s) and its labels all see the card's band of rows, as one screen.
+    let w = source.width as usize;
+    let view = source.view();
+    let h = view.1;
     let frame_skip = card.inputs.frame_skip;
     let observer: Arc<vizdoom::Observer<Extra>> = Arc::new(move |state, out| {
         let screen = &mut out[ObsLayout::SCREEN..ObsLayout::SCREEN + SCREEN_LEN];
-        screen_to_input(state.screen, w, h, format, screen)
+        let pixels = band(state.screen, w * format.channels(), view)
+            .expect("the engine screen has the card's size");
+        screen_to_input(pixels, w, h, format, screen)
             .expect("the engine screen has the card's size");
         let vars = state.game_variables;
         let pick = |at: &[usize]| -> Vec<f64> { at.iter().map(|&i| vars[i]).collect() };
@@ -143,7 +148,10 @@ pub fn vector_env(
         let mut frame_info = None;
         let mut small_depth = None;
         if layout.privileged {
-            if let (Some(depth), Some(labels)) = (state.depth, state.labels_buffer) {
+            let bands = |buffer| band(buffer, w, view).expect("buffers have the screen's size");
+            if let (Some(depth), Some(labels)) =
+                (state.depth.map(bands), state.labels_buffer.map(bands))
+            {
                 if keep_depth {
                     small_depth = Some(nearest_resize(depth, w, h, SCREEN_WIDTH, SCREEN_HEIGHT));
                 }

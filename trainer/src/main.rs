@@ -230,6 +230,19 @@ fn screen_size(text: &str) -> Result<[u32; 2], String> {
     }
 }
 
+/// `TOP:BOTTOM`, a band of screen rows (top inclusive, bottom exclusive).
+fn screen_rows(text: &str) -> Result<[u32; 2], String> {
+    let rows = text
+        .split_once(':')
+        .and_then(|(t, b)| Some([t.parse().ok()?, b.parse().ok()?]))
+        .ok_or_else(|| format!("`{text}` is not TOP:BOTTOM, e.g. 24:96"))?;
+    if rows[0] < rows[1] {
+        Ok(rows)
+    } else {
+        Err(format!("rows {text}: the top must lie above the bottom"))
+    }
+}
+
 /// `WAD[:MAPNN]` arguments, each folder among them replaced by its `.wad` files (sorted).
 fn expand_maps(args: &[String]) -> Result<Vec<String>> {
     let mut maps = Vec::new();
@@ -350,6 +363,10 @@ enum Command {
         /// Model card JSON to embed (default: a minimal card).
         #[arg(long)]
         card: Option<PathBuf>,
+        /// The band of source rows, TOP:BOTTOM, the model was trained to see (the
+        /// recordings' `demos --rows`): written into the card.
+        #[arg(long, value_parser = screen_rows)]
+        rows: Option<[u32; 2]>,
     },
     /// Record state-option demonstrations: the scripted demonstrator plays deathmatch and
     /// the scripted labeller tags each state with its sub-task (Eq 2's data).
@@ -406,6 +423,11 @@ enum Command {
         /// resolution the engine has; the model card's 160x120 by default).
         #[arg(long, default_value = "160x120", value_parser = screen_size)]
         screen: [u32; 2],
+        /// Show only the band of source rows TOP:BOTTOM, resized to the input (24:96 of
+        /// 120: the 72 rows about the horizon, each enemy 5/3 as tall as in the whole
+        /// screen); the whole screen by default. Labels and D(s) see the same band.
+        #[arg(long, value_parser = screen_rows)]
+        rows: Option<[u32; 2]>,
     },
     /// Play the scripted demonstrator in a match, joined to a host (`d2ah-bot match
     /// --agent` fields it), to the match's end: what the imitation rounds' teacher scores
@@ -709,9 +731,17 @@ fn main() -> Result<()> {
             checkpoint,
             out,
             card,
+            rows,
         } => {
             let policy = Policy::load(&checkpoint)?;
-            let card = card_json(card.as_deref(), policy.config().seed)?;
+            let mut card = card_json(card.as_deref(), policy.config().seed)?;
+            if let Some(rows) = rows {
+                let mut parsed = d2ah_agent::contract::ModelCard::from_json(&card)
+                    .context("reading the card")?;
+                parsed.inputs.screen_source.rows = Some(rows);
+                parsed.validate().context("the card with --rows")?;
+                card = parsed.to_json()?;
+            }
             onnx::write_model(&policy, &card, &out)?;
             println!("wrote {} from {}", out.display(), checkpoint.display());
         }
@@ -776,6 +806,7 @@ fn main() -> Result<()> {
             student_fine_aim,
             student_fire_after,
             screen,
+            rows,
         } => {
             let config = demos::DemoConfig {
                 maps: expand_maps(&maps)?,
@@ -793,6 +824,7 @@ fn main() -> Result<()> {
                 student_fine_aim,
                 student_fire_after,
                 screen,
+                rows,
             };
             let summary = demos::record(&config, &out, stop_on_ctrl_c()?)?;
             let counts: Vec<String> = summary

@@ -282,6 +282,14 @@ pub fn measure(
     let enemy_threshold = enemy_threshold.unwrap_or(policy.card().enemy_threshold);
     let recording = Demos::load(demos)?;
     ensure!(!recording.is_empty(), "{}: no steps", demos.display());
+    ensure!(
+        recording.rows == policy.card().inputs.screen_source.rows,
+        "{} sees the screen rows {:?}, the recording {} shows {:?}",
+        model.display(),
+        policy.card().inputs.screen_source.rows,
+        demos.display(),
+        recording.rows
+    );
     let width = recording.aux_width;
     let mut report = PerceptionReport {
         model: model.display().to_string(),

@@ -261,6 +261,7 @@ pub fn model_card(
             width: TRAINING_SCREEN[0],
             height: TRAINING_SCREEN[1],
             format: "RGB24".into(),
+            rows: None,
         },
         4,
         TrainingRun {
