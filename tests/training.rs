@@ -277,7 +277,8 @@ fn export(checkpoint: &Path, out: &Path) {
 fn a_recording_of_a_screen_band_trains_a_model_that_plays_seeing_that_band() {
     let dir = tempfile::tempdir().unwrap();
     let band = dir.path().join("band");
-    record_demos(&train01(), "1300", &band, &["--rows", "24:96"]);
+    let map = train01();
+    record_demos(&map, "1300", &band, &["--rows", "24:96"]);
     assert_eq!(
         read_json(&band.join("demos.json"))["config"]["rows"],
         serde_json::json!([24, 96])
@@ -314,6 +315,20 @@ fn a_recording_of_a_screen_band_trains_a_model_that_plays_seeing_that_band() {
         stderr.contains("screen rows None") && stderr.contains("Some([24, 96])"),
         "{stderr}"
     );
+
+    // A run from the banded model goes on seeing its band, and must be told so.
+    let run = dir.path().join("run");
+    let init = ["--init-from", model.to_str().unwrap()];
+    let mut args = vec!["d2ah", "--maps", &map, "--frames", "128"];
+    args.extend_from_slice(&init);
+    args.extend(["--run-dir", run.to_str().unwrap()]);
+    let (code, _, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(120));
+    assert_ne!(code, Some(0));
+    assert!(stderr.contains("same --rows"), "{stderr}");
+    let banded = [init[0], init[1], "--rows", "24:96"];
+    short_d2ah_run(&map, "1", "1", "128", &banded, &run);
+    let trained = d2ah_bot::policy::Policy::load(&run.join("model.onnx")).unwrap();
+    assert_eq!(trained.card().inputs.screen_source.rows, Some([24, 96]));
 
     // The bot crops the engine's screen to the card's band and plays the match out.
     let (report, _) = d2ah_e2e::play_match(

@@ -125,6 +125,10 @@ struct RunArgs {
     /// equal share of the frames; the bots' aiming, perfection, reaction and isp are scaled.
     #[arg(long, value_delimiter = ',')]
     curriculum: Vec<f64>,
+    /// See only the band of source rows TOP:BOTTOM (`demos --rows`), written into the
+    /// exported card; an `--init-from` model must see the same band.
+    #[arg(long, value_parser = screen_rows)]
+    rows: Option<[u32; 2]>,
     /// Rule-based action masks in a flat `ppo` run.
     #[arg(long)]
     masks: bool,
@@ -203,6 +207,7 @@ impl RunArgs {
                 None => None,
             },
             curriculum: self.curriculum.clone(),
+            rows: self.rows,
         })
     }
 

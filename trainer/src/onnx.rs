@@ -385,6 +385,20 @@ pub fn load_policy(path: &Path) -> anyhow::Result<Policy> {
     }
 }
 
+/// The band of source rows an exported model sees (its card's `ScreenSource::rows`);
+/// `None` for a trainer checkpoint, which has no card.
+pub fn exported_rows(path: &Path) -> anyhow::Result<Option<Option<[u32; 2]>>> {
+    use anyhow::Context as _;
+    if !is_exported(path) {
+        return Ok(None);
+    }
+    let shown = path.display().to_string();
+    let mut model = read_model(path)?;
+    let card = contract::ModelCard::from_json(&card_entry(&mut model, &shown)?.value)
+        .with_context(|| format!("{shown}: its model card"))?;
+    Ok(Some(card.inputs.screen_source.rows))
+}
+
 /// Sets `policy`'s weights from `path`: a checkpoint's tensors read straight in, or an
 /// exported model imported first ([`import_policy`]); the sizes must match either way.
 pub fn load_weights_into(policy: &Policy, path: &Path) -> anyhow::Result<()> {

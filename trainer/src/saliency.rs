@@ -52,7 +52,9 @@ pub fn write_saliency(config: &SaliencyConfig) -> Result<Vec<PathBuf>> {
     );
     std::fs::create_dir_all(&config.out)
         .with_context(|| format!("creating {}", config.out.display()))?;
-    let card = crate::train::model_card(space.clone(), vec![config.map.clone()], 0, "", 0);
+    let mut card = crate::train::model_card(space.clone(), vec![config.map.clone()], 0, "", 0);
+    // An exported model is shown the band of rows its card says it sees.
+    card.inputs.screen_source.rows = crate::onnx::exported_rows(&config.checkpoint)?.flatten();
     let arena = deathmatch_arena(std::slice::from_ref(&config.map), config.bots, 10.0, None)?;
     let mut env = vector_env(&card, &arena, 1, true, true, config.seed as u32)?;
     let mut rng = SplitMix64::new(config.seed);

@@ -89,6 +89,10 @@ pub struct TrainConfig {
     /// share of the frames, in order; empty trains against the bots as defined.
     #[serde(default)]
     pub curriculum: Vec<f64>,
+    /// The band of source rows the policy sees (`ScreenSource::rows`); none: the whole
+    /// screen. An exported model to start from must see the same band.
+    #[serde(default)]
+    pub rows: Option<[u32; 2]>,
 }
 
 impl TrainConfig {
@@ -360,13 +364,27 @@ pub fn train(
     let total = space.total();
     let offsets = space.offsets();
     let sub_spaces = space.sub_spaces.len();
-    let card = model_card(
+    let mut card = model_card(
         space.clone(),
         trained_on(config),
         config.seed,
         command,
         state.frames,
     );
+    card.inputs.screen_source.rows = config.rows;
+    card.validate()
+        .with_context(|| format!("--rows {:?}", config.rows))?;
+    if let Some(init) = &config.init_from {
+        if let Some(rows) = crate::onnx::exported_rows(init)? {
+            ensure!(
+                rows == config.rows,
+                "--init-from {} sees the screen rows {rows:?}, this run {:?}: give it the \
+                 same --rows",
+                init.display(),
+                config.rows
+            );
+        }
+    }
     let policy = if resume && checkpoint.exists() {
         Policy::load(&checkpoint)?
     } else {
@@ -784,6 +802,7 @@ pub fn train(
     );
     card.controller = config.hierarchical;
     card.action_masks = config.rbam;
+    card.inputs.screen_source.rows = config.rows;
     let model = run_dir.join("model.onnx");
     crate::onnx::write_model(&policy, &card.to_json()?, &model)?;
     // Only the curves this kind of run logs.
