@@ -29,6 +29,20 @@ pub struct SeenObject {
     pub position: [f64; 3],
 }
 
+impl SeenObject {
+    /// This object as seen in the band of rows `top..top + count` handed on as a screen of
+    /// its own (`obs::band`): its box moved up by `top` and clipped to the band, to nothing
+    /// when it lies outside. (The engine's boxes are in whole-screen rows.)
+    pub fn in_band(mut self, (top, count): (usize, usize)) -> SeenObject {
+        let (top, bottom) = (top as u32, (top + count) as u32);
+        let y0 = self.y.clamp(top, bottom);
+        let y1 = self.y.saturating_add(self.height).clamp(top, bottom);
+        self.y = y0 - top;
+        self.height = y1 - y0;
+        self
+    }
+}
+
 /// One frame's privileged buffers: 8-bit depth (higher is farther) and labels, both
 /// `width * height`, row-major, plus the labels list and who we are.
 #[derive(Debug, Clone, Copy)]
@@ -616,6 +630,37 @@ mod tests {
             player_id: Some(9),
             own_position: None,
         }
+    }
+
+    #[test]
+    fn a_band_of_rows_sees_the_objects_in_it_as_the_whole_frame_does() {
+        let scene = scene();
+        let whole = perceive(&frame(&scene)).unwrap();
+        // Rows 1..3: the enemy's whole box, not the medikit on row 4.
+        let view = (1, 2);
+        let objects: Vec<SeenObject> = scene
+            .objects
+            .iter()
+            .map(|o| o.clone().in_band(view))
+            .collect();
+        assert_eq!((objects[0].y, objects[0].height), (0, 2));
+        assert_eq!(objects[1].height, 0);
+        let banded = Frame {
+            height: 2,
+            depth: &scene.depth[W..3 * W],
+            labels: &scene.labels[W..3 * W],
+            objects: &objects,
+            ..frame(&scene)
+        };
+        let seen = perceive(&banded).unwrap();
+        assert_eq!(seen.enemies.len(), 1);
+        assert_eq!(seen.enemies[0].pixels, whole.enemies[0].pixels);
+        assert_eq!(seen.enemies[0].depth, whole.enemies[0].depth);
+        assert_eq!(seen.enemies[0].bearing, whole.enemies[0].bearing);
+        assert!(seen.resources.is_empty() && !whole.resources.is_empty());
+        // A box reaching across the band's edge keeps its part inside.
+        let tall = object(7, "DoomPlayer", 1, [1, 0, 2, 6]).in_band((2, 3));
+        assert_eq!((tall.y, tall.height), (0, 3));
     }
 
     #[test]

@@ -155,7 +155,10 @@ pub fn vector_env(
                 if keep_depth {
                     small_depth = Some(nearest_resize(depth, w, h, SCREEN_WIDTH, SCREEN_HEIGHT));
                 }
-                let objects = seen_objects(&state.labels);
+                let objects: Vec<SeenObject> = seen_objects(&state.labels)
+                    .into_iter()
+                    .map(|o| o.in_band(view))
+                    .collect();
                 let own = pick(&position_at);
                 let frame = Frame {
                     width: w,
