@@ -4,7 +4,7 @@ CARGO ?= cargo
 export CARGO_TERM_COLOR ?= never
 
 .PHONY: setup setup-engine setup-python build run test lint fmt bench bench-engine train-deathmatch-resources \
-        bench-trainer setup-bench bench-bot maps eval ablation train-deathmatch train-deathmatch-dagger train-deathmatch-default train-deathmatch-mirror train-deathmatch-ppo no-engines-left clean-engines
+        bench-trainer setup-bench bench-bot maps eval ablation train-deathmatch train-deathmatch-dagger train-deathmatch-default train-deathmatch-mirror train-deathmatch-band train-deathmatch-ppo no-engines-left clean-engines
 
 setup: setup-engine setup-python
 
@@ -173,6 +173,21 @@ train-deathmatch-mirror: build
 	  --out $(DM_DIR)/mirror/round.safetensors
 	target/release/d2ah-train export --checkpoint $(DM_DIR)/mirror/round.safetensors \
 	  --out $(DM_DIR)/mirror/d2ah_deathmatch.onnx
+
+# Session 27's band model (models/d2ah_deathmatch_band.onnx): one round of demonstrations the
+# demonstrator drives, seen through the source rows 24:96 only, from the shipped model. Its
+# enemy threshold, 0.3925, gave 5% false alarms on a held-out banded recording.
+BAND_FROM ?= models/d2ah_deathmatch.onnx
+train-deathmatch-band: build
+	test -f $(DM_DIR)/band/demos/demos.safetensors || $(DM_DEMOS) --samples 120000 --seed 127 \
+	  --rows 24:96 --out $(DM_DIR)/band/demos
+	test -f $(DM_DIR)/band/round.safetensors || $(DM_PRETRAIN) --demos $(DM_DIR)/band/demos \
+	  --init-from $(BAND_FROM) --epochs 2 --lr 1.5e-4 --aux-coef 2 --seed 7 --mirror \
+	  --out $(DM_DIR)/band/round.safetensors
+	target/release/d2ah-train export --checkpoint $(DM_DIR)/band/round.safetensors --rows 24:96 \
+	  --out $(DM_DIR)/band/round.onnx
+	target/release/d2ah-train retune --model $(DM_DIR)/band/round.onnx --enemy-threshold 0.3925 \
+	  --fine-aim --fire-after 2 --out $(DM_DIR)/band/d2ah_deathmatch_band.onnx
 
 # D2AH-PPO on maps/train against 7 built-in bots with a bot-skill curriculum, from the
 # pre-trained weights; resumes when rerun. Export: DM_DIR/d2ah/model.onnx.
