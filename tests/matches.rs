@@ -1,19 +1,11 @@
 use d2ah_e2e::{
-    free_port, play_match, random_model, run_bin, spawn_host, venv_python, workspace_bin,
+    free_port, play_match, random_model, row, run_bin, spawn_host, venv_python, workspace_bin,
 };
 use std::path::Path;
 use std::time::{Duration, Instant};
 
 fn rows(report: &serde_json::Value) -> &Vec<serde_json::Value> {
     report["players"].as_array().unwrap()
-}
-
-/// The report's row of player `name`.
-fn row<'a>(report: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
-    rows(report)
-        .iter()
-        .find(|r| r["name"] == name)
-        .unwrap_or_else(|| panic!("no row for {name}: {report}"))
 }
 
 fn assert_frags_are_kills_minus_suicides(report: &serde_json::Value) {

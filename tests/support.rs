@@ -189,6 +189,16 @@ pub fn play_match(
     (read_json(report), out)
 }
 
+/// A match report's row of player `name`.
+pub fn row<'a>(report: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {
+    report["players"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["name"] == name)
+        .unwrap_or_else(|| panic!("no row for {name}: {report}"))
+}
+
 /// `Cpus_allowed_list` of every thread of process `pid`.
 pub fn thread_cpu_lists(pid: i32) -> Vec<String> {
     std::fs::read_dir(format!("/proc/{pid}/task"))

@@ -340,13 +340,7 @@ fn a_recording_of_a_screen_band_trains_a_model_that_plays_seeing_that_band() {
         Duration::from_secs(180),
     );
     assert_eq!(report["matches"][0]["status"], "completed", "{report}");
-    let ours = report["players"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["name"] == "D2AH")
-        .unwrap();
-    assert_eq!(ours["forfeit"], false, "{report}");
+    assert_eq!(d2ah_e2e::row(&report, "D2AH")["forfeit"], false, "{report}");
 }
 
 #[test]
