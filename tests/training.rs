@@ -312,7 +312,7 @@ fn a_recording_of_a_screen_band_trains_a_model_that_plays_seeing_that_band() {
     let (code, _, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(120));
     assert_ne!(code, Some(0));
     assert!(
-        stderr.contains("screen rows None") && stderr.contains("Some([24, 96])"),
+        stderr.contains("sees the whole screen") && stderr.contains("shows rows 24:96"),
         "{stderr}"
     );
 

@@ -210,6 +210,15 @@ impl ScreenSource {
     }
 }
 
+/// A band of source rows as the CLI writes it (`rows 24:96`), or `the whole screen`: for
+/// errors that name two views that differ.
+pub fn describe_rows(rows: Option<[u32; 2]>) -> String {
+    match rows {
+        Some([top, bottom]) => format!("rows {top}:{bottom}"),
+        None => "the whole screen".into(),
+    }
+}
+
 /// Where the model came from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainingRun {
@@ -342,6 +351,12 @@ impl ModelCard {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_band_is_described_as_the_cli_writes_it() {
+        assert_eq!(describe_rows(Some([24, 96])), "rows 24:96");
+        assert_eq!(describe_rows(None), "the whole screen");
+    }
 
     fn card() -> ModelCard {
         ModelCard::new(

@@ -21,7 +21,9 @@ use crate::write_atomically;
 use anyhow::{ensure, Context, Result};
 use candle_core::{DType, Device, Tensor, D};
 use d2ah_agent::actions::{masked_sample, ActionSpace};
-use d2ah_agent::contract::{aux_width, AUX_COUNT, HUD_DIM, RESOURCE_COLUMNS, WORKER_COUNT};
+use d2ah_agent::contract::{
+    aux_width, describe_rows, AUX_COUNT, HUD_DIM, RESOURCE_COLUMNS, WORKER_COUNT,
+};
 use d2ah_agent::masks::{action_mask, MaskInfo, FIELD_OF_VIEW_DEGREES, MASKED_LOGIT};
 use d2ah_agent::obs::{extend_mirrored, SCREEN_LEN};
 use d2ah_agent::options::{label_option, Worker};
@@ -248,9 +250,9 @@ impl Demos {
         );
         ensure!(
             self.rows == other.rows,
-            "demonstrations of different screen bands (rows {:?} against {:?}) cannot be pooled",
-            self.rows,
-            other.rows
+            "demonstrations of different screen bands ({} against {}) cannot be pooled",
+            describe_rows(self.rows),
+            describe_rows(other.rows)
         );
         match (&mut self.resource, other.resource) {
             (Some(mine), Some(theirs)) => mine.extend(theirs),
@@ -584,10 +586,10 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                 );
                 ensure!(
                     policy.card().inputs.screen_source.rows == config.rows,
-                    "student {}: it sees the screen rows {:?}, the recording {:?} (--rows)",
+                    "student {} sees {}, the recording {} (--rows)",
                     path.display(),
-                    policy.card().inputs.screen_source.rows,
-                    config.rows
+                    describe_rows(policy.card().inputs.screen_source.rows),
+                    describe_rows(config.rows)
                 );
                 let mut brain = Brain::new(policy, Sampling::Greedy, true);
                 let asked = StyleChoice {

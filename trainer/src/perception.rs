@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{ensure, Context, Result};
 use d2ah_agent::contract::{
-    AuxHead, AUX_COUNT, ENEMY_COLUMNS, HUD_DIM, SCREEN_HEIGHT, SCREEN_WIDTH,
+    describe_rows, AuxHead, AUX_COUNT, ENEMY_COLUMNS, HUD_DIM, SCREEN_HEIGHT, SCREEN_WIDTH,
 };
 use d2ah_agent::perception::{aim_column, enemy_column};
 use d2ah_bot::brain::{pixel_view, Aim};
@@ -284,11 +284,11 @@ pub fn measure(
     ensure!(!recording.is_empty(), "{}: no steps", demos.display());
     ensure!(
         recording.rows == policy.card().inputs.screen_source.rows,
-        "{} sees the screen rows {:?}, the recording {} shows {:?}",
+        "{} sees {}, the recording {} shows {}",
         model.display(),
-        policy.card().inputs.screen_source.rows,
+        describe_rows(policy.card().inputs.screen_source.rows),
         demos.display(),
-        recording.rows
+        describe_rows(recording.rows)
     );
     let width = recording.aux_width;
     let mut report = PerceptionReport {

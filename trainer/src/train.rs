@@ -14,7 +14,7 @@ use anyhow::{bail, ensure, Context, Result};
 use candle_core::{DType, Device, Tensor};
 use d2ah_agent::actions::{masked_sample, ActionSpace};
 use d2ah_agent::contract::{
-    ModelCard, ScreenSource, TrainingRun, AUX_COUNT, HUD_DIM, WORKER_COUNT,
+    describe_rows, ModelCard, ScreenSource, TrainingRun, AUX_COUNT, HUD_DIM, WORKER_COUNT,
 };
 use d2ah_agent::masks::{action_mask, MaskInfo, MASKED_LOGIT};
 use d2ah_agent::obs::SCREEN_LEN;
@@ -378,10 +378,10 @@ pub fn train(
         if let Some(rows) = crate::onnx::exported_rows(init)? {
             ensure!(
                 rows == config.rows,
-                "--init-from {} sees the screen rows {rows:?}, this run {:?}: give it the \
-                 same --rows",
+                "--init-from {} sees {}, this run {}: give it the same --rows",
                 init.display(),
-                config.rows
+                describe_rows(rows),
+                describe_rows(config.rows)
             );
         }
     }
