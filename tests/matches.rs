@@ -1,5 +1,5 @@
 use d2ah_e2e::{
-    free_port, play_match, random_model, row, run_bin, spawn_host, venv_python, workspace_bin,
+    free_port, play_match, random_model, row, run_bin, spawn_host, venv_python, workspace_bin, Peer,
 };
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -196,6 +196,79 @@ fn a_player_that_leaves_early_forfeits_a_completed_match() {
         !row(&report, "D2AH")["forfeit"].as_bool().unwrap(),
         "{report}"
     );
+}
+
+/// SIGTERM, what `timeout` and job schedulers send, stops a series as Ctrl-C does: the
+/// match in play is called off, its host, players and their engines end with it, and the
+/// report of what was played is still written. (Before, the host and players ran on alone.)
+#[test]
+fn a_terminated_series_ends_its_host_and_players_and_still_reports() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path(), 16);
+    let report = dir.path().join("report.json");
+    let port = free_port().to_string();
+    let series = Peer::spawn(
+        workspace_bin("d2ah-bot").to_str().unwrap(),
+        &[
+            "match",
+            "--model",
+            model.to_str().unwrap(),
+            "--map",
+            "cig.wad:map01",
+            "--seed",
+            "1",
+            "--seed",
+            "2",
+            "--bots",
+            "1",
+            "--timelimit",
+            "10",
+            "--port",
+            &port,
+            "--json",
+            report.to_str().unwrap(),
+        ],
+    );
+    let on_port = || {
+        vizdoom::process::all_engines()
+            .into_iter()
+            .filter(|pid| {
+                vizdoom::process::command_line(*pid)
+                    .is_some_and(|args| args.windows(2).any(|w| w[0] == "-port" && w[1] == port))
+            })
+            .count()
+    };
+    let started = Instant::now();
+    while on_port() < 2 {
+        assert!(
+            started.elapsed() < Duration::from_secs(120),
+            "the match never started"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    let signal = std::process::Command::new("kill")
+        .args(["-TERM", &series.pid().to_string()])
+        .status()
+        .unwrap();
+    assert!(signal.success());
+    let (code, out, err) = series.finish(Duration::from_secs(60));
+    assert_eq!(code, Some(0), "{out} {err}");
+    assert!(out.contains("interrupted: 1 of 2 matches played"), "{out}");
+    let report = d2ah_e2e::read_json(&report);
+    assert_eq!(report["matches"].as_array().unwrap().len(), 1, "{report}");
+    assert_eq!(report["matches"][0]["status"], "aborted", "{report}");
+    assert_eq!(
+        report["matches"][0]["detail"], "called off: the series was interrupted",
+        "{report}"
+    );
+    // Our processes all carry the temporary directory (the model, the host's report).
+    let ours = std::process::Command::new("pgrep")
+        .args(["-f", dir.path().to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(ours.stdout.is_empty(), "left running: {ours:?}");
+    assert_eq!(on_port(), 0, "engines left on port {port}");
 }
 
 /// Whether engine `pid` plays as `name` (its command line carries `+name NAME`).

@@ -282,7 +282,9 @@ fn play_match(
             map: map.label(),
             seed: Some(seed),
             status: MatchStatus::Aborted,
-            detail: if timed_out {
+            detail: if interrupted.load(Ordering::SeqCst) {
+                "called off: the series was interrupted".into()
+            } else if timed_out {
                 "the match watchdog fired".into()
             } else {
                 "the host died without a report".into()
