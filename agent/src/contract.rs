@@ -317,7 +317,8 @@ impl ModelCard {
         if let Some([top, bottom]) = source.rows {
             if top >= bottom || bottom > source.height {
                 return bad(format!(
-                    "screen rows {top}..{bottom} are not a band of the {} source rows",
+                    "{} are not a band of the {} source rows",
+                    describe_rows(source.rows),
                     source.height
                 ));
             }

@@ -553,11 +553,10 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         card.inputs.screen_source.height,
     ] = config.screen;
     card.inputs.screen_source.rows = config.rows;
-    card.validate().map_err(|e| {
-        anyhow::anyhow!(
-            "--screen {:?} with --rows {:?}: {e}",
-            config.screen,
-            config.rows
+    card.validate().with_context(|| {
+        format!(
+            "--screen {}x{} with --rows",
+            config.screen[0], config.screen[1]
         )
     })?;
     let arena = deathmatch_arena(

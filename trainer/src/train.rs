@@ -372,8 +372,7 @@ pub fn train(
         state.frames,
     );
     card.inputs.screen_source.rows = config.rows;
-    card.validate()
-        .with_context(|| format!("--rows {:?}", config.rows))?;
+    card.validate().context("--rows")?;
     if let Some(init) = &config.init_from {
         if let Some(rows) = crate::onnx::exported_rows(init)? {
             ensure!(
