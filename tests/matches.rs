@@ -167,7 +167,7 @@ fn a_player_killed_mid_match_is_a_forfeit_and_nothing_hangs() {
     assert!(
         vizdoom::process::all_engines()
             .iter()
-            .all(|pid| !engine_of_player(*pid, "Doomed")),
+            .all(|pid| !engine_with(*pid, "+name", "Doomed")),
         "the crashed bot's engine was reaped"
     );
 }
@@ -232,10 +232,7 @@ fn a_terminated_series_ends_its_host_and_players_and_still_reports() {
     let on_port = || {
         vizdoom::process::all_engines()
             .into_iter()
-            .filter(|pid| {
-                vizdoom::process::command_line(*pid)
-                    .is_some_and(|args| args.windows(2).any(|w| w[0] == "-port" && w[1] == port))
-            })
+            .filter(|pid| engine_with(*pid, "-port", &port))
             .count()
     };
     let started = Instant::now();
@@ -271,10 +268,11 @@ fn a_terminated_series_ends_its_host_and_players_and_still_reports() {
     assert_eq!(on_port(), 0, "engines left on port {port}");
 }
 
-/// Whether engine `pid` plays as `name` (its command line carries `+name NAME`).
-fn engine_of_player(pid: i32, name: &str) -> bool {
+/// Whether engine `pid` was started with `flag value` on its command line (`+name NAME`:
+/// it plays as NAME; `-port P`: it hosts or joins on P).
+fn engine_with(pid: i32, flag: &str, value: &str) -> bool {
     vizdoom::process::command_line(pid)
-        .is_some_and(|args| args.windows(2).any(|w| w[0] == "+name" && w[1] == name))
+        .is_some_and(|args| args.windows(2).any(|w| w[0] == flag && w[1] == value))
 }
 
 #[test]
@@ -333,7 +331,7 @@ fn our_bot_loads_the_hosts_wad_and_stays_in_the_match_to_its_end() {
         let found = vizdoom::process::all_engines()
             .into_iter()
             .find_map(|pid| {
-                engine_of_player(pid, "Loader").then(|| vizdoom::process::command_line(pid))
+                engine_with(pid, "+name", "Loader").then(|| vizdoom::process::command_line(pid))
             })
             .flatten();
         if let Some(args) = found {
