@@ -343,6 +343,86 @@ fn a_recording_of_a_screen_band_trains_a_model_that_plays_seeing_that_band() {
     assert_eq!(d2ah_e2e::row(&report, "D2AH")["forfeit"], false, "{report}");
 }
 
+/// A shipped one-frame model grown to see two frames (`pretrain --screen-frames 2`) fits a
+/// recording through each step's frame and the one before, says so in its card, is measured
+/// and plays from the frames the bot stacks; PPO runs, which keep no frame before, refuse it.
+#[test]
+fn a_model_grown_to_two_frames_fits_a_recording_and_plays_from_the_frames_the_bot_stacks() {
+    let dir = tempfile::tempdir().unwrap();
+    let demos = dir.path().join("demos");
+    let map = train01();
+    record_demos(&map, "1300", &demos, &[]);
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/d2ah_deathmatch.onnx");
+    let checkpoint = dir.path().join("two.safetensors");
+    let init = ["--init-from", shipped.to_str().unwrap()];
+    let grow = [
+        init[0],
+        init[1],
+        "--screen-frames",
+        "2",
+        "--epochs",
+        "1",
+        "--workers",
+    ];
+    pretrain(&[&demos], &checkpoint, &grow);
+    let report = read_json(&checkpoint.with_extension("json"));
+    assert_eq!(report["config"]["screen_frames"], 2, "{report}");
+    let model = dir.path().join("two.onnx");
+    export(&checkpoint, &model);
+    let policy = d2ah_bot::policy::Policy::load(&model).unwrap();
+    assert_eq!(policy.card().inputs.screen_frames, 2);
+    assert_eq!(policy.card().screen_shape(), [6, 72, 128]);
+    assert!(perception(&model, &demos, &[]).contains("enemy"));
+
+    // A policy of two frames does not shrink back to one.
+    let one = dir.path().join("one.safetensors");
+    let args = [
+        "--threads",
+        "1",
+        "pretrain",
+        "--demos",
+        demos.to_str().unwrap(),
+        "--out",
+        one.to_str().unwrap(),
+        "--init-from",
+        model.to_str().unwrap(),
+        "--screen-frames",
+        "1",
+        "--holdout",
+        "0.2",
+    ];
+    let (code, _, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(120));
+    assert_ne!(code, Some(0));
+    assert!(stderr.contains("only a one-frame policy grows"), "{stderr}");
+
+    let run = dir.path().join("run");
+    let args = [
+        "d2ah",
+        "--maps",
+        &map,
+        "--frames",
+        "128",
+        "--init-from",
+        model.to_str().unwrap(),
+        "--run-dir",
+        run.to_str().unwrap(),
+    ];
+    let (code, _, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(120));
+    assert_ne!(code, Some(0));
+    assert!(stderr.contains("sees 2 frames at once"), "{stderr}");
+
+    let (report, _) = d2ah_e2e::play_match(
+        &model,
+        "1",
+        "1",
+        &[],
+        &dir.path().join("report.json"),
+        Duration::from_secs(180),
+    );
+    assert_eq!(report["matches"][0]["status"], "completed", "{report}");
+    assert_eq!(d2ah_e2e::row(&report, "D2AH")["forfeit"], false, "{report}");
+}
+
 #[test]
 fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_saliency() {
     let dir = tempfile::tempdir().unwrap();

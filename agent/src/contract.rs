@@ -50,8 +50,21 @@ pub const SCREEN_CHANNELS: usize = 3;
 pub const SCREEN_HEIGHT: usize = 72;
 pub const SCREEN_WIDTH: usize = 128;
 pub const HUD_DIM: usize = 16;
-/// Per-sample shape of the `screen` input.
+/// Per-sample shape of one frame of the `screen` input.
 pub const SCREEN_SHAPE: [usize; 3] = [SCREEN_CHANNELS, SCREEN_HEIGHT, SCREEN_WIDTH];
+/// The most decisions' frames a `screen` input may stack ([`InputSpec::screen_frames`]).
+pub const MAX_SCREEN_FRAMES: u32 = 2;
+
+/// Per-sample shape of a `screen` input stacking `frames` decisions' frames along its
+/// channels, this decision's first: a moving enemy differs between them where a wall does
+/// not.
+pub fn screen_shape(frames: u32) -> [usize; 3] {
+    [
+        SCREEN_CHANNELS * frames as usize,
+        SCREEN_HEIGHT,
+        SCREEN_WIDTH,
+    ]
+}
 pub const WORKER_COUNT: usize = 4;
 /// Spatial size of the encoder's last feature maps (and so of the mask): conv 32 8x8/4,
 /// 64 4x4/2, 64 3x3/1 on 72x128 give 64 x 5 x 12.
@@ -176,6 +189,18 @@ pub struct InputSpec {
     pub screen_source: ScreenSource,
     /// Tics per agent step.
     pub frame_skip: u32,
+    /// How many decisions' frames the `screen` input stacks, this one's first, then the
+    /// one before ([`screen_shape`]); every model before session 29 sees one.
+    #[serde(default = "one_frame", skip_serializing_if = "is_one_frame")]
+    pub screen_frames: u32,
+}
+
+fn one_frame() -> u32 {
+    1
+}
+
+fn is_one_frame(frames: &u32) -> bool {
+    *frames == 1
 }
 
 /// One input tensor: its name and per-sample shape (the batch dimension N comes first in
@@ -256,6 +281,7 @@ impl ModelCard {
                 ],
                 screen_source,
                 frame_skip,
+                screen_frames: 1,
             },
             action_space,
             workers: Worker::ALL.iter().map(|w| w.name().to_string()).collect(),
@@ -266,6 +292,22 @@ impl ModelCard {
             enemy_threshold: 0.0,
             play: CardPlay::default(),
         }
+    }
+
+    /// The card of the same model fed `frames` decisions' frames: the count and the
+    /// `screen` input's shape, which must agree.
+    pub fn set_screen_frames(&mut self, frames: u32) {
+        self.inputs.screen_frames = frames;
+        for tensor in &mut self.inputs.tensors {
+            if tensor.name == INPUT_SCREEN {
+                tensor.shape = screen_shape(frames).to_vec();
+            }
+        }
+    }
+
+    /// The per-sample shape of its `screen` input.
+    pub fn screen_shape(&self) -> [usize; 3] {
+        screen_shape(self.inputs.screen_frames)
     }
 
     pub fn to_json(&self) -> Result<String> {
@@ -292,7 +334,7 @@ impl ModelCard {
         let mut seen = Vec::new();
         for tensor in &self.inputs.tensors {
             let expected = match tensor.name.as_str() {
-                INPUT_SCREEN => SCREEN_SHAPE.to_vec(),
+                INPUT_SCREEN => screen_shape(self.inputs.screen_frames).to_vec(),
                 INPUT_HUD => vec![HUD_DIM],
                 other => return Err(Error::ForbiddenInput(other.to_string())),
             };
@@ -329,6 +371,12 @@ impl ModelCard {
         }
         if self.inputs.frame_skip == 0 {
             return bad("frame skip 0".to_string());
+        }
+        if !(1..=MAX_SCREEN_FRAMES).contains(&self.inputs.screen_frames) {
+            return bad(format!(
+                "{} screen frames, where a model sees 1 to {MAX_SCREEN_FRAMES}",
+                self.inputs.screen_frames
+            ));
         }
         if self.play.fire_after == 0 {
             return bad("fire after 0 sightings".to_string());
@@ -409,6 +457,14 @@ mod tests {
             ModelCard::from_json(&band.to_json().unwrap()).unwrap(),
             band
         );
+        // A card of one frame says nothing of frames; one of two says so, and its shape.
+        assert!(!json.contains("screen_frames"));
+        assert_eq!(old.inputs.screen_frames, 1);
+        let mut two = card.clone();
+        two.set_screen_frames(2);
+        two.validate().unwrap();
+        assert_eq!(two.inputs.tensors[0].shape, [6, 72, 128]);
+        assert_eq!(ModelCard::from_json(&two.to_json().unwrap()).unwrap(), two);
     }
 
     #[test]
@@ -460,6 +516,16 @@ mod tests {
         let mut skip = card();
         skip.inputs.frame_skip = 0;
         assert!(matches!(skip.validate(), Err(Error::BadCard(_))));
+
+        let mut stacked = card();
+        stacked.inputs.screen_frames = 2;
+        assert!(
+            matches!(stacked.validate(), Err(Error::BadCard(_))),
+            "two frames with a one-frame shape"
+        );
+        let mut three = card();
+        three.set_screen_frames(3);
+        assert!(matches!(three.validate(), Err(Error::BadCard(_))));
 
         let mut never = card();
         never.play.fire_after = 0;

@@ -178,6 +178,42 @@ pub fn extend_mirrored<T: Copy>(out: &mut Vec<T>, screen: &[T]) {
     }
 }
 
+/// The `screen` input of a model that stacks `frames` decisions' frames
+/// (`contract::screen_shape`), kept from one decision to the next: this decision's frame
+/// first, then the one before, whatever came between (a death, a respawn). The first
+/// decision has no frame before it and sees its own in every place.
+#[derive(Debug, Clone)]
+pub struct ScreenStack {
+    input: Vec<f32>,
+    filled: bool,
+}
+
+impl ScreenStack {
+    pub fn new(frames: u32) -> ScreenStack {
+        ScreenStack {
+            input: vec![0.0; frames as usize * SCREEN_LEN],
+            filled: false,
+        }
+    }
+
+    /// The input for a decision whose own frame is `screen` ([`SCREEN_LEN`] values).
+    pub fn push(&mut self, screen: &[f32]) -> Result<&[f32]> {
+        check_len("screen frame", SCREEN_LEN, screen.len())?;
+        if self.filled {
+            // Each older frame moves one place back; the oldest drops out.
+            let len = self.input.len();
+            self.input.copy_within(..len - SCREEN_LEN, SCREEN_LEN);
+            self.input[..SCREEN_LEN].copy_from_slice(screen);
+        } else {
+            for place in self.input.chunks_exact_mut(SCREEN_LEN) {
+                place.copy_from_slice(screen);
+            }
+            self.filled = true;
+        }
+        Ok(&self.input)
+    }
+}
+
 fn check_len(what: &'static str, expected: usize, actual: usize) -> Result<()> {
     if expected == actual {
         Ok(())
@@ -330,6 +366,36 @@ pub fn hud_features(values: &[f64]) -> Result<[f32; HUD_DIM]> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_screen_stack_puts_this_frame_first_and_the_one_before_after_it() {
+        let frame = |v: f32| vec![v; SCREEN_LEN];
+        let mut one = ScreenStack::new(1);
+        assert_eq!(one.push(&frame(0.5)).unwrap(), &frame(0.5)[..]);
+        assert_eq!(one.push(&frame(0.25)).unwrap(), &frame(0.25)[..]);
+        let mut two = ScreenStack::new(2);
+        // The first decision sees its own frame twice.
+        assert_eq!(
+            two.push(&frame(0.5)).unwrap(),
+            &[frame(0.5), frame(0.5)].concat()[..]
+        );
+        assert_eq!(
+            two.push(&frame(0.25)).unwrap(),
+            &[frame(0.25), frame(0.5)].concat()[..]
+        );
+        assert_eq!(
+            two.push(&frame(1.0)).unwrap(),
+            &[frame(1.0), frame(0.25)].concat()[..]
+        );
+        assert!(matches!(
+            two.push(&[0.0; 3]),
+            Err(Error::BufferSize {
+                expected: SCREEN_LEN,
+                actual: 3,
+                ..
+            })
+        ));
+    }
+
     use super::*;
 
     #[test]

@@ -7,7 +7,7 @@ use d2ah_agent::actions::TURN;
 use d2ah_agent::actions::{masked_argmax, masked_sample};
 use d2ah_agent::contract::{AuxHead, CardPlay, AUX_COUNT, SCREEN_HEIGHT, SCREEN_WIDTH};
 use d2ah_agent::masks::{action_mask, fine_aim_per_tic, MaskInfo, Side, FIELD_OF_VIEW_DEGREES};
-use d2ah_agent::obs::Hud;
+use d2ah_agent::obs::{Hud, ScreenStack};
 use d2ah_agent::options::{Situation, Termination, Worker};
 use d2ah_agent::perception::{
     aim_bearing, aim_column, column_bearing, FrameInfo, ObjectClass, Sighting,
@@ -281,6 +281,8 @@ pub struct Brain {
     style: PlayStyle,
     /// Decisions in a row on which the heads saw an enemy (the held aim keeps the count).
     sightings: u32,
+    /// The frames the model sees at once, its card's `screen_frames`.
+    frames: ScreenStack,
 }
 
 /// The count of sightings in a row after a decision that `detected` an enemy or not, while
@@ -494,6 +496,7 @@ impl Brain {
         let enemy_threshold = policy.card().enemy_threshold;
         let style = PlayStyle::of_card(&policy.card().play);
         let space = policy.card().action_space.clone();
+        let frames = ScreenStack::new(policy.card().inputs.screen_frames);
         Brain {
             policy,
             termination: Termination::default(),
@@ -510,6 +513,7 @@ impl Brain {
             enemy_threshold,
             style,
             sightings: 0,
+            frames,
         }
     }
 
@@ -550,7 +554,7 @@ impl Brain {
     /// Decides one step from the policy input (`screen` in [0, 1], HUD features) and the
     /// parsed HUD.
     pub fn decide(&mut self, screen: &[f32], hud_features: &[f32], hud: Hud) -> Result<Decision> {
-        let out = self.policy.run(screen, hud_features)?;
+        let out = self.policy.run(self.frames.push(screen)?, hud_features)?;
         let aux_probabilities: Vec<f32> = out.aux_logits.iter().map(|&l| sigmoid(l)).collect();
         let PixelView {
             mut frame,

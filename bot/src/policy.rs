@@ -2,7 +2,7 @@
 use crate::{BotError, Result};
 use d2ah_agent::contract::{
     aux_width, ModelCard, HUD_DIM, INPUT_HUD, INPUT_SCREEN, MODEL_CARD_KEY, OUTPUTS,
-    OUTPUT_RESOURCE_LOGITS, RESOURCE_COLUMNS, SCREEN_SHAPE, WORKER_COUNT,
+    OUTPUT_RESOURCE_LOGITS, RESOURCE_COLUMNS, WORKER_COUNT,
 };
 use std::path::Path;
 use tract_onnx::prelude::*;
@@ -80,7 +80,7 @@ impl Policy {
             )));
         }
 
-        let [c, h, w] = SCREEN_SHAPE;
+        let [c, h, w] = card.screen_shape();
         let plan = tract_onnx::onnx()
             .model_for_proto_model(&proto)
             .and_then(|m| m.with_input_fact(0, f32::fact([1, c, h, w]).into()))
@@ -163,10 +163,11 @@ impl Policy {
         Ok(())
     }
 
-    /// One decision's forward pass: `screen` is `[3, 72, 128]` in [0, 1], `hud` the
-    /// normalised HUD features.
+    /// One decision's forward pass: `screen` is the card's screen shape in [0, 1]
+    /// (`[3, 72, 128]`, or the frames of [`obs::ScreenStack`](d2ah_agent::obs::ScreenStack)
+    /// for a model that sees more than one), `hud` the normalised HUD features.
     pub fn run(&self, screen: &[f32], hud: &[f32]) -> Result<PolicyOutput> {
-        let [c, h, w] = SCREEN_SHAPE;
+        let [c, h, w] = self.card.screen_shape();
         let screen = Tensor::from_shape(&[1, c, h, w], screen).map_err(inference)?;
         let hud = Tensor::from_shape(&[1, HUD_DIM], hud).map_err(inference)?;
         let outs = self

@@ -22,7 +22,8 @@ use anyhow::{ensure, Context, Result};
 use candle_core::{DType, Device, Tensor, D};
 use d2ah_agent::actions::{masked_sample, ActionSpace};
 use d2ah_agent::contract::{
-    aux_width, describe_rows, AUX_COUNT, HUD_DIM, RESOURCE_COLUMNS, WORKER_COUNT,
+    self, aux_width, describe_rows, screen_shape, AUX_COUNT, HUD_DIM, RESOURCE_COLUMNS,
+    WORKER_COUNT,
 };
 use d2ah_agent::masks::{action_mask, MaskInfo, FIELD_OF_VIEW_DEGREES, MASKED_LOGIT};
 use d2ah_agent::obs::{extend_mirrored, SCREEN_LEN};
@@ -218,6 +219,11 @@ pub struct Demos {
     /// The band of source rows the screens show (`ScreenSource::rows`); none: the whole
     /// screen. A model must see the same band to learn from or be measured on them.
     pub rows: Option<[u32; 2]>,
+    /// Per row, the row of the decision before it in the same game (its own at a
+    /// recording's first decisions), for models that see two frames. A recording
+    /// interleaves its envs' steps, so this is the row `envs` back (`demos.json` gives the
+    /// envs); none where that is unknown.
+    pub previous: Option<Vec<u32>>,
     pub sub_spaces: usize,
     pub total: usize,
 }
@@ -265,6 +271,14 @@ impl Demos {
         self.enemy_pixels = match (self.enemy_pixels.take(), other.enemy_pixels) {
             (Some(mut mine), Some(theirs)) => {
                 mine.extend(theirs);
+                Some(mine)
+            }
+            _ => None,
+        };
+        let offset = self.len() as u32;
+        self.previous = match (self.previous.take(), other.previous) {
+            (Some(mut mine), Some(theirs)) => {
+                mine.extend(theirs.iter().map(|&r| r + offset));
                 Some(mine)
             }
             _ => None,
@@ -328,6 +342,7 @@ impl Demos {
         } else {
             path.to_path_buf()
         };
+        let envs = recorded_envs(&file.with_file_name(SUMMARY_FILE));
         let mut t = candle_core::safetensors::load(&file, &Device::Cpu)
             .with_context(|| format!("reading demonstrations {}", file.display()))?;
         let mut take = |name: &str| {
@@ -393,20 +408,36 @@ impl Demos {
             resource: resource.map(|r| r.flatten_all()?.to_vec1()).transpose()?,
             enemy_pixels: enemy_pixels.map(|p| p.to_vec1()).transpose()?,
             rows,
+            previous: envs.map(|envs| previous_rows(n, envs)),
         })
     }
 
+    /// The rows whose screens a model of `frames` frames sees at row `r`, this one's first:
+    /// `r` and the decision before it.
+    pub(crate) fn frames_of(&self, r: usize, frames: u32) -> Result<Vec<usize>> {
+        if frames == 1 {
+            return Ok(vec![r]);
+        }
+        let previous = self.previous.as_ref().context(
+            "a model of two frames needs each step's previous one, which comes from the \
+             envs in the recording's demos.json: keep it beside demos.safetensors",
+        )?;
+        Ok(vec![r, previous[r] as usize])
+    }
+
     /// The policy inputs and targets of `rows`, the Attacker's weighing `attacker_weight` in
-    /// the losses, with the augmentations `augment` asks for.
+    /// the losses, with the augmentations `augment` asks for, for a policy that sees
+    /// `frames` decisions' frames (each augmented as its row is).
     fn batch(
         &self,
         rows: &[usize],
         attacker_weight: f32,
         augment: &mut Augment,
+        frames: u32,
     ) -> Result<DemoBatch> {
         let b = rows.len();
         let dev = &Device::Cpu;
-        let mut screen = Vec::with_capacity(b * SCREEN_LEN);
+        let mut screen = Vec::with_capacity(b * SCREEN_LEN * frames as usize);
         let mut flipped = Vec::with_capacity(SCREEN_LEN);
         let (w, s, t) = (self.aux_width, self.sub_spaces, self.total);
         let (mut aux, mut joint, mut allowed) = (
@@ -422,12 +453,10 @@ impl Demos {
             }
             joint.extend_from_slice(&self.joint[r * s..(r + 1) * s]);
             allowed.extend_from_slice(&self.allowed[r * t..(r + 1) * t]);
-            let mut bytes = &self.screen[r * SCREEN_LEN..(r + 1) * SCREEN_LEN];
+            let mut mirrored = false;
             if let Some((rng, mirror)) = augment.mirror.as_mut() {
                 if rng.unit() < 0.5 {
-                    flipped.clear();
-                    extend_mirrored(&mut flipped, bytes);
-                    bytes = &flipped;
+                    mirrored = true;
                     // This row's labels, just appended, mirrored where they lie.
                     let at = aux.len() - w;
                     mirror_aux(&mut aux[at..]);
@@ -439,9 +468,22 @@ impl Demos {
                     mirror_labels(&mut joint[at_joint..], &mut allowed[at_allowed..], mirror);
                 }
             }
-            match augment.recolour.as_mut() {
-                Some(rng) => extend_recoloured(&mut screen, bytes, rng),
-                None => extend_screen(&mut screen, bytes),
+            // Every frame of a row gets the row's colours.
+            let colours = augment.recolour.clone();
+            for (k, f) in self.frames_of(r, frames)?.into_iter().enumerate() {
+                let mut bytes = &self.screen[f * SCREEN_LEN..(f + 1) * SCREEN_LEN];
+                if mirrored {
+                    flipped.clear();
+                    extend_mirrored(&mut flipped, bytes);
+                    bytes = &flipped;
+                }
+                match (augment.recolour.as_mut(), &colours) {
+                    (Some(rng), _) if k == 0 => extend_recoloured(&mut screen, bytes, rng),
+                    (Some(_), Some(at_first)) => {
+                        extend_recoloured(&mut screen, bytes, &mut at_first.clone())
+                    }
+                    _ => extend_screen(&mut screen, bytes),
+                }
             }
         }
         let bias: Vec<f32> = allowed
@@ -466,7 +508,13 @@ impl Demos {
             .collect();
         Ok(DemoBatch {
             weight: Tensor::from_vec(weight, b, dev)?,
-            screen: Tensor::from_vec(screen, (b, 3, 72, 128), dev)?,
+            screen: Tensor::from_vec(
+                screen,
+                [b].into_iter()
+                    .chain(screen_shape(frames))
+                    .collect::<Vec<_>>(),
+                dev,
+            )?,
             hud: Tensor::from_vec(pick(&self.hud, HUD_DIM), (b, HUD_DIM), dev)?,
             option: Tensor::from_vec(option, (b, 1), dev)?,
             joint: Tensor::from_vec(joint, (b, self.sub_spaces), dev)?,
@@ -621,6 +669,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         resource: Some(Vec::new()),
         enemy_pixels: Some(Vec::new()),
         rows: config.rows,
+        previous: None,
         sub_spaces: space.sub_spaces.len(),
         total,
     };
@@ -847,6 +896,13 @@ pub struct PretrainConfig {
     #[serde(default)]
     #[arg(long, requires = "resource_columns", conflicts_with = "detector_only")]
     pub resources_only: bool,
+    /// Decisions' frames the policy sees at once: 2 stacks each step's frame with the one
+    /// before, so an enemy's move shows where a wall stays still. A one-frame
+    /// `--init-from` grows to two with zero weights for the frame before
+    /// (`Policy::with_screen_frames`). Unset: the `--init-from` policy's, or one.
+    #[serde(default)]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=contract::MAX_SCREEN_FRAMES as i64))]
+    pub screen_frames: Option<u32>,
 }
 
 impl PretrainConfig {
@@ -981,9 +1037,28 @@ pub fn pretrain(
         }
         None => Policy::new(PolicyConfig {
             enemy_columns,
+            screen_frames: config.screen_frames.unwrap_or(1),
             ..PolicyConfig::new(space.total(), config.seed)
         })?,
     };
+    let policy = match config.screen_frames {
+        Some(frames) if frames != policy.config().screen_frames => {
+            ensure!(
+                policy.config().screen_frames == 1,
+                "--screen-frames {frames}: the --init-from policy sees {} frames, and only a \
+                 one-frame policy grows",
+                policy.config().screen_frames
+            );
+            policy.with_screen_frames(frames)?
+        }
+        _ => policy,
+    };
+    let frames = policy.config().screen_frames;
+    ensure!(
+        frames == 1 || demos.previous.is_some(),
+        "a policy of {frames} frames needs each step's previous one, which comes from the \
+         envs in each recording's demos.json: keep it beside demos.safetensors"
+    );
     let policy = if config.column_detector && !policy.config().column_detector {
         ensure!(
             enemy_columns,
@@ -1047,7 +1122,7 @@ pub fn pretrain(
             if stop.load(Ordering::SeqCst) {
                 break;
             }
-            let batch = demos.batch(rows, config.attacker_weight, &mut augment)?;
+            let batch = demos.batch(rows, config.attacker_weight, &mut augment, frames)?;
             let losses = batch_losses(&policy, &batch, &offsets, space.total(), config)?;
             let loss = losses.total()?;
             loss_sum += loss.to_scalar::<f32>()?;
@@ -1214,7 +1289,8 @@ fn evaluate(
     let (mut resource_right, mut resource_count, mut resource_phantoms) = (0usize, 0usize, 0usize);
     for rows in heldout.chunks(config.batch) {
         // Unweighted: the held-out NLL stays the plain mean, comparable across runs.
-        let batch = demos.batch(rows, 1.0, &mut Augment::default())?;
+        let frames = policy.config().screen_frames;
+        let batch = demos.batch(rows, 1.0, &mut Augment::default(), frames)?;
         let losses = batch_losses(policy, &batch, offsets, total, config)?;
         nll += f64::from(losses.controller.to_scalar::<f32>()?) * rows.len() as f64;
         let predicted = losses.option_logits.argmax(D::Minus1)?.to_vec1::<u32>()?;
@@ -1284,6 +1360,26 @@ fn evaluate(
     })
 }
 
+/// The envs a recording's summary (`demos.json`) says it interleaved; none without one.
+fn recorded_envs(summary: &Path) -> Option<usize> {
+    let text = std::fs::read_to_string(summary).ok()?;
+    let value: serde_json::Value = serde_json::from_str(&text).ok()?;
+    value["config"]["envs"]
+        .as_u64()
+        .filter(|&envs| envs > 0)
+        .map(|envs| envs as usize)
+}
+
+/// Per row of a recording of `n` steps that interleaves `envs` games, the row of the same
+/// game's decision before (row `r` is env `r % envs`'s step `r / envs`; a game's first
+/// decisions are their own). The recording keeps no episode ends, so a new episode's first
+/// decision gets the last of the episode before: one step in about 1,300 of a 3-minute game.
+pub fn previous_rows(n: usize, envs: usize) -> Vec<u32> {
+    (0..n)
+        .map(|r| r.checked_sub(envs).unwrap_or(r) as u32)
+        .collect()
+}
+
 /// Appends one recorded byte screen to `out` as the policy's values in [0, 1].
 pub fn extend_screen(out: &mut Vec<f32>, screen: &[u8]) {
     out.extend(screen.iter().map(|&v| f32::from(v) / 255.0));
@@ -1344,9 +1440,51 @@ mod tests {
             resource: None,
             enemy_pixels: None,
             rows,
+            previous: None,
             sub_spaces: space.sub_spaces.len(),
             total: space.total(),
         }
+    }
+
+    #[test]
+    fn each_step_sees_its_own_games_step_before_and_pools_keep_them_apart() {
+        assert_eq!(previous_rows(5, 2), [0, 1, 0, 1, 2]);
+        assert_eq!(previous_rows(3, 1), [0, 0, 1]);
+        let (mut a, mut b) = (blank(4, None), blank(3, None));
+        a.previous = Some(previous_rows(4, 2));
+        b.previous = Some(previous_rows(3, 1));
+        // Distinct screens, so the stacked input shows which row each frame came from.
+        for (r, v) in a.screen.chunks_exact_mut(SCREEN_LEN).enumerate() {
+            v.fill(r as u8);
+        }
+        for (r, v) in b.screen.chunks_exact_mut(SCREEN_LEN).enumerate() {
+            v.fill(10 + r as u8);
+        }
+        a.extend(b).unwrap();
+        assert_eq!(a.previous.as_deref(), Some(&[0, 1, 0, 1, 4, 4, 5][..]));
+        let batch = a.batch(&[3, 6], 1.0, &mut Augment::default(), 2).unwrap();
+        assert_eq!(batch.screen.dims(), [2, 6, 72, 128]);
+        let firsts: Vec<f32> = (0..2)
+            .flat_map(|i| [0, 3].map(|c| batch.screen.get(i).unwrap().get(c).unwrap()))
+            .map(|plane| {
+                plane
+                    .flatten_all()
+                    .unwrap()
+                    .get(0)
+                    .unwrap()
+                    .to_scalar()
+                    .unwrap()
+            })
+            .collect();
+        let byte = |v: u8| f32::from(v) / 255.0;
+        assert_eq!(firsts, [byte(3), byte(1), byte(12), byte(11)]);
+        // Unknown games give a model of two frames nothing to see.
+        let mut unknown = blank(2, None);
+        assert!(unknown
+            .batch(&[1], 1.0, &mut Augment::default(), 2)
+            .is_err());
+        unknown.previous = Some(previous_rows(2, 2));
+        assert!(unknown.batch(&[1], 1.0, &mut Augment::default(), 1).is_ok());
     }
 
     #[test]

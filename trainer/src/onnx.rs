@@ -84,6 +84,18 @@ pub fn minimal_card(config: &PolicyConfig) -> String {
 pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, ExportError> {
     serde_json::from_str::<serde_json::Value>(card_json).map_err(ExportError::Card)?;
     let cfg = policy.config();
+    // The card says how many frames the graph's screen stacks, and the graph knows: a card
+    // copied from a one-frame model (`export --card`) is made to say what this one sees.
+    let card_json = &match contract::ModelCard::from_json(card_json) {
+        Ok(mut card) if card.inputs.screen_frames != cfg.screen_frames => {
+            card.set_screen_frames(cfg.screen_frames);
+            card.to_json().map_err(|source| ExportError::BadCard {
+                path: "the card to embed".into(),
+                source,
+            })?
+        }
+        _ => card_json.to_string(),
+    };
     if cfg.hud_dim != contract::HUD_DIM {
         return Err(ExportError::HudDim {
             found: cfg.hud_dim,
@@ -164,11 +176,7 @@ pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, Expo
         g.dense(&head.out, &hidden, Some(contract::OUTPUT_RESOURCE_LOGITS))?;
     }
 
-    let screen = [
-        contract::SCREEN_CHANNELS,
-        contract::SCREEN_HEIGHT,
-        contract::SCREEN_WIDTH,
-    ];
+    let screen = contract::screen_shape(cfg.screen_frames);
     let output_dims: [(&str, Vec<usize>); 5] = [
         (contract::OUTPUT_OPTION_LOGITS, vec![workers]),
         (
@@ -349,6 +357,7 @@ pub fn import_policy(path: &Path) -> Result<Policy, ExportError> {
             false => crate::policy::DETECTOR_CHANNELS,
         },
         resource_columns: found.contains_key(&format!("{RESOURCE_HEAD_PATH}.out.weight")),
+        screen_frames: (dim("encoder.conv1.weight", 1)? / contract::SCREEN_CHANNELS) as u32,
     };
     let policy = Policy::new(config)?;
     let mut tensors = HashMap::new();

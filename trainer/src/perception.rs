@@ -305,12 +305,18 @@ pub fn measure(
     let mut calls: Vec<Vec<(usize, Vec<bool>)>> = vec![Vec::new(); EnemyCall::ALL.len()];
     let (mut scores_present, mut scores_absent) = (Vec::new(), Vec::new());
     let mut sized = Vec::new();
+    let frames = policy.card().inputs.screen_frames;
     for row in 0..recording.len() {
         screen.clear();
-        extend_screen(
-            &mut screen,
-            &recording.screen[row * SCREEN_LEN..(row + 1) * SCREEN_LEN],
-        );
+        for f in recording
+            .frames_of(row, frames)
+            .with_context(|| format!("{}", demos.display()))?
+        {
+            extend_screen(
+                &mut screen,
+                &recording.screen[f * SCREEN_LEN..(f + 1) * SCREEN_LEN],
+            );
+        }
         let hud = &recording.hud[row * HUD_DIM..(row + 1) * HUD_DIM];
         let out = policy.run(&screen, hud)?;
         let view = pixel_view(&out.aux_logits, None, enemy_threshold, Aim::Coarse);

@@ -59,6 +59,14 @@ pub struct PolicyConfig {
     /// [`ResourceHead`]); checkpoints from before them have not.
     #[serde(default)]
     pub resource_columns: bool,
+    /// Decisions' frames the screen input stacks (`contract::screen_shape`); checkpoints
+    /// from before session 29 see one.
+    #[serde(default = "one_frame")]
+    pub screen_frames: u32,
+}
+
+fn one_frame() -> u32 {
+    1
 }
 
 impl PolicyConfig {
@@ -76,7 +84,13 @@ impl PolicyConfig {
             column_detector: false,
             detector_channels: DETECTOR_CHANNELS,
             resource_columns: false,
+            screen_frames: 1,
         }
+    }
+
+    /// Channels of the screen input: three per frame.
+    pub fn screen_channels(&self) -> usize {
+        contract::screen_shape(self.screen_frames)[0]
     }
 }
 
@@ -374,17 +388,16 @@ pub(crate) struct ColumnDetector {
 }
 
 impl ColumnDetector {
-    fn new(vb: &VarBuilder, width: usize, channels: usize) -> candle_core::Result<Self> {
+    fn new(
+        vb: &VarBuilder,
+        width: usize,
+        channels: usize,
+        screen_channels: usize,
+    ) -> candle_core::Result<Self> {
         let (relu, id) = (Activation::Relu, Activation::Identity);
         let c = channels;
         let convs = [
-            Conv::new(
-                &vb.pp("conv1"),
-                (contract::SCREEN_CHANNELS, c / 2, 5),
-                2,
-                2,
-                relu,
-            )?,
+            Conv::new(&vb.pp("conv1"), (screen_channels, c / 2, 5), 2, 2, relu)?,
             Conv::new(&vb.pp("conv2"), (c / 2, c, 3), 2, 1, relu)?,
             Conv::new(&vb.pp("conv3"), (c, c, 3), 1, 1, relu)?,
             Conv::new(&vb.pp("conv4"), (c, DETECTOR_CUES, 1), 1, 0, id)?,
@@ -394,7 +407,7 @@ impl ColumnDetector {
         Ok(Self { convs, mix })
     }
 
-    /// `[N, width]` logits from a screen batch `[N, 3, 72, 128]`.
+    /// `[N, width]` logits from a screen batch (`[N, 3, 72, 128]` for one frame).
     fn forward(&self, screen: &Tensor, backend: Backend) -> candle_core::Result<Tensor> {
         let cues = self
             .convs
@@ -437,7 +450,7 @@ impl Policy {
         let encoder = [
             Conv::new(
                 &enc.pp("conv1"),
-                (contract::SCREEN_CHANNELS, 32, 8),
+                (config.screen_channels(), 32, 8),
                 4,
                 0,
                 relu,
@@ -477,7 +490,12 @@ impl Policy {
         let detector = config
             .column_detector
             .then(|| {
-                ColumnDetector::new(&vb.pp(DETECTOR_PATH), aux_width, config.detector_channels)
+                ColumnDetector::new(
+                    &vb.pp(DETECTOR_PATH),
+                    aux_width,
+                    config.detector_channels,
+                    config.screen_channels(),
+                )
             })
             .transpose()?;
         let resource_head = config
@@ -529,7 +547,27 @@ impl Policy {
         })
     }
 
-    /// A policy of `config`, a superset of this one's parts, with this one's weights.
+    /// This one-frame policy made to see `frames` decisions' frames: the filters that read
+    /// the screen (the encoder's first conv, and the detector's if it has one) get zero
+    /// weights for the frames before, and every other weight is copied, so it computes the
+    /// same until training finds a use for them.
+    pub fn with_screen_frames(&self, frames: u32) -> Result<Policy, PolicyError> {
+        if self.config.screen_frames != 1 {
+            return Err(candle_core::Error::Msg(format!(
+                "the policy sees {} frames already; only a one-frame policy is grown",
+                self.config.screen_frames
+            ))
+            .into());
+        }
+        self.grown(PolicyConfig {
+            screen_frames: frames,
+            ..self.config.clone()
+        })
+    }
+
+    /// A policy of `config`, a superset of this one's parts, with this one's weights; a
+    /// screen filter of more channels keeps this one's in its first channels and zeros in
+    /// the rest.
     fn grown(&self, config: PolicyConfig) -> Result<Policy, PolicyError> {
         let policy = Policy::new(config)?;
         let mut tensors: HashMap<String, Tensor> = policy
@@ -538,9 +576,19 @@ impl Policy {
             .map(|(name, var)| var.as_tensor().copy().map(|t| (name, t)))
             .collect::<candle_core::Result<_>>()?;
         for (name, var) in self.named_vars() {
-            tensors.insert(name, var.as_tensor().clone());
+            let mine = var.as_tensor();
+            let theirs = &tensors[&name];
+            let tensor = if mine.rank() == 4 && mine.dim(1)? < theirs.dim(1)? {
+                let extra = theirs.dim(1)? - mine.dim(1)?;
+                let (out, _, kh, kw) = mine.dims4()?;
+                let zeros = Tensor::zeros((out, extra, kh, kw), DType::F32, &Device::Cpu)?;
+                Tensor::cat(&[mine, &zeros], 1)?
+            } else {
+                mine.clone()
+            };
+            tensors.insert(name, tensor);
         }
-        policy.set_tensors("the policy before its detector", tensors)?;
+        policy.set_tensors("the policy before it grew", tensors)?;
         Ok(policy)
     }
 
@@ -585,13 +633,10 @@ impl Policy {
             .collect()
     }
 
-    /// f(s): the encoder's feature maps of a screen batch `[N, 3, 72, 128]`.
+    /// f(s): the encoder's feature maps of a screen batch (`[N, 3, 72, 128]` for one frame,
+    /// three more channels for each frame before).
     pub fn features(&self, screen: &Tensor) -> candle_core::Result<Tensor> {
-        let want = [
-            contract::SCREEN_CHANNELS,
-            contract::SCREEN_HEIGHT,
-            contract::SCREEN_WIDTH,
-        ];
+        let want = contract::screen_shape(self.config.screen_frames);
         if screen.rank() != 4 || screen.dims()[1..] != want {
             bail!("screen must be [N, {want:?}], got {:?}", screen.dims())
         }
@@ -857,6 +902,42 @@ mod tests {
         let w = |p: &Policy| p.encoder[0].w.clone();
         assert_eq!(max_diff(&w(&a), &w(&b)), 0.0);
         assert!(max_diff(&w(&a), &w(&c)) > 0.0);
+    }
+
+    #[test]
+    fn a_policy_grown_to_two_frames_starts_as_it_was_and_learns_from_the_frame_before() {
+        let one = Policy::new(PolicyConfig::new(24, 3))
+            .unwrap()
+            .with_column_detector(DETECTOR_CHANNELS)
+            .unwrap();
+        let two = one.with_screen_frames(2).unwrap();
+        assert_eq!(two.config().screen_frames, 2);
+        assert_eq!(two.encoder[0].w.dims(), [32, 6, 8, 8]);
+        let (screen, hud) = sample_inputs(2, contract::HUD_DIM, 5).unwrap();
+        let (before, _) = sample_inputs(2, contract::HUD_DIM, 6).unwrap();
+        let stacked = Tensor::cat(&[&screen, &before], 1).unwrap();
+        let (a, b) = (
+            one.forward(&screen, &hud).unwrap(),
+            two.forward(&stacked, &hud).unwrap(),
+        );
+        // The frame before does not count until training finds a use for it.
+        assert!(max_diff(&a.aux_logits, &b.aux_logits) < 1e-5);
+        assert!(max_diff(&a.action_logits, &b.action_logits) < 1e-5);
+        // One frame is not what the grown policy reads, and it grows only once.
+        assert!(two.forward(&screen, &hud).is_err());
+        assert!(two.with_screen_frames(2).is_err());
+        // Its zero weights for the frame before get a gradient.
+        let grads = b
+            .aux_logits
+            .sqr()
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        let g = grads.get(&two.encoder[0].w).unwrap();
+        let later = g.narrow(1, 3, 3).unwrap().abs().unwrap().sum_all().unwrap();
+        assert!(later.to_scalar::<f32>().unwrap() > 0.0);
     }
 
     /// The kernels backend computes the same outputs and gradients as candle's stock ops.

@@ -8,8 +8,10 @@ use crate::policy::Policy;
 use anyhow::{ensure, Context, Result};
 use candle_core::{Device, Tensor, Var};
 use d2ah_agent::actions::ActionSpace;
-use d2ah_agent::contract::{MASK_HEIGHT, MASK_WIDTH, SCREEN_HEIGHT, SCREEN_WIDTH};
-use d2ah_agent::obs::SCREEN_LEN;
+use d2ah_agent::contract::{
+    screen_shape, MASK_HEIGHT, MASK_WIDTH, SCREEN_CHANNELS, SCREEN_HEIGHT, SCREEN_WIDTH,
+};
+use d2ah_agent::obs::{ScreenStack, SCREEN_LEN};
 use d2ah_agent::options::label_option;
 use d2ah_agent::perception::nearest_source;
 use d2ah_agent::rng::SplitMix64;
@@ -60,7 +62,10 @@ pub fn write_saliency(config: &SaliencyConfig) -> Result<Vec<PathBuf>> {
     let mut rng = SplitMix64::new(config.seed);
     let mut written = Vec::new();
     let mut step = 0usize;
+    // A model of two frames sees each pictured frame with the step's before it.
+    let mut stack = ScreenStack::new(policy.config().screen_frames);
     while written.len() < config.frames {
+        let input = stack.push(&env.obs()[..SCREEN_LEN])?.to_vec();
         let enemy_in_view = env.extras()[0]
             .frame
             .as_ref()
@@ -72,7 +77,7 @@ pub fn write_saliency(config: &SaliencyConfig) -> Result<Vec<PathBuf>> {
                 .depth
                 .clone()
                 .context("the engine gave no depth buffer")?;
-            let (mask, grad) = mask_and_gradient(&policy, &screen)?;
+            let (mask, grad) = mask_and_gradient(&policy, &input)?;
             let path = config
                 .out
                 .join(format!("frame_{:04}.png", written.len() + 1));
@@ -94,12 +99,14 @@ pub fn write_saliency(config: &SaliencyConfig) -> Result<Vec<PathBuf>> {
     Ok(written)
 }
 
-/// m(s) `[MASK_HEIGHT * MASK_WIDTH]` and |grad_s sum m(s)| reduced over colour channels by
-/// the maximum `[SCREEN_HEIGHT * SCREEN_WIDTH]`, for one screen in the policy's layout.
+/// m(s) `[MASK_HEIGHT * MASK_WIDTH]` and |grad_s sum m(s)| reduced over the colour
+/// channels of this decision's frame by the maximum `[SCREEN_HEIGHT * SCREEN_WIDTH]`, for
+/// one screen input in the policy's layout (its frames stacked, this one's first).
 pub fn mask_and_gradient(policy: &Policy, screen: &[f32]) -> Result<(Vec<f32>, Vec<f32>)> {
+    let shape = screen_shape(policy.config().screen_frames);
     let input = Var::from_tensor(&Tensor::from_slice(
         screen,
-        (1, 3, SCREEN_HEIGHT, SCREEN_WIDTH),
+        [1].into_iter().chain(shape).collect::<Vec<_>>(),
         &Device::Cpu,
     )?)?;
     let mask = policy.mask(&policy.features(input.as_tensor())?)?;
@@ -107,6 +114,7 @@ pub fn mask_and_gradient(policy: &Policy, screen: &[f32]) -> Result<(Vec<f32>, V
     let grad = grads
         .get(input.as_tensor())
         .context("the mask does not depend on the screen")?
+        .narrow(1, 0, SCREEN_CHANNELS)?
         .abs()?
         .squeeze(0)?
         .max(0)?
@@ -177,6 +185,12 @@ mod tests {
         assert_eq!(grad.len(), SCREEN_HEIGHT * SCREEN_WIDTH);
         assert!(grad.iter().all(|g| g.is_finite() && *g >= 0.0));
         assert!(grad.iter().filter(|g| **g > 0.0).count() > grad.len() / 2);
+        // A model of two frames is read from both, and pictured on this decision's.
+        let two = policy.with_screen_frames(2).unwrap();
+        let stacked = [screen.clone(), screen.iter().map(|v| 1.0 - v).collect()].concat();
+        let (mask2, grad2) = mask_and_gradient(&two, &stacked).unwrap();
+        assert_eq!((mask2.len(), grad2.len()), (mask.len(), grad.len()));
+        assert!(mask_and_gradient(&two, &screen).is_err());
         let img = panels(&screen, &vec![7u8; grad.len()], &mask, &grad);
         assert_eq!(img.height(), SCREEN_HEIGHT as u32 * SCALE);
         assert_eq!(

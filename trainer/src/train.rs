@@ -389,11 +389,17 @@ pub fn train(
     } else {
         let mut shape = PolicyConfig::new(total, config.seed);
         if let Some(init) = &config.init_from {
+            let given = crate::onnx::load_policy(init)
+                .with_context(|| format!("reading pre-trained weights {}", init.display()))?;
+            ensure!(
+                given.config().screen_frames == 1,
+                "--init-from {} sees {} frames at once; ppo and d2ah runs train policies of \
+                 one frame, as their rollouts keep no frame before (`pretrain` fits the others)",
+                init.display(),
+                given.config().screen_frames
+            );
             // A model given a column detector goes on with it.
-            shape.column_detector = crate::onnx::load_policy(init)
-                .with_context(|| format!("reading pre-trained weights {}", init.display()))?
-                .config()
-                .column_detector;
+            shape.column_detector = given.config().column_detector;
         }
         let p = Policy::new(shape)?;
         if let Some(init) = &config.init_from {
