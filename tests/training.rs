@@ -312,7 +312,8 @@ fn a_recording_of_a_screen_band_trains_a_model_that_plays_seeing_that_band() {
     let (code, _, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(120));
     assert_ne!(code, Some(0));
     assert!(
-        stderr.contains("sees the whole screen") && stderr.contains("shows rows 24:96"),
+        stderr.contains("sees the whole 160x120 screen")
+            && stderr.contains("shows rows 24:96 of 160x120"),
         "{stderr}"
     );
 

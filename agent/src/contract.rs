@@ -226,11 +226,47 @@ pub struct ScreenSource {
 }
 
 impl ScreenSource {
+    /// The screen's size and the band of it the policy sees.
+    pub fn screen_view(&self) -> ScreenView {
+        ScreenView {
+            size: Some([self.width, self.height]),
+            rows: self.rows,
+        }
+    }
+
     /// The rows the policy sees, as the first and the count.
     pub fn view(&self) -> (usize, usize) {
         match self.rows {
             Some([top, bottom]) => (top as usize, bottom.saturating_sub(top) as usize),
             None => (0, self.height as usize),
+        }
+    }
+}
+
+/// What a model or a recording sees of the engine's screen: the screen's size, where it is
+/// known (a recording without its `demos.json` does not say), and the band of its rows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ScreenView {
+    pub size: Option<[u32; 2]>,
+    pub rows: Option<[u32; 2]>,
+}
+
+impl ScreenView {
+    /// Whether the two see the same: one band, of screens of one size where both are
+    /// known. A model must see what a recording shows to learn from it or be measured on it.
+    pub fn agrees(&self, other: &ScreenView) -> bool {
+        self.rows == other.rows
+            && (self.size.is_none() || other.size.is_none() || self.size == other.size)
+    }
+}
+
+/// As the CLI writes it: `rows 24:96 of 160x120`, `the whole 320x240 screen`.
+impl std::fmt::Display for ScreenView {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match (self.size, self.rows) {
+            (Some([w, h]), None) => write!(f, "the whole {w}x{h} screen"),
+            (Some([w, h]), rows) => write!(f, "{} of {w}x{h}", describe_rows(rows)),
+            (None, rows) => f.write_str(&describe_rows(rows)),
         }
     }
 }
@@ -405,6 +441,18 @@ mod tests {
     fn a_band_is_described_as_the_cli_writes_it() {
         assert_eq!(describe_rows(Some([24, 96])), "rows 24:96");
         assert_eq!(describe_rows(None), "the whole screen");
+        let view = |size, rows| ScreenView { size, rows };
+        let (small, big) = (Some([160, 120]), Some([320, 240]));
+        assert_eq!(view(small, None).to_string(), "the whole 160x120 screen");
+        assert_eq!(
+            view(big, Some([72, 168])).to_string(),
+            "rows 72:168 of 320x240"
+        );
+        assert_eq!(view(None, Some([24, 96])).to_string(), "rows 24:96");
+        // A view agrees with one of the same band, of the same screen or of one unknown.
+        assert!(view(small, Some([24, 96])).agrees(&view(None, Some([24, 96]))));
+        assert!(!view(small, Some([24, 96])).agrees(&view(big, Some([24, 96]))));
+        assert!(!view(small, None).agrees(&view(small, Some([24, 96]))));
     }
 
     fn card() -> ModelCard {

@@ -22,8 +22,7 @@ use anyhow::{ensure, Context, Result};
 use candle_core::{DType, Device, Tensor, D};
 use d2ah_agent::actions::{masked_sample, ActionSpace};
 use d2ah_agent::contract::{
-    self, aux_width, describe_rows, screen_shape, AUX_COUNT, HUD_DIM, RESOURCE_COLUMNS,
-    WORKER_COUNT,
+    self, aux_width, screen_shape, ScreenView, AUX_COUNT, HUD_DIM, RESOURCE_COLUMNS, WORKER_COUNT,
 };
 use d2ah_agent::masks::{action_mask, MaskInfo, FIELD_OF_VIEW_DEGREES, MASKED_LOGIT};
 use d2ah_agent::obs::{extend_mirrored, SCREEN_LEN};
@@ -224,6 +223,9 @@ pub struct Demos {
     /// interleaves its envs' steps, so this is the row `envs` back (`demos.json` gives the
     /// envs); none where that is unknown.
     pub previous: Option<Vec<u32>>,
+    /// The engine screen, width and height, the screens were resized from (`demos
+    /// --screen`, kept in `demos.json`); none where that is unknown.
+    pub screen_size: Option<[u32; 2]>,
     pub sub_spaces: usize,
     pub total: usize,
 }
@@ -235,6 +237,14 @@ impl Demos {
 
     pub fn is_empty(&self) -> bool {
         self.option.is_empty()
+    }
+
+    /// What of the engine's screen the recording shows.
+    pub fn view(&self) -> ScreenView {
+        ScreenView {
+            size: self.screen_size,
+            rows: self.rows,
+        }
     }
 
     /// Appends `other`'s rows (aggregating DAgger rounds); both must share the action space.
@@ -255,11 +265,12 @@ impl Demos {
             other.aux_width
         );
         ensure!(
-            self.rows == other.rows,
-            "demonstrations of different screen bands ({} against {}) cannot be pooled",
-            describe_rows(self.rows),
-            describe_rows(other.rows)
+            self.view().agrees(&other.view()),
+            "demonstrations of different views of the screen ({} against {}) cannot be pooled",
+            self.view(),
+            other.view()
         );
+        self.screen_size = self.screen_size.or(other.screen_size);
         match (&mut self.resource, other.resource) {
             (Some(mine), Some(theirs)) => mine.extend(theirs),
             (None, None) => {}
@@ -342,7 +353,7 @@ impl Demos {
         } else {
             path.to_path_buf()
         };
-        let envs = recorded_envs(&file.with_file_name(SUMMARY_FILE));
+        let recorded = recorded_config(&file.with_file_name(SUMMARY_FILE));
         let mut t = candle_core::safetensors::load(&file, &Device::Cpu)
             .with_context(|| format!("reading demonstrations {}", file.display()))?;
         let mut take = |name: &str| {
@@ -408,7 +419,11 @@ impl Demos {
             resource: resource.map(|r| r.flatten_all()?.to_vec1()).transpose()?,
             enemy_pixels: enemy_pixels.map(|p| p.to_vec1()).transpose()?,
             rows,
-            previous: envs.map(|envs| previous_rows(n, envs)),
+            previous: recorded
+                .as_ref()
+                .filter(|c| c.envs > 0)
+                .map(|c| previous_rows(n, c.envs)),
+            screen_size: recorded.map(|c| c.screen),
         })
     }
 
@@ -631,12 +646,15 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                     "student {}: its action space is not the deathmatch space",
                     path.display()
                 );
+                let sees = policy.card().inputs.screen_source.screen_view();
+                let shows = ScreenView {
+                    size: Some(config.screen),
+                    rows: config.rows,
+                };
                 ensure!(
-                    policy.card().inputs.screen_source.rows == config.rows,
-                    "student {} sees {}, the recording {} (--rows)",
+                    sees.agrees(&shows),
+                    "student {} sees {sees}, the recording {shows} (--screen, --rows)",
                     path.display(),
-                    describe_rows(policy.card().inputs.screen_source.rows),
-                    describe_rows(config.rows)
                 );
                 let mut brain = Brain::new(policy, Sampling::Greedy, true);
                 let asked = StyleChoice {
@@ -670,6 +688,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         enemy_pixels: Some(Vec::new()),
         rows: config.rows,
         previous: None,
+        screen_size: Some(config.screen),
         sub_spaces: space.sub_spaces.len(),
         total,
     };
@@ -1360,14 +1379,16 @@ fn evaluate(
     })
 }
 
-/// The envs a recording's summary (`demos.json`) says it interleaved; none without one.
-fn recorded_envs(summary: &Path) -> Option<usize> {
+/// How a recording was made, from its summary (`demos.json`); none without a readable one.
+fn recorded_config(summary: &Path) -> Option<DemoConfig> {
+    #[derive(Deserialize)]
+    struct Summary {
+        config: DemoConfig,
+    }
     let text = std::fs::read_to_string(summary).ok()?;
-    let value: serde_json::Value = serde_json::from_str(&text).ok()?;
-    value["config"]["envs"]
-        .as_u64()
-        .filter(|&envs| envs > 0)
-        .map(|envs| envs as usize)
+    serde_json::from_str::<Summary>(&text)
+        .ok()
+        .map(|s| s.config)
 }
 
 /// Per row of a recording of `n` steps that interleaves `envs` games, the row of the same
@@ -1441,6 +1462,7 @@ mod tests {
             enemy_pixels: None,
             rows,
             previous: None,
+            screen_size: None,
             sub_spaces: space.sub_spaces.len(),
             total: space.total(),
         }
@@ -1501,8 +1523,23 @@ mod tests {
         band.extend(blank(1, Some([24, 96]))).unwrap();
         assert_eq!(band.len(), 3);
         let refused = band.extend(blank(1, None)).unwrap_err().to_string();
-        assert!(refused.contains("different screen bands"), "{refused}");
+        assert!(
+            refused.contains("(rows 24:96 against the whole screen)"),
+            "{refused}"
+        );
         assert_eq!(band.len(), 3, "a refused pool adds nothing");
+        // The same band of screens of two sizes does not pool either; of one size, or
+        // of one unknown, it does.
+        band.screen_size = Some([160, 120]);
+        let mut finer = blank(1, Some([24, 96]));
+        finer.screen_size = Some([320, 240]);
+        let refused = band.extend(finer).unwrap_err().to_string();
+        assert!(
+            refused.contains("(rows 24:96 of 160x120 against rows 24:96 of 320x240)"),
+            "{refused}"
+        );
+        band.extend(blank(1, Some([24, 96]))).unwrap();
+        assert_eq!((band.len(), band.screen_size), (4, Some([160, 120])));
     }
 
     #[test]

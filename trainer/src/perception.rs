@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{ensure, Context, Result};
 use d2ah_agent::contract::{
-    describe_rows, AuxHead, AUX_COUNT, ENEMY_COLUMNS, HUD_DIM, SCREEN_HEIGHT, SCREEN_WIDTH,
+    AuxHead, AUX_COUNT, ENEMY_COLUMNS, HUD_DIM, SCREEN_HEIGHT, SCREEN_WIDTH,
 };
 use d2ah_agent::perception::{aim_column, enemy_column};
 use d2ah_bot::brain::{pixel_view, Aim};
@@ -282,13 +282,13 @@ pub fn measure(
     let enemy_threshold = enemy_threshold.unwrap_or(policy.card().enemy_threshold);
     let recording = Demos::load(demos)?;
     ensure!(!recording.is_empty(), "{}: no steps", demos.display());
+    let sees = policy.card().inputs.screen_source.screen_view();
     ensure!(
-        recording.rows == policy.card().inputs.screen_source.rows,
-        "{} sees {}, the recording {} shows {}",
+        sees.agrees(&recording.view()),
+        "{} sees {sees}, the recording {} shows {}",
         model.display(),
-        describe_rows(policy.card().inputs.screen_source.rows),
         demos.display(),
-        describe_rows(recording.rows)
+        recording.view()
     );
     let width = recording.aux_width;
     let mut report = PerceptionReport {
