@@ -242,6 +242,24 @@ fn pretrain(demos: &[&Path], out: &Path, extra: &[&str]) -> (String, String) {
     (stdout, stderr)
 }
 
+/// `d2ah-train pretrain` on `demos`, a fifth held out, plus `extra`, asserted to fail;
+/// returns its stderr, which says why.
+fn refused_pretrain(demos: &Path, out: &Path, extra: &[&str]) -> String {
+    let mut args = vec![
+        "pretrain",
+        "--demos",
+        demos.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--holdout",
+        "0.2",
+    ];
+    args.extend_from_slice(extra);
+    let (code, _, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(120));
+    assert_ne!(code, Some(0), "{args:?}");
+    stderr
+}
+
 /// `d2ah-train export` of a checkpoint to an ONNX file, with the minimal card.
 /// `d2ah-train perception` of `model` on the recording `demos`, plus `extra`, asserted to
 /// succeed; returns its stdout.
@@ -377,23 +395,13 @@ fn a_model_grown_to_two_frames_fits_a_recording_and_plays_from_the_frames_the_bo
 
     // A policy of two frames does not shrink back to one.
     let one = dir.path().join("one.safetensors");
-    let args = [
-        "--threads",
-        "1",
-        "pretrain",
-        "--demos",
-        demos.to_str().unwrap(),
-        "--out",
-        one.to_str().unwrap(),
+    let shrink = [
         "--init-from",
         model.to_str().unwrap(),
         "--screen-frames",
         "1",
-        "--holdout",
-        "0.2",
     ];
-    let (code, _, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(120));
-    assert_ne!(code, Some(0));
+    let stderr = refused_pretrain(&demos, &one, &shrink);
     assert!(stderr.contains("only a one-frame policy grows"), "{stderr}");
 
     let run = dir.path().join("run");
@@ -495,22 +503,7 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         "{first} against {epochs:?}"
     );
     let missing = dir.path().join("no-such.safetensors");
-    let (code, _, stderr) = run_bin(
-        "d2ah-train",
-        &[
-            "pretrain",
-            "--demos",
-            demos.to_str().unwrap(),
-            "--out",
-            again.to_str().unwrap(),
-            "--holdout",
-            "0.2",
-            "--init-from",
-            missing.to_str().unwrap(),
-        ],
-        Duration::from_secs(120),
-    );
-    assert_ne!(code, Some(0));
+    let stderr = refused_pretrain(&demos, &again, &["--init-from", missing.to_str().unwrap()]);
     assert!(
         stderr.contains("--init-from") && stderr.contains("no-such"),
         "{stderr}"
@@ -675,19 +668,7 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         ("--resources-only", "--resource-columns"),
         ("--detector-only", "--column-detector"),
     ] {
-        let (code, _, stderr) = run_bin(
-            "d2ah-train",
-            &[
-                "pretrain",
-                "--demos",
-                dagger.to_str().unwrap(),
-                "--out",
-                detected.to_str().unwrap(),
-                alone,
-            ],
-            Duration::from_secs(60),
-        );
-        assert_ne!(code, Some(0), "{alone}");
+        let stderr = refused_pretrain(&dagger, &detected, &[alone]);
         assert!(stderr.contains(part), "{alone}: {stderr}");
     }
 

@@ -844,6 +844,11 @@ mod tests {
     use super::*;
     use crate::bench::{sample_inputs, with_live_detectors};
 
+    /// The gradients of the sum of `t`'s squares.
+    fn squares_backward(t: &Tensor) -> candle_core::backprop::GradStore {
+        t.sqr().unwrap().sum_all().unwrap().backward().unwrap()
+    }
+
     fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
         assert_eq!(a.dims(), b.dims());
         let d = (a - b).unwrap().abs().unwrap().flatten_all().unwrap();
@@ -927,14 +932,7 @@ mod tests {
         assert!(two.forward(&screen, &hud).is_err());
         assert!(two.with_screen_frames(2).is_err());
         // Its zero weights for the frame before get a gradient.
-        let grads = b
-            .aux_logits
-            .sqr()
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .backward()
-            .unwrap();
+        let grads = squares_backward(&b.aux_logits);
         let g = grads.get(&two.encoder[0].w).unwrap();
         let later = g.narrow(1, 3, 3).unwrap().abs().unwrap().sum_all().unwrap();
         assert!(later.to_scalar::<f32>().unwrap() > 0.0);
@@ -958,14 +956,7 @@ mod tests {
         let out = live.forward_for(&screen, &hud, Fit::DetectorOnly).unwrap();
         assert!(max_diff(&out.aux_logits, &a.aux_logits) > 0.0);
         assert_eq!(max_diff(&out.option_logits, &a.option_logits), 0.0);
-        let grads = out
-            .aux_logits
-            .sqr()
-            .unwrap()
-            .sum_all()
-            .unwrap()
-            .backward()
-            .unwrap();
+        let grads = squares_backward(&out.aux_logits);
         let detector: Vec<String> = live
             .named_vars()
             .into_iter()
