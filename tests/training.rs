@@ -291,6 +291,32 @@ fn export(checkpoint: &Path, out: &Path) {
 
 /// A model trained on a band of the screen (`demos --rows`, `export --rows`) sees that band
 /// in perception and in play; a model of the whole screen is refused that recording.
+/// A `d2ah` run seeded from `model` that must fail before training; its stderr.
+fn refused_d2ah_run(map: &str, model: &Path, run: &Path) -> String {
+    let args = [
+        "d2ah",
+        "--maps",
+        map,
+        "--frames",
+        "128",
+        "--init-from",
+        model.to_str().unwrap(),
+        "--run-dir",
+        run.to_str().unwrap(),
+    ];
+    let (code, _, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(120));
+    assert_ne!(code, Some(0), "{stderr}");
+    stderr
+}
+
+/// `model` plays a one-minute match on cig.wad MAP01 against one built-in bot to its end,
+/// without forfeit.
+fn plays_a_match_out(model: &Path, report: &Path) {
+    let (report, _) = d2ah_e2e::play_match(model, "1", "1", &[], report, Duration::from_secs(180));
+    assert_eq!(report["matches"][0]["status"], "completed", "{report}");
+    assert_eq!(d2ah_e2e::row(&report, "D2AH")["forfeit"], false, "{report}");
+}
+
 #[test]
 fn a_recording_of_a_screen_band_trains_a_model_that_plays_seeing_that_band() {
     let dir = tempfile::tempdir().unwrap();
@@ -337,29 +363,15 @@ fn a_recording_of_a_screen_band_trains_a_model_that_plays_seeing_that_band() {
 
     // A run from the banded model goes on seeing its band, and must be told so.
     let run = dir.path().join("run");
-    let init = ["--init-from", model.to_str().unwrap()];
-    let mut args = vec!["d2ah", "--maps", &map, "--frames", "128"];
-    args.extend_from_slice(&init);
-    args.extend(["--run-dir", run.to_str().unwrap()]);
-    let (code, _, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(120));
-    assert_ne!(code, Some(0));
+    let stderr = refused_d2ah_run(&map, &model, &run);
     assert!(stderr.contains("same --rows"), "{stderr}");
-    let banded = [init[0], init[1], "--rows", "24:96"];
+    let banded = ["--init-from", model.to_str().unwrap(), "--rows", "24:96"];
     short_d2ah_run(&map, "1", "1", "128", &banded, &run);
     let trained = d2ah_bot::policy::Policy::load(&run.join("model.onnx")).unwrap();
     assert_eq!(trained.card().inputs.screen_source.rows, Some([24, 96]));
 
     // The bot crops the engine's screen to the card's band and plays the match out.
-    let (report, _) = d2ah_e2e::play_match(
-        &model,
-        "1",
-        "1",
-        &[],
-        &dir.path().join("report.json"),
-        Duration::from_secs(180),
-    );
-    assert_eq!(report["matches"][0]["status"], "completed", "{report}");
-    assert_eq!(d2ah_e2e::row(&report, "D2AH")["forfeit"], false, "{report}");
+    plays_a_match_out(&model, &dir.path().join("report.json"));
 }
 
 /// A shipped one-frame model grown to see two frames (`pretrain --screen-frames 2`) fits a
@@ -404,32 +416,10 @@ fn a_model_grown_to_two_frames_fits_a_recording_and_plays_from_the_frames_the_bo
     let stderr = refused_pretrain(&demos, &one, &shrink);
     assert!(stderr.contains("only a one-frame policy grows"), "{stderr}");
 
-    let run = dir.path().join("run");
-    let args = [
-        "d2ah",
-        "--maps",
-        &map,
-        "--frames",
-        "128",
-        "--init-from",
-        model.to_str().unwrap(),
-        "--run-dir",
-        run.to_str().unwrap(),
-    ];
-    let (code, _, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(120));
-    assert_ne!(code, Some(0));
+    let stderr = refused_d2ah_run(&map, &model, &dir.path().join("run"));
     assert!(stderr.contains("sees 2 frames at once"), "{stderr}");
 
-    let (report, _) = d2ah_e2e::play_match(
-        &model,
-        "1",
-        "1",
-        &[],
-        &dir.path().join("report.json"),
-        Duration::from_secs(180),
-    );
-    assert_eq!(report["matches"][0]["status"], "completed", "{report}");
-    assert_eq!(d2ah_e2e::row(&report, "D2AH")["forfeit"], false, "{report}");
+    plays_a_match_out(&model, &dir.path().join("report.json"));
 }
 
 #[test]
