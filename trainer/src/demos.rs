@@ -218,10 +218,10 @@ pub struct Demos {
     /// The band of source rows the screens show (`ScreenSource::rows`); none: the whole
     /// screen. A model must see the same band to learn from or be measured on them.
     pub rows: Option<[u32; 2]>,
-    /// Per row, the row of the decision before it in the same game (its own at a
-    /// recording's first decisions), for models that see two frames. A recording
-    /// interleaves its envs' steps, so this is the row `envs` back (`demos.json` gives the
-    /// envs); none where that is unknown.
+    /// Per row, the row of the decision before it in the same episode (its own at an
+    /// episode's first decision), for models that see two frames. Recordings keep it;
+    /// for older ones it is the row `envs` back ([`previous_rows`]), and none where
+    /// `demos.json` does not give the envs.
     pub previous: Option<Vec<u32>>,
     /// The engine screen, width and height, the screens were resized from (`demos
     /// --screen`, kept in `demos.json`); none where that is unknown.
@@ -341,6 +341,9 @@ impl Demos {
         if let Some(rows) = &self.rows {
             tensors.insert("rows".into(), Tensor::from_slice(rows, 2, dev)?);
         }
+        if let Some(previous) = &self.previous {
+            tensors.insert("previous".into(), Tensor::from_slice(previous, n, dev)?);
+        }
         write_atomically(path, |tmp| {
             Ok(candle_core::safetensors::save(&tensors, tmp)?)
         })
@@ -372,6 +375,19 @@ impl Demos {
         let n = option.dim(0)?;
         let resource = t.remove("resource");
         let enemy_pixels = t.remove("enemy_pixels");
+        let previous: Option<Vec<u32>> = t
+            .remove("previous")
+            .map(|p| p.to_vec1())
+            .transpose()
+            .with_context(|| format!("{}: the decisions before", file.display()))?;
+        ensure!(
+            previous.as_ref().is_none_or(|p| p.len() == n
+                && p.iter()
+                    .enumerate()
+                    .all(|(r, &before)| before as usize <= r)),
+            "{}: the decisions before are not one earlier row per step",
+            file.display()
+        );
         let rows = match t.remove("rows") {
             Some(rows) => {
                 let rows: Vec<u32> = rows
@@ -419,10 +435,12 @@ impl Demos {
             resource: resource.map(|r| r.flatten_all()?.to_vec1()).transpose()?,
             enemy_pixels: enemy_pixels.map(|p| p.to_vec1()).transpose()?,
             rows,
-            previous: recorded
-                .as_ref()
-                .filter(|c| c.envs > 0)
-                .map(|c| previous_rows(n, c.envs)),
+            previous: previous.or_else(|| {
+                recorded
+                    .as_ref()
+                    .filter(|c| c.envs > 0)
+                    .map(|c| previous_rows(n, c.envs))
+            }),
             screen_size: recorded.map(|c| c.screen),
         })
     }
@@ -687,12 +705,13 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         resource: Some(Vec::new()),
         enemy_pixels: Some(Vec::new()),
         rows: config.rows,
-        previous: None,
+        previous: Some(Vec::new()),
         screen_size: Some(config.screen),
         sub_spaces: space.sub_spaces.len(),
         total,
     };
     let mut counts = [0usize; WORKER_COUNT];
+    let mut before = DecisionBefore::new(config.envs);
     let mut frames = 0u64;
     let mut episode_frags = Vec::new();
     let mut student_steps = 0u64;
@@ -771,6 +790,10 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                 if let Some(pixels) = demos.enemy_pixels.as_mut() {
                     pixels.push(enemy_pixels as u32);
                 }
+                let row = demos.option.len() as u32 - 1;
+                if let Some(previous) = demos.previous.as_mut() {
+                    previous.push(before.record(i, row));
+                }
                 counts[worker.index()] += 1;
             }
             actions.push(buttons);
@@ -791,6 +814,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                 );
             }
             if step.done {
+                before.episode_ended(i);
                 if let Some(brain) = students.get_mut(i) {
                     brain.reset();
                 }
@@ -1391,10 +1415,35 @@ fn recorded_config(summary: &Path) -> Option<DemoConfig> {
         .map(|s| s.config)
 }
 
+/// Per env of a recording, the row of its last decision in the episode under way, so that
+/// each row knows the one before it; an episode's first decision is its own, as the bot's
+/// first sees its own frame twice (`obs::ScreenStack`).
+struct DecisionBefore {
+    last: Vec<Option<u32>>,
+}
+
+impl DecisionBefore {
+    fn new(envs: usize) -> Self {
+        DecisionBefore {
+            last: vec![None; envs],
+        }
+    }
+
+    /// Env `env` recorded `row`: the row of its decision before.
+    fn record(&mut self, env: usize, row: u32) -> u32 {
+        self.last[env].replace(row).unwrap_or(row)
+    }
+
+    fn episode_ended(&mut self, env: usize) {
+        self.last[env] = None;
+    }
+}
+
 /// Per row of a recording of `n` steps that interleaves `envs` games, the row of the same
 /// game's decision before (row `r` is env `r % envs`'s step `r / envs`; a game's first
-/// decisions are their own). The recording keeps no episode ends, so a new episode's first
-/// decision gets the last of the episode before: one step in about 1,300 of a 3-minute game.
+/// decisions are their own), for recordings from before they kept it. They keep no
+/// episode ends, so a new episode's first decision gets the last of the episode before:
+/// one step in about 1,300 of a 3-minute game.
 pub fn previous_rows(n: usize, envs: usize) -> Vec<u32> {
     (0..n)
         .map(|r| r.checked_sub(envs).unwrap_or(r) as u32)
@@ -1507,6 +1556,33 @@ mod tests {
             .is_err());
         unknown.previous = Some(previous_rows(2, 2));
         assert!(unknown.batch(&[1], 1.0, &mut Augment::default(), 1).is_ok());
+    }
+
+    #[test]
+    fn a_recording_keeps_each_decisions_one_before_and_an_episodes_first_is_its_own() {
+        let mut before = DecisionBefore::new(2);
+        // Two envs interleaved; env 1's episode ends after its second decision (row 3).
+        let mut previous = vec![before.record(0, 0), before.record(1, 1)];
+        previous.extend([before.record(0, 2), before.record(1, 3)]);
+        before.episode_ended(1);
+        previous.extend([
+            before.record(0, 4),
+            before.record(1, 5),
+            before.record(1, 6),
+        ]);
+        assert_eq!(previous, [0, 1, 0, 1, 2, 5, 5]);
+
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join(DEMOS_FILE);
+        let mut demos = blank(7, None);
+        demos.previous = Some(previous.clone());
+        demos.save(&file).unwrap();
+        assert_eq!(Demos::load(&file).unwrap().previous, Some(previous));
+        // A decision before cannot come after its own.
+        demos.previous = Some(vec![0, 1, 0, 1, 2, 6, 5]);
+        demos.save(&file).unwrap();
+        let err = Demos::load(&file).err().unwrap().to_string();
+        assert!(err.contains("not one earlier row per step"), "{err}");
     }
 
     #[test]
