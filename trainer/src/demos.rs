@@ -451,11 +451,16 @@ impl Demos {
         if frames == 1 {
             return Ok(vec![r]);
         }
-        let previous = self.previous.as_ref().context(
-            "a model of two frames needs each step's previous one, which comes from the \
-             envs in the recording's demos.json: keep it beside demos.safetensors",
-        )?;
-        Ok(vec![r, previous[r] as usize])
+        Ok(vec![r, self.decisions_before()?[r] as usize])
+    }
+
+    /// Per row, the row of the decision before it, which a model of two frames needs.
+    pub(crate) fn decisions_before(&self) -> Result<&[u32]> {
+        self.previous.as_deref().context(
+            "a model of two frames needs each step's decision before: recordings keep it, \
+             and older ones take it from the envs in their demos.json, so keep that beside \
+             demos.safetensors",
+        )
     }
 
     /// The policy inputs and targets of `rows`, the Attacker's weighing `attacker_weight` in
@@ -501,21 +506,22 @@ impl Demos {
                     mirror_labels(&mut joint[at_joint..], &mut allowed[at_allowed..], mirror);
                 }
             }
-            // Every frame of a row gets the row's colours.
+            // Every frame of a row gets the row's colours: each draws them from the same
+            // state, which then moves on as for one frame.
             let colours = augment.recolour.clone();
-            for (k, f) in self.frames_of(r, frames)?.into_iter().enumerate() {
+            for f in self.frames_of(r, frames)? {
                 let mut bytes = &self.screen[f * SCREEN_LEN..(f + 1) * SCREEN_LEN];
                 if mirrored {
                     flipped.clear();
                     extend_mirrored(&mut flipped, bytes);
                     bytes = &flipped;
                 }
-                match (augment.recolour.as_mut(), &colours) {
-                    (Some(rng), _) if k == 0 => extend_recoloured(&mut screen, bytes, rng),
-                    (Some(_), Some(at_first)) => {
-                        extend_recoloured(&mut screen, bytes, &mut at_first.clone())
+                match colours.clone() {
+                    Some(mut rng) => {
+                        extend_recoloured(&mut screen, bytes, &mut rng);
+                        augment.recolour = Some(rng);
                     }
-                    _ => extend_screen(&mut screen, bytes),
+                    None => extend_screen(&mut screen, bytes),
                 }
             }
         }
@@ -1097,11 +1103,10 @@ pub fn pretrain(
         _ => policy,
     };
     let frames = policy.config().screen_frames;
-    ensure!(
-        frames == 1 || demos.previous.is_some(),
-        "a policy of {frames} frames needs each step's previous one, which comes from the \
-         envs in each recording's demos.json: keep it beside demos.safetensors"
-    );
+    if frames > 1 {
+        // Refused here, before the first epoch, rather than at its first batch.
+        demos.decisions_before()?;
+    }
     let policy = if config.column_detector && !policy.config().column_detector {
         ensure!(
             enemy_columns,
@@ -1556,6 +1561,30 @@ mod tests {
             .is_err());
         unknown.previous = Some(previous_rows(2, 2));
         assert!(unknown.batch(&[1], 1.0, &mut Augment::default(), 1).is_ok());
+        // A recoloured row's two frames get the same colours: a first decision's twice
+        // over is one picture twice.
+        for (r, v) in unknown.screen.chunks_exact_mut(SCREEN_LEN).enumerate() {
+            v.iter_mut()
+                .enumerate()
+                .for_each(|(i, b)| *b = (i * 7 + r) as u8);
+        }
+        let mut recolour = Augment {
+            recolour: Some(SplitMix64::new(9)),
+            mirror: None,
+        };
+        let batch = unknown.batch(&[0, 1], 1.0, &mut recolour, 2).unwrap();
+        let frame = |i: usize, at: usize| {
+            let row = batch.screen.get(i).unwrap();
+            row.narrow(0, at, 3).unwrap().flatten_all().unwrap()
+        };
+        for i in 0..2 {
+            let unchanged = frame(i, 0).eq(&frame(i, 3)).unwrap().min(0).unwrap();
+            assert_eq!(unchanged.to_scalar::<u8>().unwrap(), 1, "row {i}");
+        }
+        // The colours did change the picture.
+        let mut plain = Vec::new();
+        extend_screen(&mut plain, &unknown.screen[..SCREEN_LEN]);
+        assert_ne!(frame(0, 0).to_vec1::<f32>().unwrap(), plain);
     }
 
     #[test]

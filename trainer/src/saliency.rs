@@ -65,23 +65,24 @@ pub fn write_saliency(config: &SaliencyConfig) -> Result<Vec<PathBuf>> {
     // A model of two frames sees each pictured frame with the step's before it.
     let mut stack = ScreenStack::new(policy.config().screen_frames);
     while written.len() < config.frames {
-        let input = stack.push(&env.obs()[..SCREEN_LEN])?.to_vec();
+        let input = stack.push(&env.obs()[..SCREEN_LEN])?;
         let enemy_in_view = env.extras()[0]
             .frame
             .as_ref()
             .is_some_and(|f| f.enemy_visible());
         if step.is_multiple_of(config.every.max(1)) && (enemy_in_view || !config.enemies_only) {
-            let screen = env.obs()[..SCREEN_LEN].to_vec();
+            // The stack holds this decision's frame first.
+            let screen = &input[..SCREEN_LEN];
             let extra = &env.extras()[0];
             let depth = extra
                 .depth
                 .clone()
                 .context("the engine gave no depth buffer")?;
-            let (mask, grad) = mask_and_gradient(&policy, &input)?;
+            let (mask, grad) = mask_and_gradient(&policy, input)?;
             let path = config
                 .out
                 .join(format!("frame_{:04}.png", written.len() + 1));
-            panels(&screen, &depth, &mask, &grad)
+            panels(screen, &depth, &mask, &grad)
                 .save(&path)
                 .with_context(|| format!("writing {}", path.display()))?;
             written.push(path);
