@@ -599,7 +599,11 @@ fn every_shipped_model_loads_and_decides() {
             );
         }
         let out = policy
-            .run(&vec![0.0; c * h * w], &[0.0; d2ah_agent::contract::HUD_DIM])
+            .run(
+                &vec![0.0; c * h * w],
+                &[],
+                &[0.0; d2ah_agent::contract::HUD_DIM],
+            )
             .unwrap();
         for v in [
             &out.option_logits,

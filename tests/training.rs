@@ -260,7 +260,6 @@ fn refused_pretrain(demos: &Path, out: &Path, extra: &[&str]) -> String {
     stderr
 }
 
-/// `d2ah-train export` of a checkpoint to an ONNX file, with the minimal card.
 /// `d2ah-train perception` of `model` on the recording `demos`, plus `extra`, asserted to
 /// succeed; returns its stdout.
 fn perception(model: &Path, demos: &Path, extra: &[&str]) -> String {
@@ -277,14 +276,16 @@ fn perception(model: &Path, demos: &Path, extra: &[&str]) -> String {
     out
 }
 
-fn export(checkpoint: &Path, out: &Path) {
-    let args = [
+/// `d2ah-train export` of a checkpoint to an ONNX file, with the default card, plus `extra`.
+fn export(checkpoint: &Path, out: &Path, extra: &[&str]) {
+    let mut args = vec![
         "export",
         "--checkpoint",
         checkpoint.to_str().unwrap(),
         "--out",
         out.to_str().unwrap(),
     ];
+    args.extend_from_slice(extra);
     let (code, stdout, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(120));
     assert_eq!(code, Some(0), "{stdout} {stderr}");
 }
@@ -292,8 +293,8 @@ fn export(checkpoint: &Path, out: &Path) {
 /// A model trained on a band of the screen (`demos --rows`, `export --rows`) sees that band
 /// in perception and in play; a model of the whole screen is refused that recording.
 /// A `d2ah` run seeded from `model` that must fail before training; its stderr.
-fn refused_d2ah_run(map: &str, model: &Path, run: &Path) -> String {
-    let args = [
+fn refused_d2ah_run(map: &str, model: &Path, run: &Path, extra: &[&str]) -> String {
+    let mut args = vec![
         "d2ah",
         "--maps",
         map,
@@ -304,6 +305,7 @@ fn refused_d2ah_run(map: &str, model: &Path, run: &Path) -> String {
         "--run-dir",
         run.to_str().unwrap(),
     ];
+    args.extend_from_slice(extra);
     let (code, _, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(120));
     assert_ne!(code, Some(0), "{stderr}");
     stderr
@@ -330,17 +332,7 @@ fn a_recording_of_a_screen_band_trains_a_model_that_plays_seeing_that_band() {
     let checkpoint = dir.path().join("band.safetensors");
     pretrain(&[&band], &checkpoint, &["--epochs", "1", "--workers"]);
     let model = dir.path().join("band.onnx");
-    let args = [
-        "export",
-        "--checkpoint",
-        checkpoint.to_str().unwrap(),
-        "--rows",
-        "24:96",
-        "--out",
-        model.to_str().unwrap(),
-    ];
-    let (code, stdout, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(120));
-    assert_eq!(code, Some(0), "{stdout} {stderr}");
+    export(&checkpoint, &model, &["--rows", "24:96"]);
     let policy = d2ah_bot::policy::Policy::load(&model).unwrap();
     assert_eq!(policy.card().inputs.screen_source.rows, Some([24, 96]));
     assert!(perception(&model, &band, &[]).contains("enemy"));
@@ -363,7 +355,7 @@ fn a_recording_of_a_screen_band_trains_a_model_that_plays_seeing_that_band() {
 
     // A run from the banded model goes on seeing its band, and must be told so.
     let run = dir.path().join("run");
-    let stderr = refused_d2ah_run(&map, &model, &run);
+    let stderr = refused_d2ah_run(&map, &model, &run, &[]);
     assert!(stderr.contains("same --rows"), "{stderr}");
     let banded = ["--init-from", model.to_str().unwrap(), "--rows", "24:96"];
     short_d2ah_run(&map, "1", "1", "128", &banded, &run);
@@ -371,6 +363,61 @@ fn a_recording_of_a_screen_band_trains_a_model_that_plays_seeing_that_band() {
     assert_eq!(trained.card().inputs.screen_source.rows, Some([24, 96]));
 
     // The bot crops the engine's screen to the card's band and plays the match out.
+    plays_a_match_out(&model, &dir.path().join("report.json"));
+}
+
+/// A recording with a fine screen (`demos --fine`) fits a detector of it beside the shipped
+/// band model (`pretrain --column-detector --fine-detector --detector-only`): the exported
+/// card says which fine screen the model reads, perception reads it from the recording, a
+/// model without one reads the same recording's screens alone, PPO runs refuse it, and the
+/// bot plays a match out from the finer engine screen.
+#[test]
+fn a_detector_of_the_fine_screen_fits_beside_the_band_model_and_plays_from_the_finer_engine() {
+    let dir = tempfile::tempdir().unwrap();
+    let fine = dir.path().join("fine");
+    let map = train01();
+    record_demos(&map, "1300", &fine, &["--rows", "24:96", "--fine", "38:82"]);
+    assert_eq!(
+        read_json(&fine.join("demos.json"))["config"]["fine"],
+        serde_json::json!({"scale": 2, "rows": [38, 82]})
+    );
+    assert!(fine.join("fine.safetensors").exists());
+    let band = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/d2ah_deathmatch_band.onnx");
+    let checkpoint = dir.path().join("fine.safetensors");
+    let fit = [
+        "--epochs",
+        "1",
+        "--init-from",
+        band.to_str().unwrap(),
+        "--column-detector",
+        "--fine-detector",
+        "--detector-only",
+    ];
+    pretrain(&[&fine], &checkpoint, &fit);
+    let model = dir.path().join("fine.onnx");
+    export(&checkpoint, &model, &["--rows", "24:96"]);
+    let policy = d2ah_bot::policy::Policy::load(&model).unwrap();
+    let source = &policy.card().inputs.screen_source;
+    assert_eq!(
+        source.fine,
+        Some(d2ah_agent::contract::FineScreen {
+            scale: 2,
+            rows: [38, 82]
+        })
+    );
+    assert_eq!(
+        (source.rows, policy.fine_len()),
+        (Some([24, 96]), 3 * 88 * 320)
+    );
+    assert!(perception(&model, &fine, &[]).contains("enemy"));
+    assert!(perception(&band, &fine, &[]).contains("enemy"));
+
+    // PPO runs keep no fine screen, so they refuse it and say why.
+    let run = dir.path().join("run");
+    let stderr = refused_d2ah_run(&map, &model, &run, &["--rows", "24:96"]);
+    assert!(stderr.contains("reads a fine screen"), "{stderr}");
+
+    // The bot has the engine render 320x240, reads both screens from it, and plays on.
     plays_a_match_out(&model, &dir.path().join("report.json"));
 }
 
@@ -399,7 +446,7 @@ fn a_model_grown_to_two_frames_fits_a_recording_and_plays_from_the_frames_the_bo
     let report = read_json(&checkpoint.with_extension("json"));
     assert_eq!(report["config"]["screen_frames"], 2, "{report}");
     let model = dir.path().join("two.onnx");
-    export(&checkpoint, &model);
+    export(&checkpoint, &model, &[]);
     let policy = d2ah_bot::policy::Policy::load(&model).unwrap();
     assert_eq!(policy.card().inputs.screen_frames, 2);
     assert_eq!(policy.card().screen_shape(), [6, 72, 128]);
@@ -416,7 +463,7 @@ fn a_model_grown_to_two_frames_fits_a_recording_and_plays_from_the_frames_the_bo
     let stderr = refused_pretrain(&demos, &one, &shrink);
     assert!(stderr.contains("only a one-frame policy grows"), "{stderr}");
 
-    let stderr = refused_d2ah_run(&map, &model, &dir.path().join("run"));
+    let stderr = refused_d2ah_run(&map, &model, &dir.path().join("run"), &[]);
     assert!(stderr.contains("sees 2 frames at once"), "{stderr}");
 
     plays_a_match_out(&model, &dir.path().join("report.json"));
@@ -587,7 +634,7 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
     let report = read_json(&detected.with_extension("json"));
     assert_eq!(report["config"]["detector_only"], true, "{report}");
     let detected_onnx = dir.path().join("detected.onnx");
-    export(&detected, &detected_onnx);
+    export(&detected, &detected_onnx, &[]);
     let before = d2ah_bot::policy::Policy::load(Path::new(student[1])).unwrap();
     let after = d2ah_bot::policy::Policy::load(&detected_onnx).unwrap();
     let screen: Vec<f32> = (0..d2ah_agent::obs::SCREEN_LEN)
@@ -595,8 +642,8 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         .collect();
     let hud = vec![0.5; d2ah_agent::contract::HUD_DIM];
     let (a, b) = (
-        before.run(&screen, &hud).unwrap(),
-        after.run(&screen, &hud).unwrap(),
+        before.run(&screen, &[], &hud).unwrap(),
+        after.run(&screen, &[], &hud).unwrap(),
     );
     assert_eq!(a.option_logits, b.option_logits);
     assert_eq!(a.action_logits, b.action_logits);
@@ -639,10 +686,10 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         assert!((0.0..=1.0).contains(&share), "{key}: {report}");
     }
     let resources_onnx = dir.path().join("resources.onnx");
-    export(&resources, &resources_onnx);
+    export(&resources, &resources_onnx, &[]);
     let after = d2ah_bot::policy::Policy::load(&resources_onnx).unwrap();
     assert!(after.resource_columns() && !before.resource_columns());
-    let c = after.run(&screen, &hud).unwrap();
+    let c = after.run(&screen, &[], &hud).unwrap();
     assert_eq!(a.option_logits, c.option_logits);
     assert_eq!(a.action_logits, c.action_logits);
     assert_eq!(a.aux_logits, c.aux_logits);

@@ -10,6 +10,7 @@ fn main() {
             height: 120,
             format: "RGB24".into(),
             rows: None,
+            fine: None,
         },
         4,
         TrainingRun {

@@ -18,6 +18,10 @@ pub const CONTRACT_VERSION: u32 = 1;
 pub const INPUT_SCREEN: &str = "screen";
 /// Input: HUD game variables a human sees, f32 `[N, HUD_DIM]`, normalised by `obs`.
 pub const INPUT_HUD: &str = "hud";
+/// Optional input, in models whose card has a [`FineScreen`]: a band of the engine's screen
+/// at its full resolution, f32 `[N, 3, rows, width]` ([`FineScreen::shape`]), RGB in [0, 1],
+/// which the column detector reads far enemies from.
+pub const INPUT_FINE_SCREEN: &str = "fine_screen";
 
 /// Output: controller logits over the four workers, `[N, WORKER_COUNT]`.
 pub const OUTPUT_OPTION_LOGITS: &str = "option_logits";
@@ -108,7 +112,7 @@ impl AuxHead {
 
 /// Every input name the bot accepts; a model asking for anything else (depth, labels,
 /// automap) is refused, since the bot plays from pixels and HUD variables only.
-pub const ALLOWED_INPUTS: [&str; 2] = [INPUT_SCREEN, INPUT_HUD];
+pub const ALLOWED_INPUTS: [&str; 3] = [INPUT_SCREEN, INPUT_HUD, INPUT_FINE_SCREEN];
 
 /// Every output a conforming model has, in this order.
 pub const OUTPUTS: [&str; 5] = [
@@ -223,6 +227,53 @@ pub struct ScreenSource {
     /// does. None: the whole screen (every model before session 27).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub rows: Option<[u32; 2]>,
+    /// A finer screen beside it: the engine renders `fine.scale` times as wide and tall,
+    /// the `screen` input is made from every `scale`-th pixel of that render (what a
+    /// `width x height` engine shows), and the `fine_screen` input is the band
+    /// `fine.rows` of it at full resolution. None: no `fine_screen` (every model before
+    /// session 31).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fine: Option<FineScreen>,
+}
+
+/// The band of the source's rows, `[top, bottom)` in `width x height` rows, that the
+/// `fine_screen` input shows `scale` times as finely.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FineScreen {
+    pub scale: u32,
+    pub rows: [u32; 2],
+}
+
+/// The finest a fine screen may be: ViZDoom's largest 4:3 resolutions are four times
+/// 160x120 and more.
+pub const MAX_FINE_SCALE: u32 = 4;
+
+impl FineScreen {
+    /// The per-sample shape of the `fine_screen` input of a source `width` wide.
+    pub fn shape(&self, width: u32) -> [usize; 3] {
+        let [top, bottom] = self.rows;
+        let s = self.scale as usize;
+        [
+            SCREEN_CHANNELS,
+            bottom.saturating_sub(top) as usize * s,
+            width as usize * s,
+        ]
+    }
+
+    /// The engine rows it shows, as the first and the count.
+    pub fn engine_view(&self) -> (usize, usize) {
+        let [top, bottom] = self.rows;
+        let s = self.scale as usize;
+        (top as usize * s, bottom.saturating_sub(top) as usize * s)
+    }
+}
+
+/// As the CLI writes it: `rows 38:82 at x2`.
+impl std::fmt::Display for FineScreen {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let [top, bottom] = self.rows;
+        write!(f, "rows {top}:{bottom} at x{}", self.scale)
+    }
 }
 
 impl ScreenSource {
@@ -231,7 +282,19 @@ impl ScreenSource {
         ScreenView {
             size: Some([self.width, self.height]),
             rows: self.rows,
+            fine: self.fine,
         }
+    }
+
+    /// The resolution the engine renders: the source's, or `fine.scale` times it.
+    pub fn engine_size(&self) -> [u32; 2] {
+        let s = self.fine.map_or(1, |f| f.scale);
+        [self.width * s, self.height * s]
+    }
+
+    /// The `fine_screen` input's per-sample shape, in models with one.
+    pub fn fine_shape(&self) -> Option<[usize; 3]> {
+        self.fine.map(|f| f.shape(self.width))
     }
 
     /// The rows the policy sees, as the first and the count.
@@ -244,29 +307,44 @@ impl ScreenSource {
 }
 
 /// What a model or a recording sees of the engine's screen: the screen's size, where it is
-/// known (a recording without its `demos.json` does not say), and the band of its rows.
+/// known (a recording without its `demos.json` does not say), the band of its rows, and
+/// the fine screen beside it, if any.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ScreenView {
     pub size: Option<[u32; 2]>,
     pub rows: Option<[u32; 2]>,
+    pub fine: Option<FineScreen>,
 }
 
 impl ScreenView {
-    /// Whether the two see the same: one band, of screens of one size where both are
-    /// known. A model must see what a recording shows to learn from it or be measured on it.
+    /// Whether the two show the same: one band, of screens of one size where both are
+    /// known, and the same fine screen or none. Recordings pool only so.
     pub fn agrees(&self, other: &ScreenView) -> bool {
-        self.rows == other.rows
-            && (self.size.is_none() || other.size.is_none() || self.size == other.size)
+        self.fine == other.fine && self.feeds(other)
+    }
+
+    /// Whether a recording (or engine) showing this feeds a model that sees `model`: the
+    /// same band of screens of one size, and the model's fine screen if it has one. A model
+    /// without one reads a fine recording's `screen` alone, which is what its engine shows.
+    pub fn feeds(&self, model: &ScreenView) -> bool {
+        self.rows == model.rows
+            && (self.size.is_none() || model.size.is_none() || self.size == model.size)
+            && (model.fine.is_none() || model.fine == self.fine)
     }
 }
 
-/// As the CLI writes it: `rows 24:96 of 160x120`, `the whole 320x240 screen`.
+/// As the CLI writes it: `rows 24:96 of 160x120`, `the whole 320x240 screen`, `rows 24:96
+/// of 160x120, fine rows 38:82 at x2`.
 impl std::fmt::Display for ScreenView {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match (self.size, self.rows) {
-            (Some([w, h]), None) => write!(f, "the whole {w}x{h} screen"),
-            (Some([w, h]), rows) => write!(f, "{} of {w}x{h}", describe_rows(rows)),
-            (None, rows) => f.write_str(&describe_rows(rows)),
+            (Some([w, h]), None) => write!(f, "the whole {w}x{h} screen")?,
+            (Some([w, h]), rows) => write!(f, "{} of {w}x{h}", describe_rows(rows))?,
+            (None, rows) => f.write_str(&describe_rows(rows))?,
+        }
+        match self.fine {
+            Some(fine) => write!(f, ", fine {fine}"),
+            None => Ok(()),
         }
     }
 }
@@ -341,6 +419,19 @@ impl ModelCard {
         }
     }
 
+    /// The card of the same model given a fine screen (or none): the source's and the
+    /// `fine_screen` input's, which must agree.
+    pub fn set_fine_screen(&mut self, fine: Option<FineScreen>) {
+        self.inputs.screen_source.fine = fine;
+        self.inputs.tensors.retain(|t| t.name != INPUT_FINE_SCREEN);
+        if let Some(shape) = self.inputs.screen_source.fine_shape() {
+            self.inputs.tensors.push(TensorSpec {
+                name: INPUT_FINE_SCREEN.to_string(),
+                shape: shape.to_vec(),
+            });
+        }
+    }
+
     /// The per-sample shape of its `screen` input.
     pub fn screen_shape(&self) -> [usize; 3] {
         screen_shape(self.inputs.screen_frames)
@@ -372,6 +463,14 @@ impl ModelCard {
             let expected = match tensor.name.as_str() {
                 INPUT_SCREEN => screen_shape(self.inputs.screen_frames).to_vec(),
                 INPUT_HUD => vec![HUD_DIM],
+                INPUT_FINE_SCREEN => match self.inputs.screen_source.fine_shape() {
+                    Some(shape) => shape.to_vec(),
+                    None => {
+                        return bad(format!(
+                            "input `{INPUT_FINE_SCREEN}` without a fine screen source"
+                        ))
+                    }
+                },
                 other => return Err(Error::ForbiddenInput(other.to_string())),
             };
             if seen.contains(&tensor.name.as_str()) {
@@ -399,6 +498,29 @@ impl ModelCard {
                     describe_rows(source.rows),
                     source.height
                 ));
+            }
+        }
+        if let Some(fine) = source.fine {
+            let [top, bottom] = fine.rows;
+            if !(2..=MAX_FINE_SCALE).contains(&fine.scale) {
+                return bad(format!(
+                    "a fine screen at x{}, where it is x2 to x{MAX_FINE_SCALE}",
+                    fine.scale
+                ));
+            }
+            if top >= bottom || bottom > source.height {
+                return bad(format!(
+                    "fine {fine} is not a band of the {} source rows",
+                    source.height
+                ));
+            }
+            if !seen.contains(&INPUT_FINE_SCREEN) {
+                return bad(format!(
+                    "a fine screen source and no `{INPUT_FINE_SCREEN}` input"
+                ));
+            }
+            if self.inputs.screen_frames != 1 {
+                return bad("a fine screen beside more than one frame".to_string());
             }
         }
         match ScreenFormat::from_name(&source.format) {
@@ -441,7 +563,11 @@ mod tests {
     fn a_band_is_described_as_the_cli_writes_it() {
         assert_eq!(describe_rows(Some([24, 96])), "rows 24:96");
         assert_eq!(describe_rows(None), "the whole screen");
-        let view = |size, rows| ScreenView { size, rows };
+        let view = |size, rows| ScreenView {
+            size,
+            rows,
+            fine: None,
+        };
         let (small, big) = (Some([160, 120]), Some([320, 240]));
         assert_eq!(view(small, None).to_string(), "the whole 160x120 screen");
         assert_eq!(
@@ -455,6 +581,91 @@ mod tests {
         assert!(!view(small, None).agrees(&view(small, Some([24, 96]))));
     }
 
+    #[test]
+    fn a_fine_screen_feeds_its_own_models_and_leaves_the_others_their_screen() {
+        let fine = FineScreen {
+            scale: 2,
+            rows: [38, 82],
+        };
+        let band = ScreenView {
+            size: Some([160, 120]),
+            rows: Some([24, 96]),
+            fine: None,
+        };
+        let with_fine = ScreenView {
+            fine: Some(fine),
+            ..band
+        };
+        assert_eq!(
+            with_fine.to_string(),
+            "rows 24:96 of 160x120, fine rows 38:82 at x2"
+        );
+        // A fine recording feeds a model of its band without one, not the other way.
+        assert!(with_fine.feeds(&band));
+        assert!(!band.feeds(&with_fine));
+        assert!(with_fine.feeds(&with_fine));
+        // It pools only with recordings of the same fine screen.
+        assert!(!with_fine.agrees(&band));
+        let other = ScreenView {
+            fine: Some(FineScreen {
+                scale: 2,
+                rows: [40, 80],
+            }),
+            ..band
+        };
+        assert!(!other.feeds(&with_fine));
+        assert_eq!(fine.shape(160), [3, 88, 320]);
+        assert_eq!(fine.engine_view(), (76, 88));
+    }
+
+    #[test]
+    fn a_card_with_a_fine_screen_needs_its_input_and_a_band_of_the_source() {
+        let mut card = card();
+        card.set_fine_screen(Some(FineScreen {
+            scale: 2,
+            rows: [38, 82],
+        }));
+        card.validate().unwrap();
+        assert_eq!(card.inputs.screen_source.engine_size(), [320, 240]);
+        let fine = card
+            .inputs
+            .tensors
+            .iter()
+            .find(|t| t.name == INPUT_FINE_SCREEN)
+            .unwrap();
+        assert_eq!(fine.shape, vec![3, 88, 320]);
+        let round = ModelCard::from_json(&card.to_json().unwrap()).unwrap();
+        assert_eq!(round, card);
+        let refused = |card: &ModelCard, says: &str| {
+            let why = card.validate().unwrap_err().to_string();
+            assert!(why.contains(says), "{why}");
+        };
+        let mut no_input = card.clone();
+        no_input
+            .inputs
+            .tensors
+            .retain(|t| t.name != INPUT_FINE_SCREEN);
+        refused(&no_input, "no `fine_screen` input");
+        let mut outside = card.clone();
+        outside.set_fine_screen(Some(FineScreen {
+            scale: 2,
+            rows: [100, 130],
+        }));
+        refused(&outside, "not a band of the 120 source rows");
+        let mut coarse = card.clone();
+        coarse.set_fine_screen(Some(FineScreen {
+            scale: 1,
+            rows: [38, 82],
+        }));
+        refused(&coarse, "x1");
+        let mut stacked = card.clone();
+        stacked.set_screen_frames(2);
+        refused(&stacked, "more than one frame");
+        let mut orphan = card.clone();
+        orphan.inputs.screen_source.fine = None;
+        refused(&orphan, "without a fine screen source");
+    }
+
     fn card() -> ModelCard {
         ModelCard::new(
             ActionSpace::deathmatch(),
@@ -463,6 +674,7 @@ mod tests {
                 height: 120,
                 format: "RGB24".to_string(),
                 rows: None,
+                fine: None,
             },
             4,
             TrainingRun {

@@ -1,8 +1,9 @@
 //! Observation preprocessing: the engine's screen buffer becomes the policy's `screen` input
 //! and the HUD game variables become its `hud` input.
 
-use crate::contract::{HUD_DIM, SCREEN_CHANNELS, SCREEN_HEIGHT, SCREEN_WIDTH};
+use crate::contract::{ScreenSource, HUD_DIM, SCREEN_CHANNELS, SCREEN_HEIGHT, SCREEN_WIDTH};
 use crate::{Error, Result};
+use std::borrow::Cow;
 use vizdoom::{GameVariable, ScreenFormat};
 
 /// Length of one policy screen: CHW f32, `3 x 72 x 128`.
@@ -170,11 +171,121 @@ pub fn band<T>(buffer: &[T], row_len: usize, (top, count): (usize, usize)) -> Re
         })
 }
 
-/// Appends the left-right mirror image of a CHW screen (rows of [`SCREEN_WIDTH`] values,
-/// bytes or floats) to `out`.
-pub fn extend_mirrored<T: Copy>(out: &mut Vec<T>, screen: &[T]) {
-    for row in screen.chunks_exact(SCREEN_WIDTH) {
+/// Appends the left-right mirror image of a CHW screen (rows of `width` values, bytes or
+/// floats: [`SCREEN_WIDTH`] for the `screen` input) to `out`.
+pub fn extend_mirrored<T: Copy>(out: &mut Vec<T>, screen: &[T], width: usize) {
+    for row in screen.chunks_exact(width) {
         out.extend(row.iter().rev());
+    }
+}
+
+/// Every `scale`-th pixel of every `scale`-th row of a row-major buffer whose rows are
+/// `width` pixels of `channels` values: what the engine shows at `1/scale` of the
+/// resolution, which renders each pixel from one point of the scene too. The buffer
+/// itself where `scale` is 1.
+pub fn subsampled<T: Copy>(
+    buffer: &[T],
+    width: usize,
+    channels: usize,
+    scale: usize,
+) -> Cow<'_, [T]> {
+    if scale <= 1 {
+        return Cow::Borrowed(buffer);
+    }
+    let row_len = width * channels;
+    let mut out = Vec::with_capacity(buffer.len() / (scale * scale));
+    for row in buffer.chunks_exact(row_len).step_by(scale) {
+        for pixel in row.chunks_exact(channels).step_by(scale) {
+            out.extend_from_slice(pixel);
+        }
+    }
+    Cow::Owned(out)
+}
+
+/// Writes a band of engine rows at full resolution as CHW RGB in [0, 1] (the
+/// `fine_screen` input): `pixels` is the engine's interleaved screen, `width` pixels a row,
+/// and `view` the band's first row and count ([`FineScreen::engine_view`]).
+///
+/// [`FineScreen::engine_view`]: crate::contract::FineScreen::engine_view
+pub fn fine_to_input(
+    pixels: &[u8],
+    width: usize,
+    format: ScreenFormat,
+    view: (usize, usize),
+    out: &mut [f32],
+) -> Result<()> {
+    let (r, g, b) = match format {
+        ScreenFormat::Rgb24 => (0, 1, 2),
+        ScreenFormat::Bgr24 => (2, 1, 0),
+        ScreenFormat::Gray8 => (0, 0, 0),
+        other => return Err(Error::UnsupportedFormat(other.name().to_string())),
+    };
+    let channels = format.channels();
+    let band = band(pixels, width * channels, view)?;
+    let plane = width * view.1;
+    check_len("fine screen input", SCREEN_CHANNELS * plane, out.len())?;
+    let (reds, rest) = out.split_at_mut(plane);
+    let (greens, blues) = rest.split_at_mut(plane);
+    for (i, pixel) in band.chunks_exact(channels).enumerate() {
+        reds[i] = f32::from(pixel[r]) / 255.0;
+        greens[i] = f32::from(pixel[g]) / 255.0;
+        blues[i] = f32::from(pixel[b]) / 255.0;
+    }
+    Ok(())
+}
+
+/// A model's screen inputs from the engine's screen, as its card's [`ScreenSource`] says:
+/// the `screen` input from the source's band of every `fine.scale`-th pixel, and the
+/// `fine_screen` input, where the source has one, from the engine's own pixels.
+#[derive(Debug, Clone)]
+pub struct ScreenReader {
+    /// The source's width, and its band's first row and count.
+    width: usize,
+    view: (usize, usize),
+    scale: usize,
+    /// The fine screen's engine rows, first and count.
+    fine: Option<(usize, usize)>,
+    format: ScreenFormat,
+}
+
+impl ScreenReader {
+    pub fn new(source: &ScreenSource, format: ScreenFormat) -> ScreenReader {
+        ScreenReader {
+            width: source.width as usize,
+            view: source.view(),
+            scale: source.fine.map_or(1, |f| f.scale as usize),
+            fine: source.fine.map(|f| f.engine_view()),
+            format,
+        }
+    }
+
+    /// Values of the `fine_screen` input (0 without one).
+    pub fn fine_len(&self) -> usize {
+        self.fine.map_or(0, |(_, rows)| {
+            SCREEN_CHANNELS * rows * self.width * self.scale
+        })
+    }
+
+    /// Engine pixels a row, and the scale of the engine's screen to the source's.
+    pub fn engine_width(&self) -> usize {
+        self.width * self.scale
+    }
+
+    pub fn scale(&self) -> usize {
+        self.scale
+    }
+
+    /// Writes the `screen` input ([`SCREEN_LEN`] values) and, with a fine screen, the
+    /// `fine_screen` input ([`ScreenReader::fine_len`] values) from the engine's screen.
+    pub fn read(&self, engine: &[u8], screen: &mut [f32], fine: &mut [f32]) -> Result<()> {
+        let channels = self.format.channels();
+        let source = subsampled(engine, self.engine_width(), channels, self.scale);
+        let pixels = band(&source, self.width * channels, self.view)?;
+        screen_to_input(pixels, self.width, self.view.1, self.format, screen)?;
+        match self.fine {
+            Some(view) => fine_to_input(engine, self.engine_width(), self.format, view, fine),
+            None => check_len("fine screen input", 0, fine.len()),
+        }
     }
 }
 
@@ -434,7 +545,7 @@ mod tests {
     fn a_mirrored_screen_reverses_every_row_of_every_plane() {
         let screen: Vec<u16> = (0..SCREEN_LEN as u16).collect();
         let mut mirrored = Vec::new();
-        extend_mirrored(&mut mirrored, &screen);
+        extend_mirrored(&mut mirrored, &screen, SCREEN_WIDTH);
         assert_eq!(mirrored.len(), SCREEN_LEN);
         let at = |plane: usize, y: usize, x: usize| (plane * SCREEN_HEIGHT + y) * SCREEN_WIDTH + x;
         for (plane, y, x) in [
@@ -448,7 +559,7 @@ mod tests {
             );
         }
         let mut twice = Vec::new();
-        extend_mirrored(&mut twice, &mirrored);
+        extend_mirrored(&mut twice, &mirrored, SCREEN_WIDTH);
         assert_eq!(twice, screen);
     }
 
@@ -652,5 +763,66 @@ mod tests {
         dead[2] = -1.0;
         let f = hud_features(&dead).unwrap();
         assert_eq!((f[0], f[2], f[3]), (0.0, 0.0, 0.0));
+    }
+
+    #[test]
+    fn a_fine_source_reads_its_screen_from_every_other_pixel_and_its_band_at_full_size() {
+        use crate::contract::{FineScreen, ScreenSource};
+        // A 320x240 RGB engine screen whose every byte says where it lies.
+        let (w, h) = (320usize, 240usize);
+        let engine: Vec<u8> = (0..w * h * 3)
+            .map(|i| ((i / 3 % w) * 7 + (i / 3 / w) * 13 + i % 3) as u8)
+            .collect();
+        let source = ScreenSource {
+            width: 160,
+            height: 120,
+            format: "RGB24".into(),
+            rows: Some([24, 96]),
+            fine: Some(FineScreen {
+                scale: 2,
+                rows: [38, 82],
+            }),
+        };
+        let reader = ScreenReader::new(&source, ScreenFormat::Rgb24);
+        assert_eq!(reader.fine_len(), 3 * 88 * 320);
+        let (mut screen, mut fine) = (vec![0.0; SCREEN_LEN], vec![0.0; reader.fine_len()]);
+        reader.read(&engine, &mut screen, &mut fine).unwrap();
+        // The screen is what a 160x120 engine showing every other pixel gives.
+        let coarse = subsampled(&engine, w, 3, 2);
+        assert_eq!(coarse.len(), 160 * 120 * 3);
+        assert_eq!(&coarse[..3], &engine[..3]);
+        assert_eq!(&coarse[3..6], &engine[6..9]);
+        assert_eq!(
+            &coarse[160 * 3..160 * 3 + 3],
+            &engine[2 * w * 3..2 * w * 3 + 3]
+        );
+        let mut want = vec![0.0; SCREEN_LEN];
+        let band_bytes = &coarse[24 * 160 * 3..96 * 160 * 3];
+        screen_to_input(band_bytes, 160, 72, ScreenFormat::Rgb24, &mut want).unwrap();
+        assert_eq!(screen, want);
+        // The fine screen is engine rows 76..164, each channel a plane, unresized.
+        let plane = 88 * 320;
+        for (x, y) in [(0usize, 0usize), (319, 0), (5, 87), (200, 40)] {
+            let at = ((76 + y) * w + x) * 3;
+            for c in 0..3 {
+                assert_eq!(
+                    fine[c * plane + y * 320 + x],
+                    f32::from(engine[at + c]) / 255.0
+                );
+            }
+        }
+        // A plain source wants no fine screen and reads as before.
+        let plain = ScreenReader::new(
+            &ScreenSource {
+                fine: None,
+                ..source
+            },
+            ScreenFormat::Rgb24,
+        );
+        assert_eq!(plain.fine_len(), 0);
+        let mut again = vec![0.0; SCREEN_LEN];
+        plain.read(&coarse, &mut again, &mut []).unwrap();
+        assert_eq!(again, want);
+        assert!(plain.read(&coarse, &mut again, &mut fine).is_err());
     }
 }

@@ -41,6 +41,16 @@ impl SeenObject {
         self.height = y1 - y0;
         self
     }
+
+    /// This object as seen in every `scale`-th pixel of the screen its box is in
+    /// (`obs::subsampled`): the box over the pixels kept, those whose engine pixel it holds.
+    pub fn at_scale(mut self, scale: u32) -> SeenObject {
+        let kept = |from: u32, to: u32| (from.div_ceil(scale), to.div_ceil(scale));
+        let (x0, x1) = kept(self.x, self.x.saturating_add(self.width));
+        let (y0, y1) = kept(self.y, self.y.saturating_add(self.height));
+        (self.x, self.width, self.y, self.height) = (x0, x1 - x0, y0, y1 - y0);
+        self
+    }
 }
 
 /// One frame's privileged buffers: 8-bit depth (higher is farther) and labels, both
@@ -661,6 +671,18 @@ mod tests {
         // A box reaching across the band's edge keeps its part inside.
         let tall = object(7, "DoomPlayer", 1, [1, 0, 2, 6]).in_band((2, 3));
         assert_eq!((tall.y, tall.height), (0, 3));
+    }
+
+    #[test]
+    fn a_box_at_half_scale_holds_the_kept_pixels_it_held() {
+        // Engine columns 3..8 hold kept pixels 4 and 6: half-scale columns 2 and 3.
+        let half = object(7, "DoomPlayer", 1, [3, 1, 5, 2]).at_scale(2);
+        assert_eq!((half.x, half.width, half.y, half.height), (2, 2, 1, 1));
+        // A box between two kept pixels holds none.
+        let thin = object(7, "DoomPlayer", 1, [3, 3, 1, 1]).at_scale(2);
+        assert_eq!((thin.width, thin.height), (0, 0));
+        let same = object(7, "DoomPlayer", 1, [3, 1, 5, 2]);
+        assert_eq!(same.clone().at_scale(1), same);
     }
 
     #[test]

@@ -46,7 +46,7 @@ fn tract_worker(model: &Path, decision: bool) -> Result<(), Box<dyn std::error::
     use d2ah_agent::obs::{screen_to_input, Hud};
     let policy = d2ah_bot::policy::Policy::load(model)?;
     let (screen, hud) = inputs();
-    let first = policy.run(&screen, &hud)?;
+    let first = policy.run(&screen, &[], &hud)?;
     let (w, h) = (160usize, 120usize);
     let raw: Vec<u8> = (0..w * h * 3).map(|i| ((i * 7919) % 256) as u8).collect();
     let hud_state = Hud {
@@ -79,9 +79,9 @@ fn tract_worker(model: &Path, decision: bool) -> Result<(), Box<dyn std::error::
             let start = Instant::now();
             if decision {
                 screen_to_input(&raw, w, h, vizdoom::ScreenFormat::Rgb24, &mut input)?;
-                std::hint::black_box(brain.decide(&input, &hud, hud_state)?);
+                std::hint::black_box(brain.decide(&input, &[], &hud, hud_state)?);
             } else {
-                std::hint::black_box(brain.policy().run(&screen, &hud)?);
+                std::hint::black_box(brain.policy().run(&screen, &[], &hud)?);
             }
             times.push(start.elapsed().as_nanos() as u64);
         }

@@ -551,10 +551,18 @@ impl Brain {
         }
     }
 
-    /// Decides one step from the policy input (`screen` in [0, 1], HUD features) and the
-    /// parsed HUD.
-    pub fn decide(&mut self, screen: &[f32], hud_features: &[f32], hud: Hud) -> Result<Decision> {
-        let out = self.policy.run(self.frames.push(screen)?, hud_features)?;
+    /// Decides one step from the policy input (`screen` in [0, 1], the fine screen of a
+    /// model with one, else empty, HUD features) and the parsed HUD.
+    pub fn decide(
+        &mut self,
+        screen: &[f32],
+        fine: &[f32],
+        hud_features: &[f32],
+        hud: Hud,
+    ) -> Result<Decision> {
+        let out = self
+            .policy
+            .run(self.frames.push(screen)?, fine, hud_features)?;
         let aux_probabilities: Vec<f32> = out.aux_logits.iter().map(|&l| sigmoid(l)).collect();
         let PixelView {
             mut frame,

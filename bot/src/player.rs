@@ -5,11 +5,9 @@ use crate::policy::Policy;
 use crate::report::mean_and_spread;
 use crate::setup::{pixel_game, use_map, MapRef, Timing};
 use crate::{BotError, Result};
-use d2ah_agent::contract::{
-    AUX_HEADS, ENEMY_COLUMNS, SCREEN_CHANNELS, SCREEN_HEIGHT, SCREEN_WIDTH,
-};
+use d2ah_agent::contract::{AUX_HEADS, ENEMY_COLUMNS};
 use d2ah_agent::masks::FIELD_OF_VIEW_DEGREES;
-use d2ah_agent::obs::{band, screen_to_input, Hud};
+use d2ah_agent::obs::{Hud, ScreenReader, SCREEN_LEN};
 use serde::Serialize;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -272,19 +270,20 @@ pub fn play_out(
 struct PixelPlayer {
     brain: Brain,
     screen: Vec<f32>,
-    source: (usize, usize, vizdoom::ScreenFormat),
-    /// The band of rows the model sees (its card's `ScreenSource::view`).
-    view: (usize, usize),
+    fine: Vec<f32>,
+    /// Reads the model's screens as its card says.
+    reader: ScreenReader,
     trace: Option<Trace>,
 }
 
 impl Controller for PixelPlayer {
     fn act(&mut self, state: &vizdoom::State) -> Result<Vec<f64>> {
-        let (width, _, format) = self.source;
-        let pixels = band(state.screen, width * format.channels(), self.view)?;
-        screen_to_input(pixels, width, self.view.1, format, &mut self.screen)?;
+        self.reader
+            .read(state.screen, &mut self.screen, &mut self.fine)?;
         let hud = Hud::from_values(state.game_variables)?;
-        let decision = self.brain.decide(&self.screen, &hud.features(), hud)?;
+        let decision = self
+            .brain
+            .decide(&self.screen, &self.fine, &hud.features(), hud)?;
         if let Some(trace) = &mut self.trace {
             trace.write(state.tic, &hud, &decision)?;
         }
@@ -319,13 +318,15 @@ pub fn play(config: &PlayConfig) -> Result<Score> {
         Arena::Scenario { episodes, .. } => Length::Episodes(episodes),
         _ => Length::Match,
     };
-    let (width, height, _) = game.screen_shape()?;
-    let view = brain.policy().card().inputs.screen_source.view();
+    let reader = ScreenReader::new(
+        &brain.policy().card().inputs.screen_source,
+        game.screen_format()?,
+    );
     let mut player = PixelPlayer {
-        view,
+        fine: vec![0f32; reader.fine_len()],
+        reader,
         brain,
-        screen: vec![0f32; SCREEN_CHANNELS * SCREEN_HEIGHT * SCREEN_WIDTH],
-        source: (width, height, game.screen_format()?),
+        screen: vec![0f32; SCREEN_LEN],
         trace,
     };
     let score = play_out(&mut game, &mut player, &config.name, length, frame_skip)?;

@@ -1,8 +1,8 @@
 //! The exported policy, loaded with tract and checked against the model contract.
 use crate::{BotError, Result};
 use d2ah_agent::contract::{
-    aux_width, ModelCard, HUD_DIM, INPUT_HUD, INPUT_SCREEN, MODEL_CARD_KEY, OUTPUTS,
-    OUTPUT_RESOURCE_LOGITS, RESOURCE_COLUMNS, WORKER_COUNT,
+    aux_width, ModelCard, HUD_DIM, INPUT_FINE_SCREEN, INPUT_HUD, INPUT_SCREEN, MODEL_CARD_KEY,
+    OUTPUTS, OUTPUT_RESOURCE_LOGITS, RESOURCE_COLUMNS, WORKER_COUNT,
 };
 use std::path::Path;
 use tract_onnx::prelude::*;
@@ -27,6 +27,8 @@ pub struct Policy {
     action_total: usize,
     enemy_columns: bool,
     resource_columns: bool,
+    /// The `fine_screen` input's shape, in models whose card has a fine screen.
+    fine_shape: Option<[usize; 3]>,
 }
 
 impl Policy {
@@ -63,9 +65,15 @@ impl Policy {
             .map(|i| i.name.as_str())
             .filter(|name| !graph.initializer.iter().any(|t| t.name == *name))
             .collect();
-        if inputs != [INPUT_SCREEN, INPUT_HUD] {
+        let fine_shape = card.inputs.screen_source.fine_shape();
+        let wanted: &[&str] = match fine_shape {
+            Some(_) => &[INPUT_SCREEN, INPUT_HUD, INPUT_FINE_SCREEN],
+            None => &[INPUT_SCREEN, INPUT_HUD],
+        };
+        if inputs != wanted {
             return Err(bad(format!(
-                "inputs are {inputs:?}; the bot feeds only [{INPUT_SCREEN:?}, {INPUT_HUD:?}] (pixels and HUD)"
+                "inputs are {inputs:?}; the bot feeds only {wanted:?} (pixels and HUD), as \
+                 its card says"
             )));
         }
         let outputs: Vec<&str> = graph.output.iter().map(|o| o.name.as_str()).collect();
@@ -85,6 +93,10 @@ impl Policy {
             .model_for_proto_model(&proto)
             .and_then(|m| m.with_input_fact(0, f32::fact([1, c, h, w]).into()))
             .and_then(|m| m.with_input_fact(1, f32::fact([1, HUD_DIM]).into()))
+            .and_then(|m| match fine_shape {
+                Some([fc, fh, fw]) => m.with_input_fact(2, f32::fact([1, fc, fh, fw]).into()),
+                None => Ok(m),
+            })
             .and_then(|m| m.into_optimized())
             .and_then(|m| m.into_runnable())
             .map_err(|e| {
@@ -100,11 +112,16 @@ impl Policy {
             action_total,
             enemy_columns: false,
             resource_columns,
+            fine_shape,
         };
         // One dry run proves every output has its contract shape; the aux width tells
         // whether the model has enemy columns.
         let probe = policy
-            .run(&vec![0.0; c * h * w], &[0.0; HUD_DIM])
+            .run(
+                &vec![0.0; c * h * w],
+                &vec![0.0; policy.fine_len()],
+                &[0.0; HUD_DIM],
+            )
             .map_err(|e| bad(format!("dry run failed: {e}")))?;
         policy.enemy_columns = probe.aux_logits.len() == aux_width(true);
         policy.check_shapes(&probe).map_err(bad)?;
@@ -118,6 +135,11 @@ impl Policy {
     /// Whether `aux_logits` carries the enemy-column heads after the flags.
     pub fn enemy_columns(&self) -> bool {
         self.enemy_columns
+    }
+
+    /// Values of its `fine_screen` input: 0 for a model without one.
+    pub fn fine_len(&self) -> usize {
+        self.fine_shape.map_or(0, |s| s.iter().product())
     }
 
     /// Whether the model has the optional `resource_logits` output.
@@ -165,15 +187,28 @@ impl Policy {
 
     /// One decision's forward pass: `screen` is the card's screen shape in [0, 1]
     /// (`[3, 72, 128]`, or the frames of [`obs::ScreenStack`](d2ah_agent::obs::ScreenStack)
-    /// for a model that sees more than one), `hud` the normalised HUD features.
-    pub fn run(&self, screen: &[f32], hud: &[f32]) -> Result<PolicyOutput> {
+    /// for a model that sees more than one), `fine` its `fine_screen` input (empty for a
+    /// model without one, [`obs::ScreenReader`](d2ah_agent::obs::ScreenReader) writes it),
+    /// `hud` the normalised HUD features.
+    pub fn run(&self, screen: &[f32], fine: &[f32], hud: &[f32]) -> Result<PolicyOutput> {
         let [c, h, w] = self.card.screen_shape();
         let screen = Tensor::from_shape(&[1, c, h, w], screen).map_err(inference)?;
         let hud = Tensor::from_shape(&[1, HUD_DIM], hud).map_err(inference)?;
-        let outs = self
-            .plan
-            .run(tvec!(screen.into(), hud.into()))
-            .map_err(inference)?;
+        let mut inputs = tvec!(screen.into(), hud.into());
+        match self.fine_shape {
+            Some([fc, fh, fw]) => {
+                let fine = Tensor::from_shape(&[1, fc, fh, fw], fine).map_err(inference)?;
+                inputs.push(fine.into());
+            }
+            None if fine.is_empty() => {}
+            None => {
+                return Err(BotError::Inference(format!(
+                    "a fine screen of {} values for a model without one",
+                    fine.len()
+                )))
+            }
+        }
+        let outs = self.plan.run(inputs).map_err(inference)?;
         let flat = |i: usize| -> Result<Vec<f32>> {
             Ok(outs[i]
                 .try_as_plain_ram()

@@ -108,11 +108,10 @@ pub fn pixel_game(
         game.load_config(config)?;
     }
     let source = &card.inputs.screen_source;
-    let resolution = ScreenResolution::from_size(source.width, source.height).ok_or_else(|| {
-        BotError::Contract(format!(
-            "the engine has no {}x{} resolution",
-            source.width, source.height
-        ))
+    // A model with a fine screen has the engine render finer than its source.
+    let [width, height] = source.engine_size();
+    let resolution = ScreenResolution::from_size(width, height).ok_or_else(|| {
+        BotError::Contract(format!("the engine has no {width}x{height} resolution"))
     })?;
     let format = ScreenFormat::from_name(&source.format)
         .ok_or_else(|| BotError::Contract(format!("unknown screen format {}", source.format)))?;

@@ -93,7 +93,10 @@ impl Controller for Demonstrator {
         frame.enemies.retain(|e| e.pixels >= self.min_enemy_pixels);
         if let Some(sight) = &mut self.student {
             screen_to_input(state.screen, width, height, format, &mut sight.screen)?;
-            let decision = sight.brain.decide(&sight.screen, &hud.features(), hud)?;
+            // The student's inputs are the demonstrator's (checked in `play`): no fine screen.
+            let decision = sight
+                .brain
+                .decide(&sight.screen, &[], &hud.features(), hud)?;
             frame = perceived_with(frame, &decision.seen, &sight.percepts);
         }
         let worker = label_option(&frame, &hud);

@@ -15,7 +15,7 @@
 //! majority-option baseline.
 use crate::envs::{deathmatch_arena, vector_env, ObsLayout};
 use crate::kernels::{Adam, AdamConfig};
-use crate::policy::{Fit, Policy, PolicyConfig};
+use crate::policy::{FineInput, Fit, Policy, PolicyConfig};
 use crate::ppo;
 use crate::write_atomically;
 use anyhow::{ensure, Context, Result};
@@ -24,6 +24,7 @@ use d2ah_agent::actions::{masked_sample, ActionSpace};
 use d2ah_agent::contract::{
     self, aux_width, screen_shape, ScreenView, AUX_COUNT, HUD_DIM, RESOURCE_COLUMNS, WORKER_COUNT,
 };
+use d2ah_agent::contract::{FineScreen, SCREEN_WIDTH};
 use d2ah_agent::masks::{action_mask, MaskInfo, FIELD_OF_VIEW_DEGREES, MASKED_LOGIT};
 use d2ah_agent::obs::{extend_mirrored, SCREEN_LEN};
 use d2ah_agent::options::{label_option, Worker};
@@ -34,6 +35,7 @@ use d2ah_agent::rng::SplitMix64;
 use d2ah_agent::scripted::{scripted_action, Route};
 use d2ah_bot::brain::{Aim, Brain, Sampling, StyleChoice};
 use indicatif::{ProgressBar, ProgressStyle};
+use safetensors::tensor::{serialize_to_file, Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -45,6 +47,10 @@ use vizdoom::Button;
 pub const DEMOS_FILE: &str = "demos.safetensors";
 /// Its summary.
 pub const SUMMARY_FILE: &str = "demos.json";
+/// Beside them, the fine screens of a recording made with `--fine`.
+pub const FINE_FILE: &str = "fine.safetensors";
+/// The metadata key of the fine screens' [`FineScreen`].
+const FINE_VIEW_KEY: &str = "view";
 /// Held-out samples come in blocks this long, so neighbouring frames do not leak across.
 const HOLDOUT_BLOCK: usize = 256;
 
@@ -91,6 +97,11 @@ pub struct DemoConfig {
     /// (`ScreenSource::rows`); none: the whole screen.
     #[serde(default)]
     pub rows: Option<[u32; 2]>,
+    /// The fine screen recorded beside the screen (`ScreenSource::fine`): the engine then
+    /// renders `scale` times finer, and the screens, labels and D(s) are of every
+    /// `scale`-th pixel of it. None in recordings from before session 31.
+    #[serde(default)]
+    pub fine: Option<FineScreen>,
 }
 
 fn training_screen() -> [u32; 2] {
@@ -226,8 +237,85 @@ pub struct Demos {
     /// The engine screen, width and height, the screens were resized from (`demos
     /// --screen`, kept in `demos.json`); none where that is unknown.
     pub screen_size: Option<[u32; 2]>,
+    /// Per row, the fine screen (`demos --fine`), quantised to bytes as the screens are.
+    pub fine: Option<FineRecording>,
     pub sub_spaces: usize,
     pub total: usize,
+}
+
+/// A recording's fine screens: which band of the source they show, at what scale, and
+/// their bytes, `shape` per row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FineRecording {
+    pub input: FineInput,
+    pub screens: Vec<u8>,
+}
+
+impl FineRecording {
+    fn len(&self) -> usize {
+        self.input.shape.iter().product()
+    }
+
+    /// Writes the fine screens of `rows` steps to `path`, a safetensors file of one `fine`
+    /// tensor (u8, `[rows, 3, h, w]`) whose metadata `view` is the [`FineScreen`] as JSON.
+    fn save(&self, rows: usize, path: &Path) -> Result<()> {
+        let [c, h, w] = self.input.shape;
+        let tensor = TensorView::new(Dtype::U8, vec![rows, c, h, w], &self.screens)?;
+        let view = HashMap::from([(
+            FINE_VIEW_KEY.to_string(),
+            serde_json::to_string(&self.input.screen)?,
+        )]);
+        write_atomically(path, |tmp| {
+            Ok(serialize_to_file([("fine", tensor)], Some(view), tmp)?)
+        })
+    }
+
+    /// Reads what [`FineRecording::save`] wrote for `rows` steps. The file's own bytes
+    /// become the screens, so a recording of gigabytes is not held twice.
+    fn load(path: &Path, rows: usize) -> Result<FineRecording> {
+        let shown = path.display();
+        let mut bytes = std::fs::read(path).with_context(|| format!("reading {shown}"))?;
+        let (header, metadata) =
+            SafeTensors::read_metadata(&bytes).with_context(|| format!("{shown}"))?;
+        let tensors = metadata.tensors();
+        let info = tensors
+            .get("fine")
+            .with_context(|| format!("{shown}: no `fine` tensor"))?;
+        let view = metadata
+            .metadata()
+            .as_ref()
+            .and_then(|m| m.get(FINE_VIEW_KEY))
+            .with_context(|| format!("{shown}: no `{FINE_VIEW_KEY}` metadata"))?;
+        let screen: FineScreen =
+            serde_json::from_str(view).with_context(|| format!("{shown}: its view"))?;
+        let shape = info.shape.as_slice();
+        ensure!(
+            info.dtype == Dtype::U8
+                && shape.len() == 4
+                && shape[0] == rows
+                && shape[1..] == screen.shape((shape[3] as u32) / screen.scale.max(1)),
+            "{shown}: fine screens of {:?} {shape:?}, where {rows} steps of bytes showing \
+             fine {screen} were recorded",
+            info.dtype
+        );
+        let input = FineInput {
+            screen,
+            shape: [shape[1], shape[2], shape[3]],
+        };
+        let (start, end) = info.data_offsets;
+        let data = 8 + header;
+        bytes.truncate(data + end);
+        bytes.drain(..data + start);
+        Ok(FineRecording {
+            input,
+            screens: bytes,
+        })
+    }
+
+    pub fn row(&self, r: usize) -> &[u8] {
+        let len = self.len();
+        &self.screens[r * len..(r + 1) * len]
+    }
 }
 
 impl Demos {
@@ -244,6 +332,7 @@ impl Demos {
         ScreenView {
             size: self.screen_size,
             rows: self.rows,
+            fine: self.fine.as_ref().map(|f| f.input.screen),
         }
     }
 
@@ -294,6 +383,10 @@ impl Demos {
             }
             _ => None,
         };
+        if let (Some(mine), Some(theirs)) = (&mut self.fine, other.fine) {
+            // The views agree, so both have one of the same shape.
+            mine.screens.extend(theirs.screens);
+        }
         self.screen.extend(other.screen);
         self.hud.extend(other.hud);
         self.option.extend(other.option);
@@ -344,6 +437,9 @@ impl Demos {
         if let Some(previous) = &self.previous {
             tensors.insert("previous".into(), Tensor::from_slice(previous, n, dev)?);
         }
+        if let Some(fine) = &self.fine {
+            fine.save(n, &path.with_file_name(FINE_FILE))?;
+        }
         write_atomically(path, |tmp| {
             Ok(candle_core::safetensors::save(&tensors, tmp)?)
         })
@@ -388,6 +484,18 @@ impl Demos {
             "{}: the decisions before are not one earlier row per step",
             file.display()
         );
+        let fine_file = file.with_file_name(FINE_FILE);
+        let fine = if fine_file.exists() {
+            Some(FineRecording::load(&fine_file, n)?)
+        } else {
+            ensure!(
+                recorded.as_ref().is_none_or(|c| c.fine.is_none()),
+                "{}: the recording was made with --fine, and {} is missing",
+                file.display(),
+                fine_file.display()
+            );
+            None
+        };
         let rows = match t.remove("rows") {
             Some(rows) => {
                 let rows: Vec<u32> = rows
@@ -442,6 +550,7 @@ impl Demos {
                     .map(|c| previous_rows(n, c.envs))
             }),
             screen_size: recorded.map(|c| c.screen),
+            fine,
         })
     }
 
@@ -465,16 +574,28 @@ impl Demos {
 
     /// The policy inputs and targets of `rows`, the Attacker's weighing `attacker_weight` in
     /// the losses, with the augmentations `augment` asks for, for a policy that sees
-    /// `frames` decisions' frames (each augmented as its row is).
+    /// `frames` decisions' frames (each augmented as its row is), and the fine screens
+    /// where `fine` (mirrored as their rows are; recolouring refuses them).
     fn batch(
         &self,
         rows: &[usize],
         attacker_weight: f32,
         augment: &mut Augment,
         frames: u32,
+        fine: bool,
     ) -> Result<DemoBatch> {
         let b = rows.len();
         let dev = &Device::Cpu;
+        let fine = match (fine, &self.fine) {
+            (false, _) => None,
+            (true, Some(recorded)) => Some(recorded),
+            (true, None) => anyhow::bail!("the policy reads a fine screen the recording lacks"),
+        };
+        ensure!(
+            fine.is_none() || augment.recolour.is_none(),
+            "fine screens are not recoloured: fit them without --recolour"
+        );
+        let mut fine_screens = Vec::with_capacity(fine.map_or(0, |f| b * f.len()));
         let mut screen = Vec::with_capacity(b * SCREEN_LEN * frames as usize);
         let mut flipped = Vec::with_capacity(SCREEN_LEN);
         let (w, s, t) = (self.aux_width, self.sub_spaces, self.total);
@@ -506,6 +627,16 @@ impl Demos {
                     mirror_labels(&mut joint[at_joint..], &mut allowed[at_allowed..], mirror);
                 }
             }
+            if let Some(recorded) = fine {
+                let bytes = recorded.row(r);
+                if mirrored {
+                    flipped.clear();
+                    extend_mirrored(&mut flipped, bytes, recorded.input.shape[2]);
+                    extend_screen(&mut fine_screens, &flipped);
+                } else {
+                    extend_screen(&mut fine_screens, bytes);
+                }
+            }
             // Every frame of a row gets the row's colours: each draws them from the same
             // state, which then moves on as for one frame.
             let colours = augment.recolour.clone();
@@ -513,7 +644,7 @@ impl Demos {
                 let mut bytes = &self.screen[f * SCREEN_LEN..(f + 1) * SCREEN_LEN];
                 if mirrored {
                     flipped.clear();
-                    extend_mirrored(&mut flipped, bytes);
+                    extend_mirrored(&mut flipped, bytes, SCREEN_WIDTH);
                     bytes = &flipped;
                 }
                 match colours.clone() {
@@ -554,6 +685,13 @@ impl Demos {
                     .collect::<Vec<_>>(),
                 dev,
             )?,
+            fine: match fine {
+                Some(recorded) => {
+                    let [c, h, w] = recorded.input.shape;
+                    Some(Tensor::from_vec(fine_screens, (b, c, h, w), dev)?)
+                }
+                None => None,
+            },
             hud: Tensor::from_vec(pick(&self.hud, HUD_DIM), (b, HUD_DIM), dev)?,
             option: Tensor::from_vec(option, (b, 1), dev)?,
             joint: Tensor::from_vec(joint, (b, self.sub_spaces), dev)?,
@@ -615,6 +753,8 @@ struct DemoBatch {
     /// Each sample's weight in the losses, `[B]`.
     weight: Tensor,
     screen: Tensor,
+    /// The fine screens, for a policy that reads them.
+    fine: Option<Tensor>,
     hud: Tensor,
     option: Tensor,
     joint: Tensor,
@@ -640,9 +780,10 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         card.inputs.screen_source.height,
     ] = config.screen;
     card.inputs.screen_source.rows = config.rows;
+    card.set_fine_screen(config.fine);
     card.validate().with_context(|| {
         format!(
-            "--screen {}x{} with --rows",
+            "--screen {}x{} with --rows and --fine",
             config.screen[0], config.screen[1]
         )
     })?;
@@ -674,10 +815,11 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                 let shows = ScreenView {
                     size: Some(config.screen),
                     rows: config.rows,
+                    fine: config.fine,
                 };
                 ensure!(
-                    sees.agrees(&shows),
-                    "student {} sees {sees}, the recording {shows} (--screen, --rows)",
+                    shows.feeds(&sees),
+                    "student {} sees {sees}, the recording {shows} (--screen, --rows, --fine)",
                     path.display(),
                 );
                 let mut brain = Brain::new(policy, Sampling::Greedy, true);
@@ -693,7 +835,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         None => Vec::new(),
     };
     let mut env = vector_env(&card, &arena, config.envs, true, false, config.seed as u32)?;
-    let layout = ObsLayout { privileged: true };
+    let layout = ObsLayout::of(&card, true);
     let mut rng = SplitMix64::new(config.seed ^ 0xd3e0);
     let route = if config.roam {
         Route::Roam
@@ -713,6 +855,10 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         rows: config.rows,
         previous: Some(Vec::new()),
         screen_size: Some(config.screen),
+        fine: config.fine.map(|screen| FineRecording {
+            input: FineInput::of(screen, config.screen[0]),
+            screens: Vec::with_capacity(config.samples * layout.fine),
+        }),
         sub_spaces: space.sub_spaces.len(),
         total,
     };
@@ -736,10 +882,18 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
             let labelled = extra.frame.clone().unwrap_or_default();
             let base = i * layout.per_env();
             let hud_features = &obs[base + ObsLayout::HUD..base + ObsLayout::HUD + HUD_DIM];
+            let fine = &obs[base + layout.fine_at()..base + layout.per_env()];
             // The student decides every step, so its options run their course.
             let decision = match students.get_mut(i) {
                 Some(brain) => {
-                    Some(brain.decide(&obs[base..base + SCREEN_LEN], hud_features, extra.hud)?)
+                    // A student without a fine screen sees the screen alone.
+                    let sees = if brain.policy().fine_len() > 0 {
+                        fine
+                    } else {
+                        &[]
+                    };
+                    let screen = &obs[base..base + SCREEN_LEN];
+                    Some(brain.decide(screen, sees, hud_features, extra.hud)?)
                 }
                 None => None,
             };
@@ -780,11 +934,12 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                 ))?,
             };
             if demos.len() < config.samples {
-                demos.screen.extend(
-                    obs[base..base + SCREEN_LEN]
-                        .iter()
-                        .map(|&v| (v * 255.0).round().clamp(0.0, 255.0) as u8),
-                );
+                demos
+                    .screen
+                    .extend(quantised(&obs[base..base + SCREEN_LEN]));
+                if let Some(recorded) = demos.fine.as_mut() {
+                    recorded.screens.extend(quantised(fine));
+                }
                 demos.hud.extend_from_slice(hud_features);
                 demos.option.push(worker.index() as u32);
                 demos.joint.extend(expert.iter().map(|&c| c as u32));
@@ -952,6 +1107,11 @@ pub struct PretrainConfig {
     #[serde(default)]
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=contract::MAX_SCREEN_FRAMES as i64))]
     pub screen_frames: Option<u32>,
+    /// The detector that --column-detector adds reads the recording's fine screens
+    /// (`demos --fine`) instead of the screen: far enemies at the engine's full resolution.
+    #[serde(default)]
+    #[arg(long, requires = "column_detector")]
+    pub fine_detector: bool,
 }
 
 impl PretrainConfig {
@@ -1112,10 +1272,31 @@ pub fn pretrain(
             enemy_columns,
             "--column-detector needs a recording with enemy columns"
         );
-        policy.with_column_detector(config.detector_channels)?
+        match (config.fine_detector, &demos.fine) {
+            (false, _) => policy.with_column_detector(config.detector_channels)?,
+            (true, Some(recorded)) => {
+                policy.with_fine_detector(config.detector_channels, recorded.input)?
+            }
+            (true, None) => anyhow::bail!(
+                "--fine-detector needs a recording with fine screens (`demos --fine`)"
+            ),
+        }
     } else {
         policy
     };
+    if let Some(want) = policy.config().fine {
+        let shows = demos.fine.as_ref().map(|f| f.input);
+        ensure!(
+            shows == Some(want),
+            "the policy reads fine {}, the recording shows {}",
+            want.screen,
+            shows.map_or("no fine screen".to_string(), |f| format!(
+                "fine {}",
+                f.screen
+            ))
+        );
+    }
+    let fine = policy.config().fine.is_some();
     let policy = if config.resource_columns {
         ensure!(
             demos.resource.is_some(),
@@ -1170,7 +1351,7 @@ pub fn pretrain(
             if stop.load(Ordering::SeqCst) {
                 break;
             }
-            let batch = demos.batch(rows, config.attacker_weight, &mut augment, frames)?;
+            let batch = demos.batch(rows, config.attacker_weight, &mut augment, frames, fine)?;
             let losses = batch_losses(&policy, &batch, &offsets, space.total(), config)?;
             let loss = losses.total()?;
             loss_sum += loss.to_scalar::<f32>()?;
@@ -1275,7 +1456,7 @@ fn batch_losses(
 ) -> Result<Losses> {
     let b = batch.option.dim(0)?;
     let fit = config.fit();
-    let out = policy.forward_for(&batch.screen, &batch.hud, fit)?;
+    let out = policy.forward_for(&batch.screen, batch.fine.as_ref(), &batch.hud, fit)?;
     let resource = match (&out.resource_logits, &batch.resource) {
         (Some(logits), Some(class)) => Some(weighted_mean(
             &ppo::column_nll_each(logits, class)?,
@@ -1337,8 +1518,11 @@ fn evaluate(
     let (mut resource_right, mut resource_count, mut resource_phantoms) = (0usize, 0usize, 0usize);
     for rows in heldout.chunks(config.batch) {
         // Unweighted: the held-out NLL stays the plain mean, comparable across runs.
-        let frames = policy.config().screen_frames;
-        let batch = demos.batch(rows, 1.0, &mut Augment::default(), frames)?;
+        let (frames, fine) = (
+            policy.config().screen_frames,
+            policy.config().fine.is_some(),
+        );
+        let batch = demos.batch(rows, 1.0, &mut Augment::default(), frames, fine)?;
         let losses = batch_losses(policy, &batch, offsets, total, config)?;
         nll += f64::from(losses.controller.to_scalar::<f32>()?) * rows.len() as f64;
         let predicted = losses.option_logits.argmax(D::Minus1)?.to_vec1::<u32>()?;
@@ -1455,6 +1639,13 @@ pub fn previous_rows(n: usize, envs: usize) -> Vec<u32> {
         .collect()
 }
 
+/// A screen in [0, 1] as the bytes a recording keeps.
+fn quantised(screen: &[f32]) -> impl Iterator<Item = u8> + '_ {
+    screen
+        .iter()
+        .map(|&v| (v * 255.0).round().clamp(0.0, 255.0) as u8)
+}
+
 /// Appends one recorded byte screen to `out` as the policy's values in [0, 1].
 pub fn extend_screen(out: &mut Vec<f32>, screen: &[u8]) {
     out.extend(screen.iter().map(|&v| f32::from(v) / 255.0));
@@ -1517,6 +1708,7 @@ mod tests {
             rows,
             previous: None,
             screen_size: None,
+            fine: None,
             sub_spaces: space.sub_spaces.len(),
             total: space.total(),
         }
@@ -1538,7 +1730,9 @@ mod tests {
         }
         a.extend(b).unwrap();
         assert_eq!(a.previous.as_deref(), Some(&[0, 1, 0, 1, 4, 4, 5][..]));
-        let batch = a.batch(&[3, 6], 1.0, &mut Augment::default(), 2).unwrap();
+        let batch = a
+            .batch(&[3, 6], 1.0, &mut Augment::default(), 2, false)
+            .unwrap();
         assert_eq!(batch.screen.dims(), [2, 6, 72, 128]);
         let firsts: Vec<f32> = (0..2)
             .flat_map(|i| [0, 3].map(|c| batch.screen.get(i).unwrap().get(c).unwrap()))
@@ -1557,10 +1751,12 @@ mod tests {
         // Unknown games give a model of two frames nothing to see.
         let mut unknown = blank(2, None);
         assert!(unknown
-            .batch(&[1], 1.0, &mut Augment::default(), 2)
+            .batch(&[1], 1.0, &mut Augment::default(), 2, false)
             .is_err());
         unknown.previous = Some(previous_rows(2, 2));
-        assert!(unknown.batch(&[1], 1.0, &mut Augment::default(), 1).is_ok());
+        assert!(unknown
+            .batch(&[1], 1.0, &mut Augment::default(), 1, false)
+            .is_ok());
         // A recoloured row's two frames get the same colours: a first decision's twice
         // over is one picture twice.
         for (r, v) in unknown.screen.chunks_exact_mut(SCREEN_LEN).enumerate() {
@@ -1572,7 +1768,9 @@ mod tests {
             recolour: Some(SplitMix64::new(9)),
             mirror: None,
         };
-        let batch = unknown.batch(&[0, 1], 1.0, &mut recolour, 2).unwrap();
+        let batch = unknown
+            .batch(&[0, 1], 1.0, &mut recolour, 2, false)
+            .unwrap();
         let frame = |i: usize, at: usize| {
             let row = batch.screen.get(i).unwrap();
             row.narrow(0, at, 3).unwrap().flatten_all().unwrap()
@@ -1645,6 +1843,100 @@ mod tests {
         );
         band.extend(blank(1, Some([24, 96]))).unwrap();
         assert_eq!((band.len(), band.screen_size), (4, Some([160, 120])));
+    }
+
+    #[test]
+    fn fine_screens_are_kept_beside_the_recording_mirrored_with_their_rows_and_pool_alike() {
+        let fine_view = FineScreen {
+            scale: 2,
+            rows: [59, 61],
+        };
+        let input = FineInput::of(fine_view, 160);
+        assert_eq!(input.shape, [3, 4, 320]);
+        let with_fine = |n: usize| {
+            let len: usize = input.shape.iter().product();
+            Demos {
+                fine: Some(FineRecording {
+                    input,
+                    // Each row's bytes count up from its row number, left to right.
+                    screens: (0..n * len)
+                        .map(|i| ((i / len) * 10 + i % 320 % 7) as u8)
+                        .collect(),
+                }),
+                ..blank(n, Some([24, 96]))
+            }
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join(DEMOS_FILE);
+        let recording = with_fine(3);
+        recording.save(&file).unwrap();
+        assert!(dir.path().join(FINE_FILE).exists());
+        let back = Demos::load(&file).unwrap();
+        assert_eq!(back.fine, recording.fine);
+        assert_eq!(back.view().fine, Some(fine_view));
+
+        // A batch for a fine policy carries each row's fine screen, mirrored with its row.
+        let mut augment = Augment {
+            recolour: None,
+            mirror: Some((
+                SplitMix64::new(1),
+                ActionSpace::deathmatch().mirror_choices(),
+            )),
+        };
+        let batch = back
+            .batch(&[2, 1, 0, 2], 1.0, &mut augment, 1, true)
+            .unwrap();
+        let fine = batch.fine.unwrap();
+        assert_eq!(fine.dims(), [4, 3, 4, 320]);
+        let sample = |i: usize| {
+            let one = fine.get(i).unwrap().flatten_all().unwrap();
+            one.to_vec1::<f32>().unwrap()
+        };
+        let mut plain = Vec::new();
+        extend_screen(&mut plain, back.fine.as_ref().unwrap().row(2));
+        let mut flipped = Vec::new();
+        extend_mirrored(&mut flipped, &plain, 320);
+        assert_ne!(plain, flipped);
+        for i in [0, 3] {
+            assert!(sample(i) == plain || sample(i) == flipped, "sample {i}");
+        }
+        // Recolouring leaves the fine screens out, so it refuses them.
+        let mut recolour = Augment {
+            recolour: Some(SplitMix64::new(2)),
+            mirror: None,
+        };
+        assert!(back.batch(&[0], 1.0, &mut recolour, 1, true).is_err());
+        // A policy without a fine screen gets none; a recording without any has none to give.
+        assert!(back
+            .batch(&[0], 1.0, &mut Augment::default(), 1, false)
+            .unwrap()
+            .fine
+            .is_none());
+        assert!(blank(1, Some([24, 96]))
+            .batch(&[0], 1.0, &mut Augment::default(), 1, true)
+            .is_err());
+
+        // Pools: fine with fine of the same view, never with a recording without.
+        let mut pool = with_fine(2);
+        pool.extend(with_fine(1)).unwrap();
+        assert_eq!(pool.fine.as_ref().unwrap().screens.len(), 3 * 3 * 4 * 320);
+        assert_eq!(
+            pool.fine.as_ref().unwrap().row(2),
+            recording.fine.as_ref().unwrap().row(0)
+        );
+        let refused = pool
+            .extend(blank(1, Some([24, 96])))
+            .unwrap_err()
+            .to_string();
+        assert!(refused.contains("fine rows 59:61 at x2"), "{refused}");
+        // A fine file of another length than the recording's is refused by name.
+        with_fine(2)
+            .fine
+            .unwrap()
+            .save(2, &dir.path().join(FINE_FILE))
+            .unwrap();
+        let refused = Demos::load(&file).err().unwrap().to_string();
+        assert!(refused.contains(FINE_FILE), "{refused}");
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! buffers that only the trainer sees, turned into privileged perception and the
 //! depth-detection target D(s)·s in each env's own thread.
 use d2ah_agent::contract::{ModelCard, HUD_DIM, SCREEN_HEIGHT, SCREEN_WIDTH};
-use d2ah_agent::obs::{band, screen_to_input, Hud, HUD_VARIABLES, SCREEN_LEN};
+use d2ah_agent::obs::{band, subsampled, Hud, ScreenReader, HUD_VARIABLES, SCREEN_LEN};
 use d2ah_agent::perception::{
     depth_detection_map, nearest_source, perceive, Frame, FrameInfo, SeenObject,
 };
@@ -45,6 +45,8 @@ pub struct Extra {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ObsLayout {
     pub privileged: bool,
+    /// Values of the fine screen, last (0: the card has none).
+    pub fine: usize,
 }
 
 impl ObsLayout {
@@ -53,13 +55,30 @@ impl ObsLayout {
     /// D(s)·s, the target screen of Eq 4 and 7, after the HUD.
     pub const DSCREEN: usize = SCREEN_LEN + HUD_DIM;
 
-    /// f32 values per env.
-    pub fn per_env(self) -> usize {
+    /// The layout of a card's envs.
+    pub fn of(card: &ModelCard, privileged: bool) -> ObsLayout {
+        ObsLayout {
+            privileged,
+            fine: card
+                .inputs
+                .screen_source
+                .fine_shape()
+                .map_or(0, |s| s.iter().product()),
+        }
+    }
+
+    /// Where the fine screen starts.
+    pub fn fine_at(self) -> usize {
         if self.privileged {
             2 * SCREEN_LEN + HUD_DIM
         } else {
             SCREEN_LEN + HUD_DIM
         }
+    }
+
+    /// f32 values per env.
+    pub fn per_env(self) -> usize {
+        self.fine_at() + self.fine
     }
 }
 
@@ -122,42 +141,47 @@ pub fn vector_env(
         };
         make_game(&factory_card, &arena, game, privileged, seed)
     });
-    let layout = ObsLayout { privileged };
+    let layout = ObsLayout::of(card, privileged);
     let hud_at = positions(&HUD_VARIABLES);
     let extrinsic_at = positions(&EXTRINSIC_VARIABLES);
     let position_at = positions(&POSITION);
     let source = &card.inputs.screen_source;
     let format =
         vizdoom::ScreenFormat::from_name(&source.format).unwrap_or(vizdoom::ScreenFormat::Rgb24);
-    // The policy, its D(s) and its labels all see the card's band of rows, as one screen.
+    // The policy, its D(s) and its labels all see the card's band of rows, as one screen;
+    // with a fine screen, of every `scale`-th pixel of the engine's.
     let w = source.width as usize;
     let view = source.view();
     let h = view.1;
+    let reader = ScreenReader::new(source, format);
+    let (engine_w, scale) = (reader.engine_width(), reader.scale());
     let frame_skip = card.inputs.frame_skip;
     let observer: Arc<vizdoom::Observer<Extra>> = Arc::new(move |state, out| {
-        let screen = &mut out[ObsLayout::SCREEN..ObsLayout::SCREEN + SCREEN_LEN];
-        let pixels = band(state.screen, w * format.channels(), view)
-            .expect("the engine screen has the card's size");
-        screen_to_input(pixels, w, h, format, screen)
+        let (head, fine) = out.split_at_mut(layout.fine_at());
+        let screen = &mut head[ObsLayout::SCREEN..ObsLayout::SCREEN + SCREEN_LEN];
+        reader
+            .read(state.screen, screen, fine)
             .expect("the engine screen has the card's size");
         let vars = state.game_variables;
         let pick = |at: &[usize]| -> Vec<f64> { at.iter().map(|&i| vars[i]).collect() };
         let hud = Hud::from_values(&pick(&hud_at)).expect("one value per HUD variable");
-        out[ObsLayout::HUD..ObsLayout::HUD + HUD_DIM].copy_from_slice(&hud.features());
+        head[ObsLayout::HUD..ObsLayout::HUD + HUD_DIM].copy_from_slice(&hud.features());
         let extrinsic = pick(&extrinsic_at);
         let mut frame_info = None;
         let mut small_depth = None;
         if layout.privileged {
-            let bands = |buffer| band(buffer, w, view).expect("buffers have the screen's size");
+            let source = |buffer| subsampled(buffer, engine_w, 1, scale);
             if let (Some(depth), Some(labels)) =
-                (state.depth.map(bands), state.labels_buffer.map(bands))
+                (state.depth.map(source), state.labels_buffer.map(source))
             {
+                let bands = |buffer| band(buffer, w, view).expect("buffers have the screen's size");
+                let (depth, labels) = (bands(&depth), bands(&labels));
                 if keep_depth {
                     small_depth = Some(nearest_resize(depth, w, h, SCREEN_WIDTH, SCREEN_HEIGHT));
                 }
                 let objects: Vec<SeenObject> = seen_objects(&state.labels)
                     .into_iter()
-                    .map(|o| o.in_band(view))
+                    .map(|o| o.at_scale(scale as u32).in_band(view))
                     .collect();
                 let own = pick(&position_at);
                 let frame = Frame {
@@ -172,7 +196,7 @@ pub fn vector_env(
                 frame_info = perceive(&frame).ok();
                 let mut weights = vec![0f32; SCREEN_HEIGHT * SCREEN_WIDTH];
                 if depth_detection_map(&frame, &mut weights).is_ok() {
-                    let (screen, rest) = out.split_at_mut(ObsLayout::DSCREEN);
+                    let (screen, rest) = head.split_at_mut(ObsLayout::DSCREEN);
                     let target = &mut rest[..SCREEN_LEN];
                     for c in 0..3 {
                         let plane = c * SCREEN_HEIGHT * SCREEN_WIDTH;

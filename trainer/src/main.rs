@@ -433,6 +433,15 @@ enum Command {
         /// screen); the whole screen by default. Labels and D(s) see the same band.
         #[arg(long, value_parser = screen_rows)]
         rows: Option<[u32; 2]>,
+        /// Record a fine screen beside the screen: the source rows TOP:BOTTOM at
+        /// --fine-scale times the resolution (38:82: the rows about the horizon where far
+        /// enemies stand). The engine then renders that much finer, and the screens,
+        /// labels and D(s) are of every --fine-scale-th pixel of it.
+        #[arg(long, value_parser = screen_rows)]
+        fine: Option<[u32; 2]>,
+        /// How much finer the fine screen is than the source (2: 320x240 for 160x120).
+        #[arg(long, default_value_t = 2, requires = "fine")]
+        fine_scale: u32,
     },
     /// Play the scripted demonstrator in a match, joined to a host (`d2ah-bot match
     /// --agent` fields it), to the match's end: what the imitation rounds' teacher scores
@@ -812,6 +821,8 @@ fn main() -> Result<()> {
             student_fire_after,
             screen,
             rows,
+            fine,
+            fine_scale,
         } => {
             let config = demos::DemoConfig {
                 maps: expand_maps(&maps)?,
@@ -830,6 +841,10 @@ fn main() -> Result<()> {
                 student_fire_after,
                 screen,
                 rows,
+                fine: fine.map(|rows| d2ah_agent::contract::FineScreen {
+                    scale: fine_scale,
+                    rows,
+                }),
             };
             let summary = demos::record(&config, &out, stop_on_ctrl_c()?)?;
             let counts: Vec<String> = summary

@@ -7,7 +7,8 @@
 //! channel-broadcast Mul; the `mask` output is channel 0 of that map. Dense layers are
 //! Gemm(transB=1) on candle's `[out, in]` weights. The projection g_psi is training-only and
 //! not exported. A column detector is its convs from the screen, a ReduceMax down the rows,
-//! a Gemm, and an Add onto the aux head's Gemm; the outputs stay the contract's. Resource
+//! a Gemm, and an Add onto the aux head's Gemm; the outputs stay the contract's. A detector
+//! that reads the fine screen takes the optional `fine_screen` input instead. Resource
 //! columns are two Gemms on the flattened gated maps, the optional `resource_logits`.
 
 use std::collections::HashMap;
@@ -23,7 +24,9 @@ use tract_onnx::pb::{
 };
 
 use crate::kernels::Activation;
-use crate::policy::{Conv, Dense, Policy, PolicyConfig, FEATURE_CHANNELS, RESOURCE_HEAD_PATH};
+use crate::policy::{
+    Conv, Dense, FineInput, Policy, PolicyConfig, FEATURE_CHANNELS, RESOURCE_HEAD_PATH,
+};
 
 /// Default-domain opset of exported models.
 pub const OPSET_VERSION: i64 = 17;
@@ -40,6 +43,13 @@ pub enum ExportError {
     Card(serde_json::Error),
     #[error("the contract fixes hud at {want} values; this policy takes {found}")]
     HudDim { found: usize, want: usize },
+    #[error(
+        "the policy reads a fine screen of {policy:?} per sample, the card's source gives {card:?}"
+    )]
+    FineShape {
+        policy: [usize; 3],
+        card: Option<[usize; 3]>,
+    },
     #[error("writing {path}: {source}")]
     Io {
         path: String,
@@ -84,17 +94,28 @@ pub fn minimal_card(config: &PolicyConfig) -> String {
 pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, ExportError> {
     serde_json::from_str::<serde_json::Value>(card_json).map_err(ExportError::Card)?;
     let cfg = policy.config();
-    // The card says how many frames the graph's screen stacks, and the graph knows: a card
-    // copied from a one-frame model (`export --card`) is made to say what this one sees.
+    // The card says how many frames the graph's screen stacks and which fine screen it
+    // reads, and the graph knows: a card copied from another model (`export --card`) is
+    // made to say what this one sees.
     let card_json = &match contract::ModelCard::from_json(card_json) {
-        Ok(mut card) if card.inputs.screen_frames != cfg.screen_frames => {
+        Ok(mut card) => {
             card.set_screen_frames(cfg.screen_frames);
+            card.set_fine_screen(cfg.fine.map(|f| f.screen));
+            if let Some(fine) = cfg.fine {
+                let given = card.inputs.screen_source.fine_shape();
+                if given != Some(fine.shape) {
+                    return Err(ExportError::FineShape {
+                        policy: fine.shape,
+                        card: given,
+                    });
+                }
+            }
             card.to_json().map_err(|source| ExportError::BadCard {
                 path: "the card to embed".into(),
                 source,
             })?
         }
-        _ => card_json.to_string(),
+        Err(_) => card_json.to_string(),
     };
     if cfg.hud_dim != contract::HUD_DIM {
         return Err(ExportError::HudDim {
@@ -156,7 +177,11 @@ pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, Expo
         }
         Some(detector) => {
             let dense = g.dense(&policy.aux_head, &t, None)?;
-            let mut cues = contract::INPUT_SCREEN.to_string();
+            let mut cues = match cfg.fine {
+                Some(_) => contract::INPUT_FINE_SCREEN,
+                None => contract::INPUT_SCREEN,
+            }
+            .to_string();
             for conv in &detector.convs {
                 cues = g.conv(conv, &conv.w, &conv.b, &cues)?;
             }
@@ -204,14 +229,18 @@ pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, Expo
             &[contract::RESOURCE_COLUMNS],
         ));
     }
+    let mut input = vec![
+        batched_value(contract::INPUT_SCREEN, &screen),
+        batched_value(contract::INPUT_HUD, &[contract::HUD_DIM]),
+    ];
+    if let Some(fine) = cfg.fine {
+        input.push(batched_value(contract::INPUT_FINE_SCREEN, &fine.shape));
+    }
     let graph = GraphProto {
         name: "d2ah_policy".into(),
         node: g.nodes,
         initializer: g.inits,
-        input: vec![
-            batched_value(contract::INPUT_SCREEN, &screen),
-            batched_value(contract::INPUT_HUD, &[contract::HUD_DIM]),
-        ],
+        input,
         output: outputs,
         ..Default::default()
     };
@@ -316,6 +345,20 @@ pub fn import_policy(path: &Path) -> Result<Policy, ExportError> {
         .as_u64()
         .or_else(|| card["seed"].as_u64())
         .unwrap_or(0);
+    let source = &card["inputs"]["screen_source"];
+    let fine = match (source["fine"].clone(), source["width"].as_u64()) {
+        (serde_json::Value::Null, _) => None,
+        (fine, Some(width)) => Some(FineInput::of(
+            serde_json::from_value(fine).map_err(ExportError::Card)?,
+            width as u32,
+        )),
+        (_, None) => {
+            return Err(ExportError::MissingWeight {
+                path: shown,
+                name: "the card's screen source width, which a fine screen needs".into(),
+            })
+        }
+    };
     let graph = model.graph.unwrap_or_default();
     let mut found: HashMap<String, Tensor> = HashMap::new();
     for init in &graph.initializer {
@@ -358,6 +401,7 @@ pub fn import_policy(path: &Path) -> Result<Policy, ExportError> {
         },
         resource_columns: found.contains_key(&format!("{RESOURCE_HEAD_PATH}.out.weight")),
         screen_frames: (dim("encoder.conv1.weight", 1)? / contract::SCREEN_CHANNELS) as u32,
+        fine,
     };
     let policy = Policy::new(config)?;
     let mut tensors = HashMap::new();

@@ -284,7 +284,7 @@ pub fn measure(
     ensure!(!recording.is_empty(), "{}: no steps", demos.display());
     let sees = policy.card().inputs.screen_source.screen_view();
     ensure!(
-        sees.agrees(&recording.view()),
+        recording.view().feeds(&sees),
         "{} sees {sees}, the recording {} shows {}",
         model.display(),
         demos.display(),
@@ -306,6 +306,8 @@ pub fn measure(
     let (mut scores_present, mut scores_absent) = (Vec::new(), Vec::new());
     let mut sized = Vec::new();
     let frames = policy.card().inputs.screen_frames;
+    let reads_fine = policy.fine_len() > 0;
+    let mut fine = Vec::with_capacity(policy.fine_len());
     for row in 0..recording.len() {
         screen.clear();
         for f in recording
@@ -318,7 +320,11 @@ pub fn measure(
             );
         }
         let hud = &recording.hud[row * HUD_DIM..(row + 1) * HUD_DIM];
-        let out = policy.run(&screen, hud)?;
+        fine.clear();
+        if let (true, Some(recorded)) = (reads_fine, &recording.fine) {
+            extend_screen(&mut fine, recorded.row(row));
+        }
+        let out = policy.run(&screen, &fine, hud)?;
         let view = pixel_view(&out.aux_logits, None, enemy_threshold, Aim::Coarse);
         let targets = &recording.aux[row * width..(row + 1) * width];
         let (truth, said) = (

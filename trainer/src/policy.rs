@@ -19,7 +19,7 @@ use std::path::Path;
 
 use candle_core::{bail, DType, Device, Shape, Tensor, Var};
 use candle_nn::{Init, VarBuilder, VarMap};
-use d2ah_agent::contract;
+use d2ah_agent::contract::{self, FineScreen};
 use serde::{Deserialize, Serialize};
 
 use crate::kernels::{self, Activation, ConvParams};
@@ -63,10 +63,31 @@ pub struct PolicyConfig {
     /// from before session 29 see one.
     #[serde(default = "one_frame")]
     pub screen_frames: u32,
+    /// The fine screen the column detector reads instead of the screen (`fine_screen`);
+    /// checkpoints from before session 31 have none.
+    #[serde(default)]
+    pub fine: Option<FineInput>,
 }
 
 fn one_frame() -> u32 {
     1
+}
+
+/// A fine screen as a policy takes it: the card's view of it, and its per-sample shape.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FineInput {
+    pub screen: FineScreen,
+    pub shape: [usize; 3],
+}
+
+impl FineInput {
+    /// The fine screen of a source `width` wide.
+    pub fn of(screen: FineScreen, width: u32) -> FineInput {
+        FineInput {
+            screen,
+            shape: screen.shape(width),
+        }
+    }
 }
 
 impl PolicyConfig {
@@ -85,6 +106,7 @@ impl PolicyConfig {
             detector_channels: DETECTOR_CHANNELS,
             resource_columns: false,
             screen_frames: 1,
+            fine: None,
         }
     }
 
@@ -388,26 +410,28 @@ pub(crate) struct ColumnDetector {
 }
 
 impl ColumnDetector {
+    /// A detector giving `width` logits from screens of `input_channels` x `input_width`.
     fn new(
         vb: &VarBuilder,
         width: usize,
         channels: usize,
-        screen_channels: usize,
+        (input_channels, input_width): (usize, usize),
     ) -> candle_core::Result<Self> {
         let (relu, id) = (Activation::Relu, Activation::Identity);
         let c = channels;
         let convs = [
-            Conv::new(&vb.pp("conv1"), (screen_channels, c / 2, 5), 2, 2, relu)?,
+            Conv::new(&vb.pp("conv1"), (input_channels, c / 2, 5), 2, 2, relu)?,
             Conv::new(&vb.pp("conv2"), (c / 2, c, 3), 2, 1, relu)?,
             Conv::new(&vb.pp("conv3"), (c, c, 3), 1, 1, relu)?,
             Conv::new(&vb.pp("conv4"), (c, DETECTOR_CUES, 1), 1, 0, id)?,
         ];
-        let pooled = DETECTOR_CUES * DETECTOR_WIDTH;
+        let pooled = DETECTOR_CUES * detector_width(input_width);
         let mix = Dense::new(&vb.pp("mix"), (pooled, width), id, 0.0)?;
         Ok(Self { convs, mix })
     }
 
-    /// `[N, width]` logits from a screen batch (`[N, 3, 72, 128]` for one frame).
+    /// `[N, width]` logits from a screen batch (`[N, 3, 72, 128]` for one frame, or the
+    /// fine screen's).
     fn forward(&self, screen: &Tensor, backend: Backend) -> candle_core::Result<Tensor> {
         let cues = self
             .convs
@@ -417,8 +441,12 @@ impl ColumnDetector {
     }
 }
 
-/// Columns of the detector's maps: one every 4 screen pixels.
-pub const DETECTOR_WIDTH: usize = contract::SCREEN_WIDTH / 4;
+/// Columns of the detector's maps from an input `width` pixels wide: one every 4 of them,
+/// as its two strided convs leave.
+pub fn detector_width(width: usize) -> usize {
+    let strided = |w: usize, k: usize, pad: usize| (w + 2 * pad - k) / 2 + 1;
+    strided(strided(width, 5, 2), 3, 1)
+}
 
 /// Which weights a forward pass will be trained through.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -494,7 +522,10 @@ impl Policy {
                     &vb.pp(DETECTOR_PATH),
                     aux_width,
                     config.detector_channels,
-                    config.screen_channels(),
+                    match config.fine {
+                        Some(fine) => (fine.shape[0], fine.shape[2]),
+                        None => (config.screen_channels(), contract::SCREEN_WIDTH),
+                    },
                 )
             })
             .transpose()?;
@@ -533,6 +564,28 @@ impl Policy {
         self.grown(PolicyConfig {
             column_detector: true,
             detector_channels: channels,
+            ..self.config.clone()
+        })
+    }
+
+    /// This policy with a fresh column detector of `channels` that reads the fine screen
+    /// `fine` added, as [`with_column_detector`](Self::with_column_detector) adds one that
+    /// reads the screen.
+    pub fn with_fine_detector(
+        &self,
+        channels: usize,
+        fine: FineInput,
+    ) -> Result<Policy, PolicyError> {
+        if self.config.column_detector || self.config.screen_frames != 1 {
+            return Err(candle_core::Error::Msg(
+                "a fine detector goes only to a one-frame policy without a column detector".into(),
+            )
+            .into());
+        }
+        self.grown(PolicyConfig {
+            column_detector: true,
+            detector_channels: channels,
+            fine: Some(fine),
             ..self.config.clone()
         })
     }
@@ -661,14 +714,17 @@ impl Policy {
             })
     }
 
+    /// A forward pass of a policy without a fine screen.
     pub fn forward(&self, screen: &Tensor, hud: &Tensor) -> candle_core::Result<PolicyOutput> {
-        self.forward_for(screen, hud, Fit::All)
+        self.forward_for(screen, None, hud, Fit::All)
     }
 
-    /// [`forward`](Self::forward), with the graph cut for what `fit` trains.
+    /// [`forward`](Self::forward) with the fine screen batch of a policy that reads one,
+    /// and the graph cut for what `fit` trains.
     pub fn forward_for(
         &self,
         screen: &Tensor,
+        fine: Option<&Tensor>,
         hud: &Tensor,
         fit: Fit,
     ) -> candle_core::Result<PolicyOutput> {
@@ -680,6 +736,22 @@ impl Policy {
                 hud.dims()
             )
         }
+        let detector_input = match (self.config.fine, fine) {
+            (None, None) => screen,
+            (Some(want), Some(fine)) if fine.dims() == [[n].as_slice(), &want.shape].concat() => {
+                fine
+            }
+            (Some(want), Some(fine)) => bail!(
+                "the fine screen must be [{n}, {:?}], got {:?}",
+                want.shape,
+                fine.dims()
+            ),
+            (Some(want), None) => bail!(
+                "the policy reads a fine screen ({}), and none was given",
+                want.screen
+            ),
+            (None, Some(_)) => bail!("a fine screen for a policy without one"),
+        };
         let features = self.features(screen)?;
         let mask = self.mask(&features)?;
         let gated = match self.backend {
@@ -698,7 +770,7 @@ impl Policy {
                 Fit::DetectorOnly => aux_logits.detach(),
                 Fit::All | Fit::ResourcesOnly => aux_logits,
             };
-            aux_logits = (dense + detector.forward(screen, b)?)?;
+            aux_logits = (dense + detector.forward(detector_input, b)?)?;
         }
         let resource_logits = match (&self.resource_head, fit) {
             (None, _) => None,
@@ -953,7 +1025,9 @@ mod tests {
         assert_eq!(max_diff(&a.action_logits, &b.action_logits), 0.0);
 
         let live = with_live_detectors(PolicyConfig::new(24, 3), 1).unwrap();
-        let out = live.forward_for(&screen, &hud, Fit::DetectorOnly).unwrap();
+        let out = live
+            .forward_for(&screen, None, &hud, Fit::DetectorOnly)
+            .unwrap();
         assert!(max_diff(&out.aux_logits, &a.aux_logits) > 0.0);
         assert_eq!(max_diff(&out.option_logits, &a.option_logits), 0.0);
         let grads = squares_backward(&out.aux_logits);
@@ -989,6 +1063,67 @@ mod tests {
     }
 
     #[test]
+    fn a_fine_detector_reads_the_fine_screen_and_starts_as_the_policy_was() {
+        assert_eq!(detector_width(contract::SCREEN_WIDTH), 32);
+        assert_eq!(detector_width(320), 80);
+        let policy = Policy::new(PolicyConfig::new(24, 3)).unwrap();
+        let fine = FineInput::of(
+            FineScreen {
+                scale: 2,
+                rows: [56, 64],
+            },
+            160,
+        );
+        assert_eq!(fine.shape, [3, 16, 320]);
+        let with = policy.with_fine_detector(16, fine).unwrap();
+        assert_eq!(with.config().fine, Some(fine));
+        let (screen, hud) = sample_inputs(2, contract::HUD_DIM, 5).unwrap();
+        let mut rng = SplitMix64::new(9);
+        let fine_batch = Tensor::from_vec(
+            rng.fill_symmetric(2 * 3 * 16 * 320, 1.0),
+            (2, 3, 16, 320),
+            &Device::Cpu,
+        )
+        .unwrap();
+        let (a, b) = (
+            policy.forward(&screen, &hud).unwrap(),
+            with.forward_for(&screen, Some(&fine_batch), &hud, Fit::All)
+                .unwrap(),
+        );
+        assert_eq!(max_diff(&a.aux_logits, &b.aux_logits), 0.0);
+        // It needs the fine screen, of its shape; a policy without one takes none.
+        assert!(with.forward(&screen, &hud).is_err());
+        assert!(with
+            .forward_for(&screen, Some(&screen), &hud, Fit::All)
+            .is_err());
+        assert!(policy
+            .forward_for(&screen, Some(&fine_batch), &hud, Fit::All)
+            .is_err());
+        assert!(with.with_fine_detector(16, fine).is_err());
+        // Once its output is live, the aux logits follow the fine screen alone.
+        for (name, var) in with.named_vars() {
+            if name == "detector.mix.weight" {
+                let n = var.elem_count();
+                var.set(
+                    &Tensor::from_vec(rng.fill_symmetric(n, 0.1), var.dims(), &Device::Cpu)
+                        .unwrap(),
+                )
+                .unwrap();
+            }
+        }
+        let dimmer = (&fine_batch * 0.5).unwrap();
+        let (c, d) = (
+            with.forward_for(&screen, Some(&fine_batch), &hud, Fit::DetectorOnly)
+                .unwrap(),
+            with.forward_for(&screen, Some(&dimmer), &hud, Fit::DetectorOnly)
+                .unwrap(),
+        );
+        assert!(max_diff(&c.aux_logits, &d.aux_logits) > 0.0);
+        assert_eq!(max_diff(&c.option_logits, &d.option_logits), 0.0);
+        assert_eq!(max_diff(&c.option_logits, &a.option_logits), 0.0);
+    }
+
+    #[test]
     fn resource_columns_start_at_none_and_fit_alone() {
         let policy = Policy::new(PolicyConfig::new(24, 3)).unwrap();
         let with = policy.with_resource_columns().unwrap();
@@ -1014,7 +1149,9 @@ mod tests {
         );
 
         let live = with_live_detectors(PolicyConfig::new(24, 3), 1).unwrap();
-        let out = live.forward_for(&screen, &hud, Fit::ResourcesOnly).unwrap();
+        let out = live
+            .forward_for(&screen, None, &hud, Fit::ResourcesOnly)
+            .unwrap();
         let loss = out
             .resource_logits
             .unwrap()

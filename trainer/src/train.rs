@@ -266,6 +266,7 @@ pub fn model_card(
             height: TRAINING_SCREEN[1],
             format: "RGB24".into(),
             rows: None,
+            fine: None,
         },
         4,
         TrainingRun {
@@ -398,6 +399,12 @@ pub fn train(
                 init.display(),
                 given.config().screen_frames
             );
+            ensure!(
+                given.config().fine.is_none(),
+                "--init-from {} reads a fine screen; ppo and d2ah runs train policies of the \
+                 screen alone, as their rollouts keep no fine screen (`pretrain` fits them)",
+                init.display()
+            );
             // A model given a column detector goes on with it.
             shape.column_detector = given.config().column_detector;
         }
@@ -423,7 +430,7 @@ pub fn train(
     }
     let mut metrics = Metrics::create(run_dir, resume)?;
     let privileged = config.privileged();
-    let layout = ObsLayout { privileged };
+    let layout = ObsLayout::of(&card, privileged);
     ensure!(
         config.curriculum.iter().all(|f| *f > 0.0 && f.is_finite()),
         "--curriculum: skill factors must be positive"

@@ -1,9 +1,10 @@
 //! The exported ONNX file, run by tract, gives what the candle policy gives.
 use candle_core::Tensor;
 use d2ah_agent::contract;
+use d2ah_agent::contract::FineScreen;
 use d2ah_trainer::bench::{sample_inputs, with_live_detectors};
 use d2ah_trainer::onnx;
-use d2ah_trainer::policy::{Policy, PolicyConfig, PolicyOutput};
+use d2ah_trainer::policy::{FineInput, Fit, Policy, PolicyConfig, PolicyOutput};
 use prost::Message;
 use tract_onnx::prelude::*;
 
@@ -37,6 +38,43 @@ fn argmax(xs: &[f32]) -> usize {
         .fold(0, |best, (i, &x)| if x > xs[best] { i } else { best })
 }
 
+/// A random fine screen batch in [0, 1) of `shape` per sample.
+fn fine_batch(n: usize, shape: [usize; 3], seed: u64) -> Tensor {
+    let mut rng = d2ah_agent::rng::SplitMix64::new(seed);
+    let len = n * shape.iter().product::<usize>();
+    let dims = [n, shape[0], shape[1], shape[2]];
+    Tensor::from_vec(
+        (0..len).map(|_| rng.unit()).collect(),
+        &dims,
+        &candle_core::Device::Cpu,
+    )
+    .unwrap()
+}
+
+/// A policy whose live column detector reads a fine screen of rows 58:62 of 160 at x2.
+fn with_live_fine_detector(seed: u64) -> Policy {
+    let fine = FineInput::of(
+        FineScreen {
+            scale: 2,
+            rows: [58, 62],
+        },
+        160,
+    );
+    let policy = Policy::new(PolicyConfig::new(24, 42))
+        .unwrap()
+        .with_fine_detector(8, fine)
+        .unwrap();
+    let mut rng = d2ah_agent::rng::SplitMix64::new(seed);
+    for (name, var) in policy.named_vars() {
+        if name == "detector.mix.weight" {
+            let values = rng.fill_symmetric(var.elem_count(), 0.1);
+            let live = Tensor::from_vec(values, var.dims(), &candle_core::Device::Cpu).unwrap();
+            var.set(&live).unwrap();
+        }
+    }
+    policy
+}
+
 fn check_policy(action_total: usize, subspaces: &[usize]) {
     check_exported(
         Policy::new(PolicyConfig::new(action_total, 42)).unwrap(),
@@ -58,10 +96,18 @@ fn check_exported(policy: Policy, subspaces: &[usize]) {
         .unwrap();
     for n in [1, 3] {
         let (screen, hud) = sample_inputs(n, contract::HUD_DIM, 7 + n as u64).unwrap();
-        let out = policy.forward(&screen, &hud).unwrap();
-        let got = model
-            .run(tvec!(to_tract(&screen).into(), to_tract(&hud).into()))
+        let fine = policy
+            .config()
+            .fine
+            .map(|f| fine_batch(n, f.shape, n as u64));
+        let out = policy
+            .forward_for(&screen, fine.as_ref(), &hud, Fit::All)
             .unwrap();
+        let mut inputs = tvec!(to_tract(&screen).into(), to_tract(&hud).into());
+        if let Some(fine) = &fine {
+            inputs.push(to_tract(fine).into());
+        }
+        let got = model.run(inputs).unwrap();
         let wanted = candle_outputs(&out);
         assert_eq!(got.len(), wanted.len());
         for ((name, want), got) in wanted.into_iter().zip(&got) {
@@ -126,6 +172,86 @@ fn tract_matches_candle_with_a_column_detector_and_resource_columns() {
 }
 
 #[test]
+fn tract_matches_candle_with_a_detector_of_the_fine_screen() {
+    let policy = with_live_fine_detector(3);
+    let fine = policy.config().fine.unwrap();
+    let (screen, hud) = sample_inputs(2, contract::HUD_DIM, 9).unwrap();
+    let (bright, dim) = (fine_batch(2, fine.shape, 1), fine_batch(2, fine.shape, 2));
+    let aux = |fine: &Tensor| {
+        policy
+            .forward_for(&screen, Some(fine), &hud, Fit::All)
+            .unwrap()
+            .aux_logits
+    };
+    let gap = (aux(&bright) - aux(&dim))
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap();
+    assert!(
+        gap.to_scalar::<f32>().unwrap() > 1e-4,
+        "the fine screen changes nothing"
+    );
+    check_exported(policy, &[3, 3, 3, 3, 2, 2, 8]);
+}
+
+#[test]
+fn a_model_of_the_fine_screen_says_so_in_its_card_and_imports_back() {
+    let policy = with_live_fine_detector(5);
+    let fine = policy.config().fine.unwrap();
+    let mut card = d2ah_trainer::train::model_card(
+        d2ah_agent::actions::ActionSpace::deathmatch(),
+        Vec::new(),
+        42,
+        "test",
+        0,
+    );
+    card.inputs.screen_source.rows = Some([24, 96]);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("fine.onnx");
+    onnx::write_model(&policy, &card.to_json().unwrap(), &path).unwrap();
+    // The card gets the fine screen and its input from the policy, and the bot takes it.
+    let bot = d2ah_bot::policy::Policy::load(&path).unwrap();
+    let source = &bot.card().inputs.screen_source;
+    assert_eq!(source.fine, Some(fine.screen));
+    assert_eq!(source.engine_size(), [320, 240]);
+    assert_eq!(bot.fine_len(), 3 * 8 * 320);
+    let back = onnx::import_policy(&path).unwrap();
+    assert_eq!(back.config(), policy.config());
+    let (screen, hud) = sample_inputs(2, contract::HUD_DIM, 3).unwrap();
+    let seen = fine_batch(2, fine.shape, 4);
+    let (a, b) = (
+        policy
+            .forward_for(&screen, Some(&seen), &hud, Fit::All)
+            .unwrap(),
+        back.forward_for(&screen, Some(&seen), &hud, Fit::All)
+            .unwrap(),
+    );
+    let d = (a.aux_logits - b.aux_logits).unwrap().abs().unwrap();
+    assert_eq!(d.max_all().unwrap().to_scalar::<f32>().unwrap(), 0.0);
+    // The bot feeds it the fine screen, and refuses to run it without one.
+    let [c, h, w] = bot.card().screen_shape();
+    let flat = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let row = |t: &Tensor| flat(&t.get(0).unwrap());
+    let ran = bot.run(&row(&screen), &row(&seen), &row(&hud)).unwrap();
+    let want = row(&policy
+        .forward_for(&screen, Some(&seen), &hud, Fit::All)
+        .unwrap()
+        .aux_logits);
+    let diff = want
+        .iter()
+        .zip(&ran.aux_logits)
+        .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+    assert!(diff <= 1e-5, "aux logits differ by {diff}");
+    assert!(bot.run(&vec![0.0; c * h * w], &[], &row(&hud)).is_err());
+    // A card whose source is too narrow for the policy's fine screen is refused.
+    card.inputs.screen_source.width = 128;
+    let err = onnx::write_model(&policy, &card.to_json().unwrap(), &path).unwrap_err();
+    assert!(err.to_string().contains("fine screen"), "{err}");
+}
+
+#[test]
 fn file_follows_the_contract() {
     let policy = Policy::new(PolicyConfig::new(24, 1)).unwrap();
     let card = r#"{"contract_version":1,"note":"test"}"#;
@@ -146,7 +272,10 @@ fn file_follows_the_contract() {
     let names = |vs: &[tract_onnx::pb::ValueInfoProto]| {
         vs.iter().map(|v| v.name.clone()).collect::<Vec<_>>()
     };
-    assert_eq!(names(&graph.input), contract::ALLOWED_INPUTS);
+    assert_eq!(
+        names(&graph.input),
+        [contract::INPUT_SCREEN, contract::INPUT_HUD]
+    );
     assert_eq!(names(&graph.output), contract::OUTPUTS);
     use tract_onnx::pb::tensor_shape_proto::dimension::Value;
     for v in graph.input.iter().chain(&graph.output) {

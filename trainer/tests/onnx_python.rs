@@ -47,7 +47,7 @@ fn onnx_checker_and_onnxruntime_agree() {
         .collect();
     let case = json!({
         "model": model_path,
-        "input_order": contract::ALLOWED_INPUTS,
+        "input_order": [contract::INPUT_SCREEN, contract::INPUT_HUD],
         "output_order": contract::OUTPUTS,
         "card_key": contract::MODEL_CARD_KEY,
         "inputs": {contract::INPUT_SCREEN: entry(&screen), contract::INPUT_HUD: entry(&hud)},
