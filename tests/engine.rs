@@ -257,3 +257,72 @@ fn a_host_whose_players_never_join_times_out_without_taking_the_process_down() {
     );
     assert!(start.elapsed() < Duration::from_secs(15));
 }
+
+/// What the fine screen's models rest on: a 320x240 frame, every other pixel of it kept, is
+/// the frame a 160x120 engine renders on the same tic of the same game, up to the textures
+/// it samples a fraction of a pixel over (pixel by pixel, about a tenth of the bytes differ
+/// by more than 16). Measured on 4x4 blocks, as the policy's squeezed input sees them, the
+/// two differ by about a hundredth of the byte range at most, a fraction of what one
+/// step's turn moves.
+#[test]
+fn every_other_pixel_of_a_320x240_frame_is_the_160x120_frame() {
+    let map = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../maps/train/train01.wad");
+    let start = |resolution| {
+        let mut game = Game::new().expect("runtime from make setup");
+        game.set_doom_scenario_path(&map).unwrap();
+        game.set_doom_map("map01").unwrap();
+        game.set_screen_resolution(resolution).unwrap();
+        game.set_screen_format(ScreenFormat::Rgb24).unwrap();
+        game.set_available_buttons(&[Button::TurnLeft]).unwrap();
+        game.set_window_visible(false).unwrap();
+        game.set_seed(7).unwrap();
+        game.init().unwrap();
+        game.new_episode().unwrap();
+        game
+    };
+    let mut coarse = start(ScreenResolution::Res160x120);
+    let mut fine = start(ScreenResolution::Res320x240);
+    // How far apart two 160x120 RGB frames are as the squeezed input sees them: the mean
+    // absolute difference of their 4x4 blocks' means, over the bytes' 255.
+    let blocks = |frame: &[u8]| -> Vec<f64> {
+        let mut means = vec![0.0; 40 * 30 * 3];
+        for (i, &v) in frame.iter().enumerate() {
+            let (pixel, c) = (i / 3, i % 3);
+            let (x, y) = (pixel % 160, pixel / 160);
+            means[((y / 4) * 40 + x / 4) * 3 + c] += f64::from(v) / 16.0;
+        }
+        means
+    };
+    let apart = |a: &[u8], b: &[u8]| {
+        let (a, b) = (blocks(a), blocks(b));
+        a.iter().zip(&b).map(|(x, y)| (x - y).abs()).sum::<f64>() / (a.len() as f64 * 255.0)
+    };
+    let (mut same_tic, mut next_step) = (Vec::new(), Vec::new());
+    let mut before: Option<Vec<u8>> = None;
+    for _ in 0..12 {
+        let native = coarse.state().unwrap().unwrap().screen.to_vec();
+        let fine_frame = fine.state().unwrap().unwrap().screen.to_vec();
+        let kept = d2ah_agent::obs::subsampled(&fine_frame, 320, 3, 2);
+        assert_eq!(kept.len(), native.len());
+        same_tic.push(apart(&native, &kept));
+        if let Some(before) = &before {
+            next_step.push(apart(before, &kept));
+        }
+        before = Some(native);
+        coarse.make_action(&[1.0], 4).unwrap();
+        fine.make_action(&[1.0], 4).unwrap();
+    }
+    let median = |xs: &[f64]| {
+        let mut xs = xs.to_vec();
+        xs.sort_by(f64::total_cmp);
+        xs[xs.len() / 2]
+    };
+    let worst = same_tic.iter().copied().fold(0.0, f64::max);
+    println!("apart on the same tic, worst {worst:.4}: {same_tic:.4?}");
+    println!("apart a step later: {next_step:.4?}");
+    assert!(worst < 0.02, "the same tic differs: {same_tic:?}");
+    assert!(
+        median(&next_step) > 4.0 * median(&same_tic),
+        "the renders of one tic differ as much as a step apart: {same_tic:?} {next_step:?}"
+    );
+}

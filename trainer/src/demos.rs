@@ -100,7 +100,7 @@ pub struct DemoConfig {
     /// The fine screen recorded beside the screen (`ScreenSource::fine`): the engine then
     /// renders `scale` times finer, and the screens, labels and D(s) are of every
     /// `scale`-th pixel of it. None in recordings from before session 31.
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fine: Option<FineScreen>,
 }
 
@@ -383,8 +383,16 @@ impl Demos {
             }
             _ => None,
         };
+        if let (Some(mine), Some(theirs)) = (&self.fine, &other.fine) {
+            // Recordings of unknown screen sizes agree on the view alone.
+            ensure!(
+                mine.input == theirs.input,
+                "fine screens of {:?} and {:?} per step cannot be pooled",
+                mine.input.shape,
+                theirs.input.shape
+            );
+        }
         if let (Some(mine), Some(theirs)) = (&mut self.fine, other.fine) {
-            // The views agree, so both have one of the same shape.
             mine.screens.extend(theirs.screens);
         }
         self.screen.extend(other.screen);
@@ -437,8 +445,17 @@ impl Demos {
         if let Some(previous) = &self.previous {
             tensors.insert("previous".into(), Tensor::from_slice(previous, n, dev)?);
         }
-        if let Some(fine) = &self.fine {
-            fine.save(n, &path.with_file_name(FINE_FILE))?;
+        // A fine file left from an earlier recording in the folder must not pass for this
+        // one's.
+        let fine_file = path.with_file_name(FINE_FILE);
+        match &self.fine {
+            Some(fine) => fine.save(n, &fine_file)?,
+            None => match std::fs::remove_file(&fine_file) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                    return Err(e).with_context(|| format!("removing {}", fine_file.display()))
+                }
+                _ => {}
+            },
         }
         write_atomically(path, |tmp| {
             Ok(candle_core::safetensors::save(&tensors, tmp)?)
@@ -488,14 +505,27 @@ impl Demos {
         let fine = if fine_file.exists() {
             Some(FineRecording::load(&fine_file, n)?)
         } else {
-            ensure!(
-                recorded.as_ref().is_none_or(|c| c.fine.is_none()),
-                "{}: the recording was made with --fine, and {} is missing",
-                file.display(),
-                fine_file.display()
-            );
             None
         };
+        // Where demos.json says how the recording was made, the fine screens must be those.
+        if let Some(config) = &recorded {
+            let want = config.fine.map(|f| FineInput::of(f, config.screen[0]));
+            let found = fine.as_ref().map(|f| f.input);
+            ensure!(
+                found == want,
+                "{}: recorded {}, and {} holds {}",
+                file.display(),
+                want.map_or("without --fine".to_string(), |f| format!(
+                    "with fine {}",
+                    f.screen
+                )),
+                fine_file.display(),
+                found.map_or("nothing (it is missing)".to_string(), |f| format!(
+                    "fine {} of {:?}",
+                    f.screen, f.shape
+                )),
+            );
+        }
         let rows = match t.remove("rows") {
             Some(rows) => {
                 let rows: Vec<u32> = rows
@@ -1109,7 +1139,7 @@ pub struct PretrainConfig {
     pub screen_frames: Option<u32>,
     /// The detector that --column-detector adds reads the recording's fine screens
     /// (`demos --fine`) instead of the screen: far enemies at the engine's full resolution.
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     #[arg(long, requires = "column_detector")]
     pub fine_detector: bool,
 }
@@ -1284,6 +1314,10 @@ pub fn pretrain(
     } else {
         policy
     };
+    ensure!(
+        !config.fine_detector || policy.config().fine.is_some(),
+        "--fine-detector: the --init-from policy has a column detector of the screen already"
+    );
     if let Some(want) = policy.config().fine {
         let shows = demos.fine.as_ref().map(|f| f.input);
         ensure!(
@@ -1297,6 +1331,10 @@ pub fn pretrain(
         );
     }
     let fine = policy.config().fine.is_some();
+    ensure!(
+        !(fine && config.recolour),
+        "fine screens are not recoloured: fit a policy of the fine screen without --recolour"
+    );
     let policy = if config.resource_columns {
         ensure!(
             demos.resource.is_some(),
@@ -1929,6 +1967,13 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(refused.contains("fine rows 59:61 at x2"), "{refused}");
+        // Fine screens of another width do not pool, though their views agree.
+        let mut narrow = with_fine(1);
+        let fine = narrow.fine.as_mut().unwrap();
+        fine.input = FineInput::of(fine_view, 80);
+        fine.screens.truncate(3 * 4 * 160);
+        let refused = with_fine(1).extend(narrow).unwrap_err().to_string();
+        assert!(refused.contains("cannot be pooled"), "{refused}");
         // A fine file of another length than the recording's is refused by name.
         with_fine(2)
             .fine
@@ -1937,6 +1982,10 @@ mod tests {
             .unwrap();
         let refused = Demos::load(&file).err().unwrap().to_string();
         assert!(refused.contains(FINE_FILE), "{refused}");
+        // A recording saved without fine screens leaves no earlier one's beside it.
+        blank(3, Some([24, 96])).save(&file).unwrap();
+        assert!(!dir.path().join(FINE_FILE).exists());
+        assert!(Demos::load(&file).unwrap().fine.is_none());
     }
 
     #[test]

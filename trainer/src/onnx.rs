@@ -43,6 +43,8 @@ pub enum ExportError {
     Card(serde_json::Error),
     #[error("the contract fixes hud at {want} values; this policy takes {found}")]
     HudDim { found: usize, want: usize },
+    #[error("{0}")]
+    FineCard(String),
     #[error(
         "the policy reads a fine screen of {policy:?} per sample, the card's source gives {card:?}"
     )]
@@ -97,26 +99,36 @@ pub fn export_model(policy: &Policy, card_json: &str) -> Result<ModelProto, Expo
     // The card says how many frames the graph's screen stacks and which fine screen it
     // reads, and the graph knows: a card copied from another model (`export --card`) is
     // made to say what this one sees.
-    let card_json = &match contract::ModelCard::from_json(card_json) {
-        Ok(mut card) => {
-            card.set_screen_frames(cfg.screen_frames);
-            card.set_fine_screen(cfg.fine.map(|f| f.screen));
-            if let Some(fine) = cfg.fine {
-                let given = card.inputs.screen_source.fine_shape();
-                if given != Some(fine.shape) {
-                    return Err(ExportError::FineShape {
-                        policy: fine.shape,
-                        card: given,
-                    });
+    let card_json =
+        &match contract::ModelCard::from_json(card_json) {
+            Ok(mut card)
+                if card.inputs.screen_frames != cfg.screen_frames
+                    || card.inputs.screen_source.fine != cfg.fine.map(|f| f.screen) =>
+            {
+                card.set_screen_frames(cfg.screen_frames);
+                card.set_fine_screen(cfg.fine.map(|f| f.screen));
+                let bad = |source| ExportError::BadCard {
+                    path: "the card to embed".into(),
+                    source,
+                };
+                if let Some(fine) = cfg.fine {
+                    card.validate().map_err(bad)?;
+                    let given = card.inputs.screen_source.fine_shape();
+                    if given != Some(fine.shape) {
+                        return Err(ExportError::FineShape {
+                            policy: fine.shape,
+                            card: given,
+                        });
+                    }
                 }
+                card.to_json().map_err(bad)?
             }
-            card.to_json().map_err(|source| ExportError::BadCard {
-                path: "the card to embed".into(),
-                source,
-            })?
-        }
-        Err(_) => card_json.to_string(),
-    };
+            Err(_) if cfg.fine.is_some() => return Err(ExportError::FineCard(
+                "the card to embed is not a model card, which a fine screen must be written into"
+                    .into(),
+            )),
+            _ => card_json.to_string(),
+        };
     if cfg.hud_dim != contract::HUD_DIM {
         return Err(ExportError::HudDim {
             found: cfg.hud_dim,
@@ -353,10 +365,9 @@ pub fn import_policy(path: &Path) -> Result<Policy, ExportError> {
             width as u32,
         )),
         (_, None) => {
-            return Err(ExportError::MissingWeight {
-                path: shown,
-                name: "the card's screen source width, which a fine screen needs".into(),
-            })
+            return Err(ExportError::FineCard(format!(
+                "{shown}: its card has a fine screen and no screen source width to size it by"
+            )))
         }
     };
     let graph = model.graph.unwrap_or_default();

@@ -612,6 +612,12 @@ impl Policy {
             ))
             .into());
         }
+        if self.config.fine.is_some() {
+            return Err(candle_core::Error::Msg(
+                "the policy reads a fine screen, which goes beside one frame only".into(),
+            )
+            .into());
+        }
         self.grown(PolicyConfig {
             screen_frames: frames,
             ..self.config.clone()

@@ -75,6 +75,19 @@ fn with_live_fine_detector(seed: u64) -> Policy {
     policy
 }
 
+/// The trainer's card for a deathmatch model of the band of rows 24:96.
+fn deathmatch_card() -> contract::ModelCard {
+    let mut card = d2ah_trainer::train::model_card(
+        d2ah_agent::actions::ActionSpace::deathmatch(),
+        Vec::new(),
+        42,
+        "test",
+        0,
+    );
+    card.inputs.screen_source.rows = Some([24, 96]);
+    card
+}
+
 fn check_policy(action_total: usize, subspaces: &[usize]) {
     check_exported(
         Policy::new(PolicyConfig::new(action_total, 42)).unwrap(),
@@ -85,7 +98,11 @@ fn check_policy(action_total: usize, subspaces: &[usize]) {
 fn check_exported(policy: Policy, subspaces: &[usize]) {
     let action_total = policy.config().action_total;
     assert_eq!(subspaces.iter().sum::<usize>(), action_total);
-    let card = onnx::minimal_card(policy.config());
+    // A fine screen is written into a model card, which the minimal card is not.
+    let card = match policy.config().fine {
+        Some(_) => deathmatch_card().to_json().unwrap(),
+        None => onnx::minimal_card(policy.config()),
+    };
     let bytes = onnx::export_bytes(&policy, &card).unwrap();
     let model = tract_onnx::onnx()
         .model_for_read(&mut &bytes[..])
@@ -200,14 +217,7 @@ fn tract_matches_candle_with_a_detector_of_the_fine_screen() {
 fn a_model_of_the_fine_screen_says_so_in_its_card_and_imports_back() {
     let policy = with_live_fine_detector(5);
     let fine = policy.config().fine.unwrap();
-    let mut card = d2ah_trainer::train::model_card(
-        d2ah_agent::actions::ActionSpace::deathmatch(),
-        Vec::new(),
-        42,
-        "test",
-        0,
-    );
-    card.inputs.screen_source.rows = Some([24, 96]);
+    let mut card = deathmatch_card();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("fine.onnx");
     onnx::write_model(&policy, &card.to_json().unwrap(), &path).unwrap();
@@ -245,7 +255,9 @@ fn a_model_of_the_fine_screen_says_so_in_its_card_and_imports_back() {
         .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
     assert!(diff <= 1e-5, "aux logits differ by {diff}");
     assert!(bot.run(&vec![0.0; c * h * w], &[], &row(&hud)).is_err());
-    // A card whose source is too narrow for the policy's fine screen is refused.
+    // A card whose source is too narrow for the policy's fine screen is refused, and so is
+    // one that is not a model card.
+    assert!(onnx::export_bytes(&policy, &onnx::minimal_card(policy.config())).is_err());
     card.inputs.screen_source.width = 128;
     let err = onnx::write_model(&policy, &card.to_json().unwrap(), &path).unwrap_err();
     assert!(err.to_string().contains("fine screen"), "{err}");
