@@ -1142,6 +1142,12 @@ pub struct PretrainConfig {
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     #[arg(long, requires = "column_detector")]
     pub fine_detector: bool,
+    /// With --detector-only: the aux head's own logits are silenced (set to zero) first,
+    /// so the fitted detector alone gives the aux logits, the enemy flag, the enemy
+    /// columns and the obstacle flag: what its input lets it see by itself.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    #[arg(long, requires = "detector_only")]
+    pub detector_alone: bool,
 }
 
 impl PretrainConfig {
@@ -1349,6 +1355,9 @@ pub fn pretrain(
     } else {
         policy
     };
+    if config.detector_alone {
+        policy.silence_aux_head()?;
+    }
     let trained = policy.fitted_vars(config.fit());
     let mut adam = Adam::new(
         trained,

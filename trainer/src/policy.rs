@@ -590,6 +590,24 @@ impl Policy {
         })
     }
 
+    /// Silences the aux head's own logits (its weights and bias set to zero), so that a
+    /// column detector alone gives the aux logits: what it sees by itself, once fitted
+    /// with [`Fit::DetectorOnly`], which leaves the head at zero.
+    pub fn silence_aux_head(&self) -> Result<(), PolicyError> {
+        if !self.config.column_detector {
+            return Err(candle_core::Error::Msg(
+                "without a column detector, a silent aux head would leave no aux logits".into(),
+            )
+            .into());
+        }
+        for (name, var) in self.named_vars() {
+            if name == "heads.aux.weight" || name == "heads.aux.bias" {
+                var.set(&var.as_tensor().zeros_like()?)?;
+            }
+        }
+        Ok(())
+    }
+
     /// This policy with fresh resource columns added (seeded by its seed): every weight it
     /// had is copied, so its other outputs are the same; the new logits start at zero, which
     /// is "none" in their softmax.
@@ -1066,6 +1084,24 @@ mod tests {
                 assert!(grad.is_none(), "{name} would train with the detector alone");
             }
         }
+    }
+
+    #[test]
+    fn a_silenced_aux_head_leaves_the_aux_logits_to_the_detector_alone() {
+        let plain = Policy::new(PolicyConfig::new(24, 3)).unwrap();
+        assert!(plain.silence_aux_head().is_err());
+        let live = with_live_detectors(PolicyConfig::new(24, 3), 1).unwrap();
+        let (screen, hud) = sample_inputs(2, contract::HUD_DIM, 5).unwrap();
+        let before = live.forward(&screen, &hud).unwrap();
+        live.silence_aux_head().unwrap();
+        let after = live.forward(&screen, &hud).unwrap();
+        let detector = live.detector.as_ref().unwrap();
+        let alone = detector.forward(&screen, live.backend()).unwrap();
+        assert_eq!(max_diff(&after.aux_logits, &alone), 0.0);
+        assert!(max_diff(&before.aux_logits, &after.aux_logits) > 0.0);
+        // Nothing else moves.
+        assert_eq!(max_diff(&before.option_logits, &after.option_logits), 0.0);
+        assert_eq!(max_diff(&before.action_logits, &after.action_logits), 0.0);
     }
 
     #[test]
