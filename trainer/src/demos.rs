@@ -1146,8 +1146,15 @@ pub struct PretrainConfig {
     /// so the fitted detector alone gives the aux logits, the enemy flag, the enemy
     /// columns and the obstacle flag: what its input lets it see by itself.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
-    #[arg(long, requires = "detector_only")]
+    #[arg(long, requires = "detector_only", conflicts_with = "detector_apart")]
     pub detector_alone: bool,
+    /// With --detector-only: the detector is fitted as with --detector-alone, then the aux
+    /// head gets its weights back, so the model's aux logits are the two detectors' sum,
+    /// each fitted apart from the other (the epochs' held-out numbers are the detector's
+    /// alone; `with_head_restored` in the report is the sum's).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    #[arg(long, requires = "detector_only")]
+    pub detector_apart: bool,
 }
 
 impl PretrainConfig {
@@ -1206,6 +1213,10 @@ pub struct PretrainReport {
     /// Accuracy of always answering the most frequent option of the training split.
     pub majority_baseline_accuracy: f32,
     pub epochs: Vec<EpochReport>,
+    /// With --detector-apart: the held-out numbers of the head and the detector summed,
+    /// after the last epoch (whose epoch number and train loss it repeats).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub with_head_restored: Option<EpochReport>,
 }
 
 /// Which samples are held out: whole blocks of [`HOLDOUT_BLOCK`], spread evenly through the
@@ -1355,9 +1366,11 @@ pub fn pretrain(
     } else {
         policy
     };
-    if config.detector_alone {
-        policy.silence_aux_head()?;
-    }
+    let held_head = if config.detector_alone || config.detector_apart {
+        Some(policy.silence_aux_head()?)
+    } else {
+        None
+    };
     let trained = policy.fitted_vars(config.fit());
     let mut adam = Adam::new(
         trained,
@@ -1386,6 +1399,7 @@ pub fn pretrain(
         heldout_samples: heldout.len(),
         majority_baseline_accuracy,
         epochs: Vec::new(),
+        with_head_restored: None,
     };
     let steps = config.epochs * train.len().div_ceil(config.batch);
     let bar = ProgressBar::new(steps as u64);
@@ -1446,6 +1460,23 @@ pub fn pretrain(
         }
     }
     bar.finish_and_clear();
+    if let Some(held) = held_head.filter(|_| config.detector_apart) {
+        policy.restore_aux_head(held)?;
+        let last = report
+            .epochs
+            .last()
+            .map_or((0, 0.0), |e| (e.epoch, e.train_loss));
+        let summed = evaluate(&policy, demos, &heldout, &offsets, config, last.0, last.1)?;
+        eprintln!(
+            "with the aux head restored: aux accuracy {:.3}{}",
+            summed.heldout_aux_accuracy,
+            summed
+                .heldout_aim_accuracy
+                .map(|a| format!(", aim accuracy {a:.3}"))
+                .unwrap_or_default()
+        );
+        report.with_head_restored = Some(summed);
+    }
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir)?;
     }

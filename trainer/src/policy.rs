@@ -448,6 +448,10 @@ pub fn detector_width(width: usize) -> usize {
     strided(strided(width, 5, 2), 3, 1)
 }
 
+/// The aux head's weights as [`Policy::silence_aux_head`] found them.
+#[derive(Debug)]
+pub struct SilencedHead(Vec<(String, Tensor)>);
+
 /// Which weights a forward pass will be trained through.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Fit {
@@ -592,18 +596,32 @@ impl Policy {
 
     /// Silences the aux head's own logits (its weights and bias set to zero), so that a
     /// column detector alone gives the aux logits: what it sees by itself, once fitted
-    /// with [`Fit::DetectorOnly`], which leaves the head at zero.
-    pub fn silence_aux_head(&self) -> Result<(), PolicyError> {
+    /// with [`Fit::DetectorOnly`], which leaves the head at zero. Returns what the head
+    /// held, for [`restore_aux_head`](Self::restore_aux_head).
+    pub fn silence_aux_head(&self) -> Result<SilencedHead, PolicyError> {
         if !self.config.column_detector {
             return Err(candle_core::Error::Msg(
                 "without a column detector, a silent aux head would leave no aux logits".into(),
             )
             .into());
         }
+        let mut held = Vec::new();
         for (name, var) in self.named_vars() {
             if name == "heads.aux.weight" || name == "heads.aux.bias" {
+                held.push((name, var.as_tensor().copy()?));
                 var.set(&var.as_tensor().zeros_like()?)?;
             }
+        }
+        Ok(SilencedHead(held))
+    }
+
+    /// Gives the aux head back what [`silence_aux_head`](Self::silence_aux_head) took, so
+    /// the aux logits are the head's and the detector's summed again: two detectors fitted
+    /// apart, read together.
+    pub fn restore_aux_head(&self, held: SilencedHead) -> Result<(), PolicyError> {
+        let vars: HashMap<String, Var> = self.named_vars().into_iter().collect();
+        for (name, tensor) in held.0 {
+            vars[&name].set(&tensor)?;
         }
         Ok(())
     }
@@ -1087,13 +1105,13 @@ mod tests {
     }
 
     #[test]
-    fn a_silenced_aux_head_leaves_the_aux_logits_to_the_detector_alone() {
+    fn a_silenced_aux_head_leaves_the_aux_logits_to_the_detector_alone_until_restored() {
         let plain = Policy::new(PolicyConfig::new(24, 3)).unwrap();
         assert!(plain.silence_aux_head().is_err());
         let live = with_live_detectors(PolicyConfig::new(24, 3), 1).unwrap();
         let (screen, hud) = sample_inputs(2, contract::HUD_DIM, 5).unwrap();
         let before = live.forward(&screen, &hud).unwrap();
-        live.silence_aux_head().unwrap();
+        let held = live.silence_aux_head().unwrap();
         let after = live.forward(&screen, &hud).unwrap();
         let detector = live.detector.as_ref().unwrap();
         let alone = detector.forward(&screen, live.backend()).unwrap();
@@ -1102,6 +1120,9 @@ mod tests {
         // Nothing else moves.
         assert_eq!(max_diff(&before.option_logits, &after.option_logits), 0.0);
         assert_eq!(max_diff(&before.action_logits, &after.action_logits), 0.0);
+        live.restore_aux_head(held).unwrap();
+        let restored = live.forward(&screen, &hud).unwrap();
+        assert_eq!(max_diff(&before.aux_logits, &restored.aux_logits), 0.0);
     }
 
     #[test]
