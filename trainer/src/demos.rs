@@ -1205,6 +1205,17 @@ pub struct EpochReport {
     pub heldout_resource_false_alarms: Option<f32>,
 }
 
+impl EpochReport {
+    /// The enemy heads' held-out numbers as one line: "aux accuracy A[, aim accuracy B]".
+    fn detection_summary(&self) -> String {
+        let aim = self
+            .heldout_aim_accuracy
+            .map(|a| format!(", aim accuracy {a:.3}"))
+            .unwrap_or_default();
+        format!("aux accuracy {:.3}{aim}", self.heldout_aux_accuracy)
+    }
+}
+
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct PretrainReport {
     pub config: PretrainConfig,
@@ -1431,16 +1442,12 @@ pub fn pretrain(
             &bar,
             format!(
                 "epoch {epoch}: train loss {:.4}, held-out NLL {:.4}, option accuracy {:.3} \
-             (majority baseline {:.3}), aux accuracy {:.3}{}{}",
+             (majority baseline {:.3}), {}{}",
                 epoch_report.train_loss,
                 epoch_report.heldout_nll,
                 epoch_report.heldout_accuracy,
                 majority_baseline_accuracy,
-                epoch_report.heldout_aux_accuracy,
-                epoch_report
-                    .heldout_aim_accuracy
-                    .map(|a| format!(", aim accuracy {a:.3}"))
-                    .unwrap_or_default(),
+                epoch_report.detection_summary(),
                 epoch_report
                     .heldout_action_accuracy
                     .map(|a| format!(", action accuracy {a:.3}"))
@@ -1467,14 +1474,7 @@ pub fn pretrain(
             .last()
             .map_or((0, 0.0), |e| (e.epoch, e.train_loss));
         let summed = evaluate(&policy, demos, &heldout, &offsets, config, last.0, last.1)?;
-        eprintln!(
-            "with the aux head restored: aux accuracy {:.3}{}",
-            summed.heldout_aux_accuracy,
-            summed
-                .heldout_aim_accuracy
-                .map(|a| format!(", aim accuracy {a:.3}"))
-                .unwrap_or_default()
-        );
+        eprintln!("with the aux head restored: {}", summed.detection_summary());
         report.with_head_restored = Some(summed);
     }
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
