@@ -290,8 +290,6 @@ fn export(checkpoint: &Path, out: &Path, extra: &[&str]) {
     assert_eq!(code, Some(0), "{stdout} {stderr}");
 }
 
-/// A model trained on a band of the screen (`demos --rows`, `export --rows`) sees that band
-/// in perception and in play; a model of the whole screen is refused that recording.
 /// A `d2ah` run seeded from `model` that must fail before training; its stderr.
 fn refused_d2ah_run(map: &str, model: &Path, run: &Path, extra: &[&str]) -> String {
     let mut args = vec![
@@ -319,6 +317,8 @@ fn plays_a_match_out(model: &Path, report: &Path) {
     assert_eq!(d2ah_e2e::row(&report, "D2AH")["forfeit"], false, "{report}");
 }
 
+/// A model trained on a band of the screen (`demos --rows`, `export --rows`) sees that band
+/// in perception and in play; a model of the whole screen is refused that recording.
 #[test]
 fn a_recording_of_a_screen_band_trains_a_model_that_plays_seeing_that_band() {
     let dir = tempfile::tempdir().unwrap();

@@ -463,18 +463,6 @@ pub fn exported_rows(path: &Path) -> anyhow::Result<Option<Option<[u32; 2]>>> {
     Ok(Some(card.inputs.screen_source.rows))
 }
 
-/// Sets `policy`'s weights from `path`: a checkpoint's tensors read straight in, or an
-/// exported model imported first ([`import_policy`]); the sizes must match either way.
-pub fn load_weights_into(policy: &Policy, path: &Path) -> anyhow::Result<()> {
-    if is_exported(path) {
-        let exported = import_policy(path)?;
-        policy.copy_weights_from(&path.display().to_string(), &exported)?;
-    } else {
-        policy.load_weights(path)?;
-    }
-    Ok(())
-}
-
 fn batched_value(name: &str, dims: &[usize]) -> ValueInfoProto {
     use tensor_shape_proto::{dimension::Value, Dimension};
     let dim = |value| Dimension {

@@ -389,28 +389,32 @@ pub fn train(
         Policy::load(&checkpoint)?
     } else {
         let mut shape = PolicyConfig::new(total, config.seed);
-        if let Some(init) = &config.init_from {
-            let given = crate::onnx::load_policy(init)
-                .with_context(|| format!("reading pre-trained weights {}", init.display()))?;
-            ensure!(
-                given.config().screen_frames == 1,
-                "--init-from {} sees {} frames at once; ppo and d2ah runs train policies of \
-                 one frame, as their rollouts keep no frame before (`pretrain` fits the others)",
-                init.display(),
-                given.config().screen_frames
-            );
-            ensure!(
-                given.config().fine.is_none(),
-                "--init-from {} reads a fine screen; ppo and d2ah runs train policies of the \
-                 screen alone, as their rollouts keep no fine screen (`pretrain` fits them)",
-                init.display()
-            );
-            // A model given a column detector goes on with it.
-            shape.column_detector = given.config().column_detector;
-        }
+        let given = match &config.init_from {
+            Some(init) => {
+                let given = crate::onnx::load_policy(init)
+                    .with_context(|| format!("reading pre-trained weights {}", init.display()))?;
+                ensure!(
+                    given.config().screen_frames == 1,
+                    "--init-from {} sees {} frames at once; ppo and d2ah runs train policies of \
+                     one frame, as their rollouts keep no frame before (`pretrain` fits the others)",
+                    init.display(),
+                    given.config().screen_frames
+                );
+                ensure!(
+                    given.config().fine.is_none(),
+                    "--init-from {} reads a fine screen; ppo and d2ah runs train policies of the \
+                     screen alone, as their rollouts keep no fine screen (`pretrain` fits them)",
+                    init.display()
+                );
+                // A model given a column detector goes on with it.
+                shape.column_detector = given.config().column_detector;
+                Some((init, given))
+            }
+            None => None,
+        };
         let p = Policy::new(shape)?;
-        if let Some(init) = &config.init_from {
-            crate::onnx::load_weights_into(&p, init)
+        if let Some((init, given)) = &given {
+            p.copy_weights_from(&init.display().to_string(), given)
                 .with_context(|| format!("loading pre-trained weights {}", init.display()))?;
         }
         p

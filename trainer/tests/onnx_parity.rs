@@ -341,10 +341,10 @@ fn an_exported_model_imports_back_to_the_same_policy() {
     let other = Policy::new(PolicyConfig::new(24, 5)).unwrap();
     let err = other.copy_weights_from("p.onnx", &back).unwrap_err();
     assert!(err.to_string().contains("p.onnx"), "{err}");
-    // As a run's --init-from does: straight from the file.
-    onnx::load_weights_into(&fresh, &path).unwrap();
-    let err = onnx::load_weights_into(&other, &path).unwrap_err();
-    assert!(format!("{err:#}").contains("p.onnx"), "{err:#}");
+    // As a run's --init-from does: the file read once, as exported or as a checkpoint.
+    let given = onnx::load_policy(&path).unwrap();
+    assert_eq!(given.config(), &config);
+    fresh.copy_weights_from("p.onnx", &given).unwrap();
     // A column detector, of a width other than the default, comes back with its weights.
     let wide = PolicyConfig {
         detector_channels: 12,
