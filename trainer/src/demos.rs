@@ -115,6 +115,10 @@ pub enum Percept {
     /// The enemies in view and their bearings (the student tells no depth: the labelled
     /// target's is kept, so that only sight and aim are the student's).
     Enemies,
+    /// Whether an enemy is in view, and nothing of where: a real one stays where the labels
+    /// have it, a phantom is where the heads put it (`enemies` says both, and wins). What
+    /// the student's detection costs, apart from its aim.
+    Sight,
     /// The obstacle-ahead flag.
     Obstacle,
 }
@@ -126,13 +130,21 @@ pub(crate) fn perceived_with(
     seen: &FrameInfo,
     parts: &[Percept],
 ) -> FrameInfo {
-    if parts.contains(&Percept::Enemies) {
-        let depth = frame.target_enemy().map_or(u8::MAX, |e| e.depth);
-        frame.enemies = seen
-            .enemies
+    let depth = frame.target_enemy().map_or(u8::MAX, |e| e.depth);
+    let students = |seen: &FrameInfo| -> Vec<Sighting> {
+        seen.enemies
             .iter()
             .map(|e| Sighting { depth, ..*e })
-            .collect();
+            .collect()
+    };
+    if parts.contains(&Percept::Enemies) {
+        frame.enemies = students(seen);
+    } else if parts.contains(&Percept::Sight) {
+        if seen.enemies.is_empty() {
+            frame.enemies.clear();
+        } else if frame.enemies.is_empty() {
+            frame.enemies = students(seen);
+        }
     }
     if parts.contains(&Percept::Obstacle) {
         frame.obstacle_ahead = seen.obstacle_ahead;
@@ -2117,6 +2129,22 @@ mod tests {
                 .is_empty()
         );
         assert_eq!(perceived_with(labelled.clone(), &blind, &[]), labelled);
+        // Sight alone: a hit keeps the labels' enemies and bearings, a miss blinds, and a
+        // phantom is where the heads put it.
+        let sight = [Percept::Sight];
+        assert_eq!(perceived_with(labelled.clone(), &seen, &sight), labelled);
+        assert!(perceived_with(labelled.clone(), &blind, &sight)
+            .enemies
+            .is_empty());
+        let phantom = perceived_with(FrameInfo::default(), &seen, &sight);
+        assert_eq!(phantom.enemies.len(), 1);
+        assert_eq!(
+            (phantom.enemies[0].bearing, phantom.enemies[0].depth),
+            (0.125, u8::MAX)
+        );
+        // With the enemies asked for too, the student's bearings are taken.
+        let both = perceived_with(labelled.clone(), &seen, &[Percept::Sight, Percept::Enemies]);
+        assert_eq!(both.enemies[0].bearing, 0.125);
     }
 
     #[test]
