@@ -102,6 +102,11 @@ pub struct DemoConfig {
     /// `scale`-th pixel of it. None in recordings from before session 31.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fine: Option<FineScreen>,
+    /// A probe of what a head of this many columns costs the aim: the demonstrator sees
+    /// each labelled enemy at the centre of the column its bearing falls in (the recorded
+    /// targets stay the labels'). None: the labels' own bearings.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bearing_columns: Option<u32>,
 }
 
 fn training_screen() -> [u32; 2] {
@@ -148,6 +153,17 @@ pub(crate) fn perceived_with(
     }
     if parts.contains(&Percept::Obstacle) {
         frame.obstacle_ahead = seen.obstacle_ahead;
+    }
+    frame
+}
+
+/// `frame` with each enemy's bearing moved to the centre of the one of `columns` equal
+/// columns across the screen that it falls in, as a head of that many columns tells it.
+pub(crate) fn snapped_to_columns(mut frame: FrameInfo, columns: u32) -> FrameInfo {
+    let n = columns as f32;
+    for enemy in &mut frame.enemies {
+        let column = ((enemy.bearing + 0.5) * n).floor().clamp(0.0, n - 1.0);
+        enemy.bearing = (column + 0.5) / n - 0.5;
     }
     frame
 }
@@ -955,6 +971,10 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
             let frame = match &decision {
                 Some(d) => perceived_with(labelled, &d.seen, &config.student_perception),
                 None => labelled,
+            };
+            let frame = match config.bearing_columns {
+                Some(columns) => snapped_to_columns(frame, columns),
+                None => frame,
             };
             let worker = label_option(&frame, &extra.hud);
             let allowed = action_mask(&space, worker, &MaskInfo::privileged(&frame, extra.hud));
@@ -2145,6 +2165,35 @@ mod tests {
         // With the enemies asked for too, the student's bearings are taken.
         let both = perceived_with(labelled.clone(), &seen, &[Percept::Sight, Percept::Enemies]);
         assert_eq!(both.enemies[0].bearing, 0.125);
+    }
+
+    #[test]
+    fn snapped_bearings_sit_at_their_column_centres() {
+        let frame = FrameInfo {
+            enemies: vec![
+                enemy(0.01, 9),
+                enemy(-0.5, 9),
+                enemy(0.5, 9),
+                enemy(-0.3, 9),
+            ],
+            ..FrameInfo::default()
+        };
+        let bearings: Vec<f32> = snapped_to_columns(frame, 12)
+            .enemies
+            .iter()
+            .map(|e| e.bearing)
+            .collect();
+        // 12 columns of 1/12: the crosshair is a column edge, the screen's edges stay in
+        // the outer columns.
+        let want = [
+            0.5 / 12.0,
+            0.5 / 12.0 - 0.5,
+            0.5 - 0.5 / 12.0,
+            2.5 / 12.0 - 0.5,
+        ];
+        for (got, want) in bearings.iter().zip(want) {
+            assert!((got - want).abs() < 1e-6, "{bearings:?}");
+        }
     }
 
     #[test]

@@ -442,6 +442,11 @@ enum Command {
         /// How much finer the fine screen is than the source (2: 320x240 for 160x120).
         #[arg(long, default_value_t = 2, requires = "fine")]
         fine_scale: u32,
+        /// A probe of what a head of N columns costs the aim: the demonstrator sees each
+        /// enemy at the centre of the column of N its bearing falls in (the recorded
+        /// targets stay the labels'; the enemy columns are 12).
+        #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+        bearing_columns: Option<u32>,
     },
     /// Play the scripted demonstrator in a match, joined to a host (`d2ah-bot match
     /// --agent` fields it), to the match's end: what the imitation rounds' teacher scores
@@ -823,6 +828,7 @@ fn main() -> Result<()> {
             rows,
             fine,
             fine_scale,
+            bearing_columns,
         } => {
             let config = demos::DemoConfig {
                 maps: expand_maps(&maps)?,
@@ -845,6 +851,7 @@ fn main() -> Result<()> {
                     scale: fine_scale,
                     rows,
                 }),
+                bearing_columns,
             };
             let summary = demos::record(&config, &out, stop_on_ctrl_c()?)?;
             let counts: Vec<String> = summary
