@@ -87,9 +87,14 @@ fn an_outside_python_bot_joins_through_agent_and_appears_in_the_report() {
 fn the_privileged_demonstrator_plays_a_match_out_on_a_host_that_allows_its_buffers() {
     let dir = tempfile::tempdir().unwrap();
     let model = random_model(dir.path(), 13);
+    // It sees whether an enemy is in view through the shipped band model's heads, which
+    // read a band of its screen.
+    let band = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../models/d2ah_deathmatch_band.onnx");
     let agent = format!(
-        "Teacher={} demonstrator --join {{host}}:{{port}} --name {{name}} --colorset {{colorset}} --map {{wad}}:{{map}}",
+        "Teacher={} demonstrator --join {{host}}:{{port}} --name {{name}} --colorset {{colorset}} --map {{wad}}:{{map}} --student {} --student-perception sight",
         workspace_bin("d2ah-train").display(),
+        band.display(),
     );
     let (report, _) = play_match(
         &model,

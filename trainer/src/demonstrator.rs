@@ -7,8 +7,9 @@ use crate::demos::{explored, perceived_with, Percept};
 use crate::envs::{enable_privileged, positions, seen_objects, variables, POSITION};
 use anyhow::{Context, Result};
 use d2ah_agent::actions::ActionSpace;
+use d2ah_agent::contract::{InputSpec, ScreenView};
 use d2ah_agent::masks::{action_mask, MaskInfo};
-use d2ah_agent::obs::{screen_to_input, Hud, HUD_VARIABLES, SCREEN_LEN};
+use d2ah_agent::obs::{Hud, ScreenReader, HUD_VARIABLES, SCREEN_LEN};
 use d2ah_agent::options::label_option;
 use d2ah_agent::perception::{perceive, Frame};
 use d2ah_agent::rng::SplitMix64;
@@ -50,6 +51,8 @@ pub struct DemonstratorConfig {
 /// A student's pixel reading of each screen, as the bot reads it with its card's play.
 struct StudentSight {
     brain: Brain,
+    /// Its `screen` input from the engine's, as its card's band says.
+    reader: ScreenReader,
     screen: Vec<f32>,
     percepts: Vec<Percept>,
 }
@@ -60,7 +63,8 @@ struct Demonstrator {
     space: ActionSpace,
     hud_at: Vec<usize>,
     position_at: Vec<usize>,
-    source: (usize, usize, vizdoom::ScreenFormat),
+    /// The engine's screen, width and height, that the labels are of.
+    source: (usize, usize),
     route: Route,
     explore: f32,
     rng: SplitMix64,
@@ -80,7 +84,7 @@ impl Controller for Demonstrator {
         };
         let objects = seen_objects(&state.labels);
         let own = pick(&self.position_at);
-        let (width, height, format) = self.source;
+        let (width, height) = self.source;
         let mut frame = perceive(&Frame {
             width,
             height,
@@ -92,8 +96,10 @@ impl Controller for Demonstrator {
         })?;
         frame.enemies.retain(|e| e.pixels >= self.min_enemy_pixels);
         if let Some(sight) = &mut self.student {
-            screen_to_input(state.screen, width, height, format, &mut sight.screen)?;
-            // The student's inputs are the demonstrator's (checked in `play`): no fine screen.
+            // The student reads no fine screen (checked in `play`).
+            sight
+                .reader
+                .read(state.screen, &mut sight.screen, &mut [])?;
             let decision = sight
                 .brain
                 .decide(&sight.screen, &[], &hud.features(), hud)?;
@@ -120,6 +126,29 @@ impl Controller for Demonstrator {
     }
 }
 
+/// Whether a student that `sees` can read the screens of the demonstrator's `engine`: any
+/// band of them at its frame skip; not a fine screen, which would need the engine to render
+/// finer than the labels the demonstrator sees by.
+fn fits_the_demonstrator(sees: &InputSpec, engine: &InputSpec) -> Result<()> {
+    let shows = ScreenView {
+        rows: sees.screen_source.rows,
+        ..engine.screen_source.screen_view()
+    };
+    anyhow::ensure!(
+        shows.feeds(&sees.screen_source.screen_view())
+            && sees.screen_source.format == engine.screen_source.format
+            && sees.frame_skip == engine.frame_skip,
+        "it sees {} at frame skip {}; the demonstrator plays the whole {}x{} screen at frame \
+         skip {} (a band of it will do, a fine screen will not)",
+        sees.screen_source.screen_view(),
+        sees.frame_skip,
+        engine.screen_source.width,
+        engine.screen_source.height,
+        engine.frame_skip
+    );
+    Ok(())
+}
+
 /// Joins the host, plays the match to its end and scores it, as `d2ah-bot play --join`.
 pub fn play(config: &DemonstratorConfig) -> Result<Score> {
     anyhow::ensure!(
@@ -137,11 +166,8 @@ pub fn play(config: &DemonstratorConfig) -> Result<Score> {
     let student = match &config.student {
         Some(path) => {
             let policy = d2ah_bot::policy::Policy::load(path)?;
-            anyhow::ensure!(
-                policy.card().inputs == card.inputs,
-                "student {}: its inputs (screen, frame skip) are not the demonstrator's",
-                path.display()
-            );
+            fits_the_demonstrator(&policy.card().inputs, &card.inputs)
+                .with_context(|| format!("student {}", path.display()))?;
             // Its frame skip is its card's, which the check above makes the demonstrator's.
             Some(Brain::new(policy, Sampling::Greedy, true))
         }
@@ -171,15 +197,17 @@ pub fn play(config: &DemonstratorConfig) -> Result<Score> {
         );
     }
     let (width, height, _) = game.screen_shape()?;
+    let format = game.screen_format()?;
     let mut demonstrator = Demonstrator {
         space,
         hud_at: positions(&HUD_VARIABLES),
         position_at: positions(&POSITION),
-        source: (width, height, game.screen_format()?),
+        source: (width, height),
         route: config.route,
         explore: config.explore,
         rng: SplitMix64::new(config.seed ^ 0xd3e0),
         student: student.map(|brain| StudentSight {
+            reader: ScreenReader::new(&brain.policy().card().inputs.screen_source, format),
             brain,
             screen: vec![0f32; SCREEN_LEN],
             percepts: config.percepts.clone(),
@@ -196,4 +224,36 @@ pub fn play(config: &DemonstratorConfig) -> Result<Score> {
     .with_context(|| format!("playing as {}", config.join.name))?;
     game.close()?;
     Ok(score)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use d2ah_agent::contract::FineScreen;
+
+    #[test]
+    fn a_student_of_any_band_of_the_screen_fits_one_of_a_fine_screen_or_other_skip_does_not() {
+        let card = crate::train::model_card(ActionSpace::deathmatch(), Vec::new(), 1, "", 0);
+        let engine = card.inputs.clone();
+        assert!(fits_the_demonstrator(&engine, &engine).is_ok());
+        let mut band = engine.clone();
+        band.screen_source.rows = Some([24, 96]);
+        assert!(fits_the_demonstrator(&band, &engine).is_ok());
+        let mut fine = band.clone();
+        fine.screen_source.fine = Some(FineScreen {
+            scale: 2,
+            rows: [38, 82],
+        });
+        let refused = fits_the_demonstrator(&fine, &engine)
+            .unwrap_err()
+            .to_string();
+        assert!(refused.contains("fine rows 38:82"), "{refused}");
+        let mut skip = engine.clone();
+        skip.frame_skip += 1;
+        assert!(fits_the_demonstrator(&skip, &engine).is_err());
+        let mut wide = engine.clone();
+        wide.screen_source.width = 320;
+        wide.screen_source.height = 240;
+        assert!(fits_the_demonstrator(&wide, &engine).is_err());
+    }
 }
