@@ -129,6 +129,10 @@ struct StyleArgs {
     /// enemy, cutting short a Navigator's option (a model with resource columns).
     #[arg(long)]
     collect_on_sight: bool,
+    /// Hold the aim on the enemy it has through a sighting that jumps far from it, until
+    /// one comes again where the jump went.
+    #[arg(long)]
+    steady_aim: bool,
 }
 
 impl StyleArgs {
@@ -139,6 +143,7 @@ impl StyleArgs {
             run: self.card_play.run(),
             attack_on_sight: self.attack_on_sight,
             collect_on_sight: self.collect_on_sight,
+            steady_aim: self.steady_aim,
         }
     }
 }

@@ -89,6 +89,10 @@ pub struct DemoConfig {
     /// from before it was a setting).
     #[serde(default)]
     pub student_fire_after: Option<u32>,
+    /// The student holds its aim through sightings that jump far from it
+    /// (`PlayStyle::steady_aim`).
+    #[serde(default)]
+    pub student_steady_aim: bool,
     /// The engine's screen, width and height, that the recorded screens are resized from
     /// (160x120, the model card's, in recordings from before it was a setting).
     #[serde(default = "training_screen")]
@@ -884,6 +888,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                 let asked = StyleChoice {
                     aim: config.student_fine_aim.then_some(Aim::Fine),
                     fire_after: config.student_fire_after,
+                    steady_aim: config.student_steady_aim,
                     ..StyleChoice::default()
                 };
                 brain.set_style(asked.over(brain.style()));

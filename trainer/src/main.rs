@@ -424,6 +424,10 @@ enum Command {
         /// --fire-after`; its card's by default).
         #[arg(long, requires = "student", value_parser = clap::value_parser!(u32).range(1..))]
         student_fire_after: Option<u32>,
+        /// The student holds its aim through sightings that jump far from it (`play
+        /// --steady-aim`).
+        #[arg(long, requires = "student")]
+        student_steady_aim: bool,
         /// The engine's screen, WIDTHxHEIGHT, that recorded screens are resized from (a
         /// resolution the engine has; the model card's 160x120 by default).
         #[arg(long, default_value = "160x120", value_parser = screen_size)]
@@ -824,6 +828,7 @@ fn main() -> Result<()> {
             roam,
             student_fine_aim,
             student_fire_after,
+            student_steady_aim,
             screen,
             rows,
             fine,
@@ -845,6 +850,7 @@ fn main() -> Result<()> {
                 roam,
                 student_fine_aim,
                 student_fire_after,
+                student_steady_aim,
                 screen,
                 rows,
                 fine: fine.map(|rows| d2ah_agent::contract::FineScreen {
