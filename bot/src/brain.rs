@@ -283,6 +283,9 @@ pub struct Brain {
     /// The way the running worker began turning off the obstacle ahead (rule 1).
     turning_away: Option<Side>,
     track: AimTrack,
+    /// Degrees its own buttons turned on the last decision, which the aim's held bearing
+    /// was moved by.
+    own_turn: f64,
     stall: StallWatch,
     /// Tics per decision, to know how far a turn choice turns.
     frame_skip: u32,
@@ -545,6 +548,7 @@ impl Brain {
             last: None,
             turning_away: None,
             track: AimTrack::default(),
+            own_turn: 0.0,
             stall: StallWatch::default(),
             frame_skip,
             enemy_threshold,
@@ -711,6 +715,7 @@ impl Brain {
         // Turning right by d degrees moves what is ahead d degrees to the left.
         let turned = self.space.turn_degrees(&buttons) * f64::from(self.frame_skip);
         self.track.turned(turned as f32);
+        self.own_turn = turned;
         self.last = Some((frame.clone(), hud));
         Ok(Decision {
             worker,
@@ -727,6 +732,14 @@ impl Brain {
     fn turn_side(&self, joint: &[usize]) -> Option<Side> {
         let at = self.space.sub_spaces.iter().position(|s| s.name == TURN)?;
         Side::of_turn(&self.space.sub_spaces[at].choices[joint[at]].name)
+    }
+
+    /// Tells it that `buttons` were played instead of its last decision's (a demonstrator
+    /// drove): the aim's held bearing follows the turn that was made, not its own.
+    pub fn drove_instead(&mut self, buttons: &[f64]) {
+        let turned = self.space.turn_degrees(buttons) * f64::from(self.frame_skip);
+        self.track.turned((turned - self.own_turn) as f32);
+        self.own_turn = turned;
     }
 
     /// Forgets the running option (after a death or a new episode).

@@ -116,7 +116,11 @@ impl Controller for Demonstrator {
             self.route,
         );
         let executed = explored(&self.space, &expert, &allowed, self.explore, &mut self.rng);
-        Ok(self.space.decode(&executed)?)
+        let buttons = self.space.decode(&executed)?;
+        if let Some(sight) = &mut self.student {
+            sight.brain.drove_instead(&buttons);
+        }
+        Ok(buttons)
     }
 
     fn reset(&mut self) {

@@ -992,13 +992,19 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
             });
             let buttons = match student {
                 Some(buttons) => buttons,
-                None => space.decode(&explored(
-                    &space,
-                    &expert,
-                    &allowed,
-                    config.explore,
-                    &mut rng,
-                ))?,
+                None => {
+                    let buttons = space.decode(&explored(
+                        &space,
+                        &expert,
+                        &allowed,
+                        config.explore,
+                        &mut rng,
+                    ))?;
+                    if let Some(brain) = students.get_mut(i) {
+                        brain.drove_instead(&buttons);
+                    }
+                    buttons
+                }
             };
             if demos.len() < config.samples {
                 demos
