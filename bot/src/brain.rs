@@ -83,6 +83,10 @@ pub struct PlayStyle {
     /// heads' bearings of the enemies they see are far off more often than their columns'
     /// width (`models/README.md`, session 34).
     pub steady_aim: bool,
+    /// Aims at an enemy the flag alone sees (no column above the threshold) in the
+    /// strongest enemy column, instead of straight ahead with the turn left to the policy:
+    /// 16% of the band model's sightings on the held-out maps (session 34).
+    pub aim_flagged: bool,
 }
 
 impl Default for PlayStyle {
@@ -102,6 +106,7 @@ impl PlayStyle {
             collect_on_sight: false,
             run: play.run,
             steady_aim: false,
+            aim_flagged: false,
         }
     }
 }
@@ -116,6 +121,7 @@ pub struct StyleChoice {
     pub attack_on_sight: bool,
     pub collect_on_sight: bool,
     pub steady_aim: bool,
+    pub aim_flagged: bool,
 }
 
 impl StyleChoice {
@@ -128,6 +134,7 @@ impl StyleChoice {
             collect_on_sight: self.collect_on_sight,
             run: self.run.unwrap_or(card.run),
             steady_aim: self.steady_aim,
+            aim_flagged: self.aim_flagged,
         }
     }
 }
@@ -246,6 +253,17 @@ pub fn pixel_view(
         },
         enemy_bearing,
         resource_bearing,
+    }
+}
+
+/// Where the strongest enemy column places an enemy, whatever its score (`aim` as in
+/// [`pixel_view`]); `None` from a model without enemy columns. For an enemy the flag alone
+/// sees, which [`pixel_view`] puts straight ahead.
+pub fn strongest_column_bearing(aux_logits: &[f32], aim: Aim) -> Option<f32> {
+    let columns = aux_logits.get(AUX_COUNT..).filter(|c| !c.is_empty())?;
+    match aim {
+        Aim::Fine => aim_bearing(columns, f32::NEG_INFINITY),
+        Aim::Coarse => aim_column(columns, f32::NEG_INFINITY).map(column_bearing),
     }
 }
 
@@ -607,7 +625,7 @@ impl Brain {
         let aux_probabilities: Vec<f32> = out.aux_logits.iter().map(|&l| sigmoid(l)).collect();
         let PixelView {
             mut frame,
-            enemy_bearing,
+            mut enemy_bearing,
             resource_bearing,
         } = pixel_view(
             &out.aux_logits,
@@ -615,6 +633,12 @@ impl Brain {
             self.enemy_threshold,
             self.style.aim,
         );
+        if self.style.aim_flagged && enemy_bearing.is_none() && frame.enemy_visible() {
+            enemy_bearing = strongest_column_bearing(&out.aux_logits, self.style.aim);
+            if let Some(bearing) = enemy_bearing {
+                frame.enemies = vec![enemy_at(bearing)];
+            }
+        }
         // A view that came back is an obstacle ahead, whatever the heads say, and
         // holds no live enemy: what they take for one there is a lamp or a pattern on the
         // wall (a real one moves, or shoots back), and aiming at it would hold the bot still.
@@ -925,6 +949,7 @@ mod tests {
             attack_on_sight: true,
             collect_on_sight: false,
             steady_aim: true,
+            aim_flagged: true,
         };
         let played = asked.over(card);
         assert_eq!(
@@ -932,6 +957,7 @@ mod tests {
             (Aim::Coarse, 2, false)
         );
         assert!(played.attack_on_sight && played.steady_aim && !card.steady_aim);
+        assert!(played.aim_flagged && !card.aim_flagged);
     }
 
     #[test]
@@ -1065,6 +1091,32 @@ mod tests {
         assert_eq!(seen.resource_bearing, Some(column_bearing(10)));
         assert_eq!(seen.frame.resources[0].bearing, column_bearing(10));
         assert!(!seen.frame.enemy_visible());
+    }
+
+    #[test]
+    fn an_enemy_the_flag_alone_sees_is_placed_in_the_strongest_column() {
+        let mut logits = vec![-4.0; AUX_COUNT + ENEMY_COLUMNS];
+        logits[AuxHead::EnemyVisible as usize] = 2.0;
+        logits[AUX_COUNT + 3] = -1.0;
+        logits[AUX_COUNT + 4] = -1.0;
+        let view = pixel_view(&logits, None, 0.0, Aim::Coarse);
+        assert_eq!(
+            (view.enemy_bearing, view.frame.enemies[0].bearing),
+            (None, 0.0)
+        );
+        // Of two equal columns the one nearer the crosshair; fine aim between them.
+        let coarse = strongest_column_bearing(&logits, Aim::Coarse).unwrap();
+        assert_eq!(coarse, column_bearing(4));
+        let fine = strongest_column_bearing(&logits, Aim::Fine).unwrap();
+        assert!(
+            column_bearing(3) < fine && fine < column_bearing(4),
+            "{fine}"
+        );
+        // A model of the flags alone has no column to place it in.
+        assert_eq!(
+            strongest_column_bearing(&logits[..AUX_COUNT], Aim::Fine),
+            None
+        );
     }
 
     #[test]

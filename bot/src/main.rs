@@ -133,6 +133,10 @@ struct StyleArgs {
     /// one comes again where the jump went.
     #[arg(long)]
     steady_aim: bool,
+    /// Aim at an enemy the flag alone sees in the strongest enemy column, instead of
+    /// straight ahead with the turn left to the policy.
+    #[arg(long)]
+    aim_flagged: bool,
 }
 
 impl StyleArgs {
@@ -144,6 +148,7 @@ impl StyleArgs {
             attack_on_sight: self.attack_on_sight,
             collect_on_sight: self.collect_on_sight,
             steady_aim: self.steady_aim,
+            aim_flagged: self.aim_flagged,
         }
     }
 }

@@ -428,6 +428,10 @@ enum Command {
         /// --steady-aim`).
         #[arg(long, requires = "student")]
         student_steady_aim: bool,
+        /// The student aims at an enemy its flag alone sees in its strongest enemy column
+        /// (`play --aim-flagged`).
+        #[arg(long, requires = "student")]
+        student_aim_flagged: bool,
         /// The engine's screen, WIDTHxHEIGHT, that recorded screens are resized from (a
         /// resolution the engine has; the model card's 160x120 by default).
         #[arg(long, default_value = "160x120", value_parser = screen_size)]
@@ -829,6 +833,7 @@ fn main() -> Result<()> {
             student_fine_aim,
             student_fire_after,
             student_steady_aim,
+            student_aim_flagged,
             screen,
             rows,
             fine,
@@ -851,6 +856,7 @@ fn main() -> Result<()> {
                 student_fine_aim,
                 student_fire_after,
                 student_steady_aim,
+                student_aim_flagged,
                 screen,
                 rows,
                 fine: fine.map(|rows| d2ah_agent::contract::FineScreen {
