@@ -5,9 +5,7 @@ use crate::policy::Policy;
 use crate::Result;
 use d2ah_agent::actions::TURN;
 use d2ah_agent::actions::{masked_argmax, masked_sample};
-use d2ah_agent::contract::{
-    AuxHead, CardPlay, AUX_COUNT, ENEMY_COLUMNS, SCREEN_HEIGHT, SCREEN_WIDTH,
-};
+use d2ah_agent::contract::{AuxHead, CardPlay, AUX_COUNT, SCREEN_HEIGHT, SCREEN_WIDTH};
 use d2ah_agent::masks::{action_mask, fine_aim_per_tic, MaskInfo, Side, FIELD_OF_VIEW_DEGREES};
 use d2ah_agent::obs::{Hud, ScreenStack};
 use d2ah_agent::options::{Situation, Termination, Worker};
@@ -78,11 +76,6 @@ pub struct PlayStyle {
     /// Always runs (`cl_run`), which the game is started with. A `demos` student walks
     /// whatever its card says: it shares its games with the demonstrator, which walks.
     pub run: bool,
-    /// Holds the aim on the enemy it has through a sighting that jumps more than
-    /// [`AIM_JUMP`] away from it, until one comes where the jump went ([`AimTrack`]): the
-    /// heads' bearings of the enemies they see are far off more often than their columns'
-    /// width (`models/README.md`, session 34).
-    pub steady_aim: bool,
     /// Aims at an enemy the flag alone sees (no column above the threshold) in the
     /// strongest enemy column, instead of straight ahead with the turn left to the policy:
     /// 16% of the band model's sightings on the held-out maps (session 34).
@@ -105,7 +98,6 @@ impl PlayStyle {
             attack_on_sight: false,
             collect_on_sight: false,
             run: play.run,
-            steady_aim: false,
             aim_flagged: false,
         }
     }
@@ -120,7 +112,6 @@ pub struct StyleChoice {
     pub run: Option<bool>,
     pub attack_on_sight: bool,
     pub collect_on_sight: bool,
-    pub steady_aim: bool,
     pub aim_flagged: bool,
 }
 
@@ -133,7 +124,6 @@ impl StyleChoice {
             attack_on_sight: self.attack_on_sight,
             collect_on_sight: self.collect_on_sight,
             run: self.run.unwrap_or(card.run),
-            steady_aim: self.steady_aim,
             aim_flagged: self.aim_flagged,
         }
     }
@@ -488,57 +478,30 @@ pub const BLAST_NEAR_OBSTACLE: f32 = 0.2;
 /// for a frame or two should not drop the target.
 pub const HOLD_AIM_STEPS: u32 = 2;
 
-/// How far (a share of the view's width, a column and a half) a sighting may lie from the
-/// enemy aimed at and still be that enemy, moved by its own steps and the bot's turn
-/// between two decisions; farther, [`PlayStyle::steady_aim`] takes it for a phantom or
-/// another enemy until it comes again.
-pub const AIM_JUMP: f32 = 1.5 / ENEMY_COLUMNS as f32;
-
 /// The enemy last seen by the columns: its bearing, moved by each turn since, and the steps
-/// it has gone unseen; and, steadying the aim, where the last sighting that jumped away
-/// from it was.
+/// it has gone unseen.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct AimTrack {
-    held: Option<(f32, u32)>,
-    jumped_to: Option<f32>,
-}
+pub struct AimTrack(Option<(f32, u32)>);
 
 impl AimTrack {
     /// The bearing to aim at now: this frame's detection, or else the last one for
-    /// [`HOLD_AIM_STEPS`] steps. `steady`: a detection more than [`AIM_JUMP`] from the
-    /// held bearing counts as none unless the one before it was as near to it, so a jump
-    /// is followed on its second decision (or once the hold runs out).
-    pub fn update(&mut self, seen: Option<f32>, steady: bool) -> Option<f32> {
-        let near = |a: f32, b: f32| (a - b).abs() <= AIM_JUMP;
-        let jumped_to = self.jumped_to.take();
-        self.held = match (seen, self.held) {
-            (Some(bearing), Some((held, unseen)))
-                if steady && !near(bearing, held) && unseen < HOLD_AIM_STEPS =>
-            {
-                if jumped_to.is_some_and(|to| near(bearing, to)) {
-                    Some((bearing, 0))
-                } else {
-                    self.jumped_to = Some(bearing);
-                    Some((held, unseen + 1))
-                }
-            }
-            (Some(bearing), _) => Some((bearing, 0)),
-            (None, held) => held
+    /// [`HOLD_AIM_STEPS`] steps.
+    pub fn update(&mut self, seen: Option<f32>) -> Option<f32> {
+        self.0 = match seen {
+            Some(bearing) => Some((bearing, 0)),
+            None => self
+                .0
                 .filter(|&(_, unseen)| unseen < HOLD_AIM_STEPS)
                 .map(|(bearing, unseen)| (bearing, unseen + 1)),
         };
-        self.held.map(|(bearing, _)| bearing)
+        self.0.map(|(bearing, _)| bearing)
     }
 
-    /// Moves the held bearing (and where a sighting jumped to) by a turn of `degrees`
-    /// (positive: right, which moves what is ahead to the left).
+    /// Moves the held bearing by a turn of `degrees` (positive: right, which moves what is
+    /// ahead to the left).
     pub fn turned(&mut self, degrees: f32) {
-        let shift = degrees / FIELD_OF_VIEW_DEGREES;
-        if let Some((bearing, _)) = &mut self.held {
-            *bearing -= shift;
-        }
-        if let Some(bearing) = &mut self.jumped_to {
-            *bearing -= shift;
+        if let Some((bearing, _)) = &mut self.0 {
+            *bearing -= degrees / FIELD_OF_VIEW_DEGREES;
         }
     }
 }
@@ -650,9 +613,9 @@ impl Brain {
         }
         let seen = enemy_bearing.filter(|_| !stalled);
         let detected = frame.enemy_visible();
-        let enemy_bearing = self.track.update(seen, self.style.steady_aim);
+        let enemy_bearing = self.track.update(seen);
         self.sightings = count_sightings(self.sightings, detected, enemy_bearing.is_some());
-        if let Some(held) = enemy_bearing.filter(|&aimed| Some(aimed) != seen) {
+        if let (None, Some(held)) = (seen, enemy_bearing) {
             frame.enemies = vec![enemy_at(held)];
         }
         let ends = match (&self.option, &self.last) {
@@ -867,56 +830,23 @@ mod tests {
 
     #[test]
     fn the_aim_holds_a_lost_enemy_for_a_few_steps_and_follows_the_turns() {
-        for steady in [false, true] {
-            let mut track = AimTrack::default();
-            assert_eq!(track.update(None, steady), None);
-            assert_eq!(track.update(Some(0.2), steady), Some(0.2));
-            // Turning 9 degrees right moves it a tenth of the view to the left.
-            track.turned(9.0);
-            let held = track.update(None, steady).unwrap();
-            assert!((held - 0.1).abs() < 1e-6);
-            for _ in 1..HOLD_AIM_STEPS {
-                assert!(track.update(None, steady).is_some());
-            }
-            assert_eq!(
-                track.update(None, steady),
-                None,
-                "held {HOLD_AIM_STEPS} steps, then dropped"
-            );
-            track.turned(9.0);
-            assert_eq!(track.update(None, steady), None);
+        let mut track = AimTrack::default();
+        assert_eq!(track.update(None), None);
+        assert_eq!(track.update(Some(0.2)), Some(0.2));
+        // Turning 9 degrees right moves it a tenth of the view to the left.
+        track.turned(9.0);
+        let held = track.update(None).unwrap();
+        assert!((held - 0.1).abs() < 1e-6);
+        for _ in 1..HOLD_AIM_STEPS {
+            assert!(track.update(None).is_some());
         }
-    }
-
-    #[test]
-    fn a_steady_aim_follows_a_jump_on_its_second_sighting_or_once_the_hold_runs_out() {
-        let mut track = AimTrack::default();
-        assert_eq!(track.update(Some(0.0), true), Some(0.0));
-        // Near enough to be the same enemy, moved.
-        assert_eq!(track.update(Some(0.1), true), Some(0.1));
-        // A jump across the view is held off for a decision...
-        assert_eq!(track.update(Some(-0.3), true), Some(0.1));
-        // ...and followed when it comes again where it went, moved by the turn between.
-        track.turned(-9.0);
-        let followed = track.update(Some(-0.15), true).unwrap();
-        assert!((followed + 0.15).abs() < 1e-6, "{followed}");
-        // Jumps that never come twice in one place are held off until the hold runs out.
-        let mut track = AimTrack::default();
-        track.update(Some(0.0), true);
-        for (step, phantom) in [0.4f32, -0.4].into_iter().enumerate() {
-            assert_eq!(track.update(Some(phantom), true), Some(0.0), "{step}");
-        }
-        assert_eq!(track.update(Some(0.3), true), Some(0.3));
-        // A sighting of the held enemy between makes a jump's next sighting a first again.
-        let mut track = AimTrack::default();
-        track.update(Some(0.0), true);
-        track.update(Some(0.4), true);
-        assert_eq!(track.update(Some(0.05), true), Some(0.05));
-        assert_eq!(track.update(Some(0.4), true), Some(0.05));
-        // Unsteady, every sighting is taken at once.
-        let mut track = AimTrack::default();
-        track.update(Some(0.0), false);
-        assert_eq!(track.update(Some(-0.3), false), Some(-0.3));
+        assert_eq!(
+            track.update(None),
+            None,
+            "held {HOLD_AIM_STEPS} steps, then dropped"
+        );
+        track.turned(9.0);
+        assert_eq!(track.update(None), None);
     }
 
     #[test]
@@ -948,7 +878,6 @@ mod tests {
             run: Some(false),
             attack_on_sight: true,
             collect_on_sight: false,
-            steady_aim: true,
             aim_flagged: true,
         };
         let played = asked.over(card);
@@ -956,8 +885,7 @@ mod tests {
             (played.aim, played.fire_after, played.run),
             (Aim::Coarse, 2, false)
         );
-        assert!(played.attack_on_sight && played.steady_aim && !card.steady_aim);
-        assert!(played.aim_flagged && !card.aim_flagged);
+        assert!(played.attack_on_sight && played.aim_flagged && !card.aim_flagged);
     }
 
     #[test]

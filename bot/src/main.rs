@@ -129,10 +129,6 @@ struct StyleArgs {
     /// enemy, cutting short a Navigator's option (a model with resource columns).
     #[arg(long)]
     collect_on_sight: bool,
-    /// Hold the aim on the enemy it has through a sighting that jumps far from it, until
-    /// one comes again where the jump went.
-    #[arg(long)]
-    steady_aim: bool,
     /// Aim at an enemy the flag alone sees in the strongest enemy column, instead of
     /// straight ahead with the turn left to the policy.
     #[arg(long)]
@@ -147,7 +143,6 @@ impl StyleArgs {
             run: self.card_play.run(),
             attack_on_sight: self.attack_on_sight,
             collect_on_sight: self.collect_on_sight,
-            steady_aim: self.steady_aim,
             aim_flagged: self.aim_flagged,
         }
     }

@@ -89,10 +89,6 @@ pub struct DemoConfig {
     /// from before it was a setting).
     #[serde(default)]
     pub student_fire_after: Option<u32>,
-    /// The student holds its aim through sightings that jump far from it
-    /// (`PlayStyle::steady_aim`).
-    #[serde(default)]
-    pub student_steady_aim: bool,
     /// The student aims at an enemy its flag alone sees in its strongest enemy column
     /// (`PlayStyle::aim_flagged`).
     #[serde(default)]
@@ -892,7 +888,6 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                 let asked = StyleChoice {
                     aim: config.student_fine_aim.then_some(Aim::Fine),
                     fire_after: config.student_fire_after,
-                    steady_aim: config.student_steady_aim,
                     aim_flagged: config.student_aim_flagged,
                     ..StyleChoice::default()
                 };

@@ -424,10 +424,6 @@ enum Command {
         /// --fire-after`; its card's by default).
         #[arg(long, requires = "student", value_parser = clap::value_parser!(u32).range(1..))]
         student_fire_after: Option<u32>,
-        /// The student holds its aim through sightings that jump far from it (`play
-        /// --steady-aim`).
-        #[arg(long, requires = "student")]
-        student_steady_aim: bool,
         /// The student aims at an enemy its flag alone sees in its strongest enemy column
         /// (`play --aim-flagged`).
         #[arg(long, requires = "student")]
@@ -832,7 +828,6 @@ fn main() -> Result<()> {
             roam,
             student_fine_aim,
             student_fire_after,
-            student_steady_aim,
             student_aim_flagged,
             screen,
             rows,
@@ -855,7 +850,6 @@ fn main() -> Result<()> {
                 roam,
                 student_fine_aim,
                 student_fire_after,
-                student_steady_aim,
                 student_aim_flagged,
                 screen,
                 rows,
