@@ -76,10 +76,6 @@ pub struct PlayStyle {
     /// Always runs (`cl_run`), which the game is started with. A `demos` student walks
     /// whatever its card says: it shares its games with the demonstrator, which walks.
     pub run: bool,
-    /// Aims at an enemy the flag alone sees (no column above the threshold) in the
-    /// strongest enemy column, instead of straight ahead with the turn left to the policy:
-    /// 16% of the band model's sightings on the held-out maps (session 34).
-    pub aim_flagged: bool,
 }
 
 impl Default for PlayStyle {
@@ -98,7 +94,6 @@ impl PlayStyle {
             attack_on_sight: false,
             collect_on_sight: false,
             run: play.run,
-            aim_flagged: false,
         }
     }
 }
@@ -112,7 +107,6 @@ pub struct StyleChoice {
     pub run: Option<bool>,
     pub attack_on_sight: bool,
     pub collect_on_sight: bool,
-    pub aim_flagged: bool,
 }
 
 impl StyleChoice {
@@ -124,7 +118,6 @@ impl StyleChoice {
             attack_on_sight: self.attack_on_sight,
             collect_on_sight: self.collect_on_sight,
             run: self.run.unwrap_or(card.run),
-            aim_flagged: self.aim_flagged,
         }
     }
 }
@@ -243,17 +236,6 @@ pub fn pixel_view(
         },
         enemy_bearing,
         resource_bearing,
-    }
-}
-
-/// Where the strongest enemy column places an enemy, whatever its score (`aim` as in
-/// [`pixel_view`]); `None` from a model without enemy columns. For an enemy the flag alone
-/// sees, which [`pixel_view`] puts straight ahead.
-pub fn strongest_column_bearing(aux_logits: &[f32], aim: Aim) -> Option<f32> {
-    let columns = aux_logits.get(AUX_COUNT..).filter(|c| !c.is_empty())?;
-    match aim {
-        Aim::Fine => aim_bearing(columns, f32::NEG_INFINITY),
-        Aim::Coarse => aim_column(columns, f32::NEG_INFINITY).map(column_bearing),
     }
 }
 
@@ -588,7 +570,7 @@ impl Brain {
         let aux_probabilities: Vec<f32> = out.aux_logits.iter().map(|&l| sigmoid(l)).collect();
         let PixelView {
             mut frame,
-            mut enemy_bearing,
+            enemy_bearing,
             resource_bearing,
         } = pixel_view(
             &out.aux_logits,
@@ -596,12 +578,6 @@ impl Brain {
             self.enemy_threshold,
             self.style.aim,
         );
-        if self.style.aim_flagged && enemy_bearing.is_none() && frame.enemy_visible() {
-            enemy_bearing = strongest_column_bearing(&out.aux_logits, self.style.aim);
-            if let Some(bearing) = enemy_bearing {
-                frame.enemies = vec![enemy_at(bearing)];
-            }
-        }
         // A view that came back is an obstacle ahead, whatever the heads say, and
         // holds no live enemy: what they take for one there is a lamp or a pattern on the
         // wall (a real one moves, or shoots back), and aiming at it would hold the bot still.
@@ -878,14 +854,13 @@ mod tests {
             run: Some(false),
             attack_on_sight: true,
             collect_on_sight: false,
-            aim_flagged: true,
         };
         let played = asked.over(card);
         assert_eq!(
             (played.aim, played.fire_after, played.run),
             (Aim::Coarse, 2, false)
         );
-        assert!(played.attack_on_sight && played.aim_flagged && !card.aim_flagged);
+        assert!(played.attack_on_sight);
     }
 
     #[test]
@@ -1019,32 +994,6 @@ mod tests {
         assert_eq!(seen.resource_bearing, Some(column_bearing(10)));
         assert_eq!(seen.frame.resources[0].bearing, column_bearing(10));
         assert!(!seen.frame.enemy_visible());
-    }
-
-    #[test]
-    fn an_enemy_the_flag_alone_sees_is_placed_in_the_strongest_column() {
-        let mut logits = vec![-4.0; AUX_COUNT + ENEMY_COLUMNS];
-        logits[AuxHead::EnemyVisible as usize] = 2.0;
-        logits[AUX_COUNT + 3] = -1.0;
-        logits[AUX_COUNT + 4] = -1.0;
-        let view = pixel_view(&logits, None, 0.0, Aim::Coarse);
-        assert_eq!(
-            (view.enemy_bearing, view.frame.enemies[0].bearing),
-            (None, 0.0)
-        );
-        // Of two equal columns the one nearer the crosshair; fine aim between them.
-        let coarse = strongest_column_bearing(&logits, Aim::Coarse).unwrap();
-        assert_eq!(coarse, column_bearing(4));
-        let fine = strongest_column_bearing(&logits, Aim::Fine).unwrap();
-        assert!(
-            column_bearing(3) < fine && fine < column_bearing(4),
-            "{fine}"
-        );
-        // A model of the flags alone has no column to place it in.
-        assert_eq!(
-            strongest_column_bearing(&logits[..AUX_COUNT], Aim::Fine),
-            None
-        );
     }
 
     #[test]

@@ -129,10 +129,6 @@ struct StyleArgs {
     /// enemy, cutting short a Navigator's option (a model with resource columns).
     #[arg(long)]
     collect_on_sight: bool,
-    /// Aim at an enemy the flag alone sees in the strongest enemy column, instead of
-    /// straight ahead with the turn left to the policy.
-    #[arg(long)]
-    aim_flagged: bool,
 }
 
 impl StyleArgs {
@@ -143,7 +139,6 @@ impl StyleArgs {
             run: self.card_play.run(),
             attack_on_sight: self.attack_on_sight,
             collect_on_sight: self.collect_on_sight,
-            aim_flagged: self.aim_flagged,
         }
     }
 }

@@ -89,10 +89,6 @@ pub struct DemoConfig {
     /// from before it was a setting).
     #[serde(default)]
     pub student_fire_after: Option<u32>,
-    /// The student aims at an enemy its flag alone sees in its strongest enemy column
-    /// (`PlayStyle::aim_flagged`).
-    #[serde(default)]
-    pub student_aim_flagged: bool,
     /// The engine's screen, width and height, that the recorded screens are resized from
     /// (160x120, the model card's, in recordings from before it was a setting).
     #[serde(default = "training_screen")]
@@ -888,7 +884,6 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                 let asked = StyleChoice {
                     aim: config.student_fine_aim.then_some(Aim::Fine),
                     fire_after: config.student_fire_after,
-                    aim_flagged: config.student_aim_flagged,
                     ..StyleChoice::default()
                 };
                 brain.set_style(asked.over(brain.style()));

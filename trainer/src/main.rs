@@ -424,10 +424,6 @@ enum Command {
         /// --fire-after`; its card's by default).
         #[arg(long, requires = "student", value_parser = clap::value_parser!(u32).range(1..))]
         student_fire_after: Option<u32>,
-        /// The student aims at an enemy its flag alone sees in its strongest enemy column
-        /// (`play --aim-flagged`).
-        #[arg(long, requires = "student")]
-        student_aim_flagged: bool,
         /// The engine's screen, WIDTHxHEIGHT, that recorded screens are resized from (a
         /// resolution the engine has; the model card's 160x120 by default).
         #[arg(long, default_value = "160x120", value_parser = screen_size)]
@@ -828,7 +824,6 @@ fn main() -> Result<()> {
             roam,
             student_fine_aim,
             student_fire_after,
-            student_aim_flagged,
             screen,
             rows,
             fine,
@@ -850,7 +845,6 @@ fn main() -> Result<()> {
                 roam,
                 student_fine_aim,
                 student_fire_after,
-                student_aim_flagged,
                 screen,
                 rows,
                 fine: fine.map(|rows| d2ah_agent::contract::FineScreen {
