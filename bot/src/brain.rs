@@ -676,7 +676,7 @@ impl Brain {
             self.space.set_turn(&mut buttons, per_tic);
         }
         // Turning right by d degrees moves what is ahead d degrees to the left.
-        let turned = self.space.turn_degrees(&buttons) * f64::from(self.frame_skip);
+        let turned = self.degrees_turned(&buttons);
         self.track.turned(turned as f32);
         self.own_turn = turned;
         self.last = Some((frame.clone(), hud));
@@ -697,10 +697,15 @@ impl Brain {
         Side::of_turn(&self.space.sub_spaces[at].choices[joint[at]].name)
     }
 
+    /// Degrees `buttons` turn over one decision's tics (positive: right).
+    fn degrees_turned(&self, buttons: &[f64]) -> f64 {
+        self.space.turn_degrees(buttons) * f64::from(self.frame_skip)
+    }
+
     /// Tells it that `buttons` were played instead of its last decision's (a demonstrator
     /// drove): the aim's held bearing follows the turn that was made, not its own.
     pub fn drove_instead(&mut self, buttons: &[f64]) {
-        let turned = self.space.turn_degrees(buttons) * f64::from(self.frame_skip);
+        let turned = self.degrees_turned(buttons);
         self.track.turned((turned - self.own_turn) as f32);
         self.own_turn = turned;
     }

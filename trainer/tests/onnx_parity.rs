@@ -345,6 +345,8 @@ fn an_exported_model_imports_back_to_the_same_policy() {
     let given = onnx::load_policy(&path).unwrap();
     assert_eq!(given.config(), &config);
     fresh.copy_weights_from("p.onnx", &given).unwrap();
+    let err = other.copy_weights_from("p.onnx", &given).unwrap_err();
+    assert!(err.to_string().contains("p.onnx"), "{err}");
     // A column detector, of a width other than the default, comes back with its weights.
     let wide = PolicyConfig {
         detector_channels: 12,
