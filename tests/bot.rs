@@ -256,6 +256,57 @@ fn a_running_game_moves_twice_as_far_and_the_next_game_walks_again() {
     );
 }
 
+/// The bot's game's screen on basic.wad for `card`, its weapon up.
+fn screen_of(card: &d2ah_agent::contract::ModelCard) -> Vec<u8> {
+    let mut game =
+        d2ah_bot::setup::pixel_game(card, None, d2ah_bot::setup::Timing::Sync, false).unwrap();
+    let wad = vizdoom::Runtime::locate()
+        .unwrap()
+        .dir()
+        .join("scenarios/basic.wad");
+    game.set_doom_scenario_path(&wad).unwrap();
+    // basic.wad places its monster at random.
+    game.set_seed(1).unwrap();
+    game.init().unwrap();
+    game.new_episode().unwrap();
+    // A new life raises its weapon from below the screen first.
+    let idle = vec![0.0; card.action_space.buttons().len()];
+    game.make_action(&idle, 20).unwrap();
+    game.state().unwrap().unwrap().screen.to_vec()
+}
+
+/// A card that saw no weapon drawn has the engine draw none: the bottom middle of the
+/// screen, where the pistol is, changes and nothing else does.
+#[test]
+fn a_card_without_the_weapon_has_the_engine_draw_none() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = random_model(dir.path(), 3);
+    let policy = d2ah_bot::policy::Policy::load(&model).unwrap();
+    let mut card = policy.card().clone();
+    assert!(card.inputs.screen_source.weapon);
+    let drawn = screen_of(&card);
+    card.inputs.screen_source.weapon = false;
+    let bare = screen_of(&card);
+    assert_eq!(drawn.len(), bare.len());
+    let (width, height) = (160, 120);
+    let (mut below, mut above) = (0, 0);
+    for (i, (a, b)) in drawn.chunks(3).zip(bare.chunks(3)).enumerate() {
+        if a != b {
+            let (x, y) = (i % width, i / width);
+            assert!(
+                (width / 4..3 * width / 4).contains(&x),
+                "pixel {x},{y} changed, away from the weapon"
+            );
+            match y >= height / 2 {
+                true => below += 1,
+                false => above += 1,
+            }
+        }
+    }
+    assert!(below > 200, "only {below} pixels of the weapon changed");
+    assert_eq!(above, 0, "pixels above the horizon changed");
+}
+
 #[test]
 fn a_model_asking_for_depth_is_refused() {
     let dir = tempfile::tempdir().unwrap();

@@ -11,6 +11,7 @@ fn main() {
             format: "RGB24".into(),
             rows: None,
             fine: None,
+            weapon: true,
         },
         4,
         TrainingRun {

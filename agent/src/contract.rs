@@ -170,6 +170,10 @@ pub struct CardPlay {
     /// Always run (the engine's `cl_run`): every move and strafe at twice the walking
     /// speed, as ZDoom's built-in bots move. The demonstrations were recorded walking.
     pub run: bool,
+    /// Take an enemy to be in view only where an enemy column is lit: the enemy flag
+    /// alone, with no column, sees none (on the band model's held-out states four in five
+    /// of its sightings were phantoms, and a real one is aimed at straight ahead).
+    pub columns_only: bool,
 }
 
 impl Default for CardPlay {
@@ -178,6 +182,7 @@ impl Default for CardPlay {
             fine_aim: false,
             fire_after: 1,
             run: false,
+            columns_only: false,
         }
     }
 }
@@ -234,6 +239,16 @@ pub struct ScreenSource {
     /// session 31).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fine: Option<FineScreen>,
+    /// Whether the engine draws the player's weapon, and with it the muzzle flash. The
+    /// demonstrator fires at enemies, so in its recordings a flash means an enemy ahead,
+    /// and heads that learnt so take the bot's own shots for enemies (session 35). False:
+    /// the view alone. True in every model before session 35.
+    #[serde(default = "yes", skip_serializing_if = "is_true")]
+    pub weapon: bool,
+}
+
+fn is_true(on: &bool) -> bool {
+    *on
 }
 
 /// The band of the source's rows, `[top, bottom)` in `width x height` rows, that the
@@ -283,6 +298,7 @@ impl ScreenSource {
             size: Some([self.width, self.height]),
             rows: self.rows,
             fine: self.fine,
+            weapon: self.weapon,
         }
     }
 
@@ -314,6 +330,8 @@ pub struct ScreenView {
     pub size: Option<[u32; 2]>,
     pub rows: Option<[u32; 2]>,
     pub fine: Option<FineScreen>,
+    /// Whether the player's weapon is drawn ([`ScreenSource::weapon`]).
+    pub weapon: bool,
 }
 
 impl ScreenView {
@@ -324,10 +342,12 @@ impl ScreenView {
     }
 
     /// Whether a recording (or engine) showing this feeds a model that sees `model`: the
-    /// same band of screens of one size, and the model's fine screen if it has one. A model
-    /// without one reads a fine recording's `screen` alone, which is what its engine shows.
+    /// same band of screens of one size, with the weapon drawn or not as the model saw it,
+    /// and the model's fine screen if it has one. A model without one reads a fine
+    /// recording's `screen` alone, which is what its engine shows.
     pub fn feeds(&self, model: &ScreenView) -> bool {
         self.rows == model.rows
+            && self.weapon == model.weapon
             && (self.size.is_none() || model.size.is_none() || self.size == model.size)
             && (model.fine.is_none() || model.fine == self.fine)
     }
@@ -341,6 +361,9 @@ impl std::fmt::Display for ScreenView {
             (Some([w, h]), None) => write!(f, "the whole {w}x{h} screen")?,
             (Some([w, h]), rows) => write!(f, "{} of {w}x{h}", describe_rows(rows))?,
             (None, rows) => f.write_str(&describe_rows(rows))?,
+        }
+        if !self.weapon {
+            f.write_str(", no weapon drawn")?;
         }
         match self.fine {
             Some(fine) => write!(f, ", fine {fine}"),
@@ -567,6 +590,7 @@ mod tests {
             size,
             rows,
             fine: None,
+            weapon: true,
         };
         let (small, big) = (Some([160, 120]), Some([320, 240]));
         assert_eq!(view(small, None).to_string(), "the whole 160x120 screen");
@@ -579,6 +603,15 @@ mod tests {
         assert!(view(small, Some([24, 96])).agrees(&view(None, Some([24, 96]))));
         assert!(!view(small, Some([24, 96])).agrees(&view(big, Some([24, 96]))));
         assert!(!view(small, None).agrees(&view(small, Some([24, 96]))));
+        // A screen without the weapon drawn feeds only models that saw none.
+        let bare = ScreenView {
+            weapon: false,
+            ..view(small, Some([24, 96]))
+        };
+        assert_eq!(bare.to_string(), "rows 24:96 of 160x120, no weapon drawn");
+        assert!(!bare.feeds(&view(small, Some([24, 96]))));
+        assert!(!view(small, Some([24, 96])).feeds(&bare));
+        assert!(bare.feeds(&bare));
     }
 
     #[test]
@@ -591,6 +624,7 @@ mod tests {
             size: Some([160, 120]),
             rows: Some([24, 96]),
             fine: None,
+            weapon: true,
         };
         let with_fine = ScreenView {
             fine: Some(fine),
@@ -675,6 +709,7 @@ mod tests {
                 format: "RGB24".to_string(),
                 rows: None,
                 fine: None,
+                weapon: true,
             },
             4,
             TrainingRun {
@@ -717,6 +752,17 @@ mod tests {
             ModelCard::from_json(&band.to_json().unwrap()).unwrap(),
             band
         );
+        // Every card before session 35 saw the weapon drawn and says nothing of it; one
+        // without says so.
+        assert!(!json.contains("\"weapon\":"));
+        assert!(old.inputs.screen_source.weapon);
+        let mut bare = card.clone();
+        bare.inputs.screen_source.weapon = false;
+        let bare_json = bare.to_json().unwrap();
+        assert!(bare_json.contains("\"weapon\": false"), "{bare_json}");
+        assert_eq!(ModelCard::from_json(&bare_json).unwrap(), bare);
+        // A card with no columns-only setting sees by the enemy flag too.
+        assert!(!old.play.columns_only);
         // A card of one frame says nothing of frames; one of two says so, and its shape.
         assert!(!json.contains("screen_frames"));
         assert_eq!(old.inputs.screen_frames, 1);

@@ -782,6 +782,7 @@ mod tests {
                 scale: 2,
                 rows: [38, 82],
             }),
+            weapon: true,
         };
         let reader = ScreenReader::new(&source, ScreenFormat::Rgb24);
         assert_eq!(reader.fine_len(), 3 * 88 * 320);

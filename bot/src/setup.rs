@@ -122,10 +122,10 @@ pub fn pixel_game(
     game.set_mode(timing.player_mode())?;
     game.set_window_visible(false)?;
     // The same picture in training and at play: no HUD (its numbers come as the `hud`
-    // input), crosshair and weapon shown, no clutter.
+    // input), the crosshair shown, the weapon as the card says, no clutter.
     game.set_render_hud(false)?;
     game.set_render_crosshair(true)?;
-    game.set_render_weapon(true)?;
+    game.set_render_weapon(source.weapon)?;
     game.set_render_decals(false)?;
     game.set_render_particles(false)?;
     game.set_render_messages(false)?;

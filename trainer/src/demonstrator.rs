@@ -136,6 +136,7 @@ impl Controller for Demonstrator {
 fn fits_the_demonstrator(sees: &InputSpec, engine: &InputSpec) -> Result<()> {
     let shows = ScreenView {
         rows: sees.screen_source.rows,
+        weapon: sees.screen_source.weapon,
         ..engine.screen_source.screen_view()
     };
     anyhow::ensure!(
@@ -166,12 +167,14 @@ pub fn play(config: &DemonstratorConfig) -> Result<Score> {
     );
     let space = ActionSpace::deathmatch();
     // The card the demonstrations are recorded with: their screen, buttons and frame skip.
-    let card = crate::train::model_card(space.clone(), Vec::new(), config.seed, "", 0);
+    let mut card = crate::train::model_card(space.clone(), Vec::new(), config.seed, "", 0);
     let student = match &config.student {
         Some(path) => {
             let policy = d2ah_bot::policy::Policy::load(path)?;
             fits_the_demonstrator(&policy.card().inputs, &card.inputs)
                 .with_context(|| format!("student {}", path.display()))?;
+            // The weapon is drawn as the student saw it; the demonstrator reads no pixels.
+            card.inputs.screen_source.weapon = policy.card().inputs.screen_source.weapon;
             // Its frame skip is its card's, which the check above makes the demonstrator's.
             Some(Brain::new(policy, Sampling::Greedy, true))
         }
@@ -236,13 +239,17 @@ mod tests {
     use d2ah_agent::contract::FineScreen;
 
     #[test]
-    fn a_student_of_any_band_of_the_screen_fits_one_of_a_fine_screen_or_other_skip_does_not() {
+    fn a_student_of_any_band_or_weapon_fits_one_of_a_fine_screen_or_other_skip_does_not() {
         let card = crate::train::model_card(ActionSpace::deathmatch(), Vec::new(), 1, "", 0);
         let engine = card.inputs.clone();
         assert!(fits_the_demonstrator(&engine, &engine).is_ok());
         let mut band = engine.clone();
         band.screen_source.rows = Some([24, 96]);
         assert!(fits_the_demonstrator(&band, &engine).is_ok());
+        // One that saw no weapon drawn too: the demonstrator's engine then draws none.
+        let mut bare = band.clone();
+        bare.screen_source.weapon = false;
+        assert!(fits_the_demonstrator(&bare, &engine).is_ok());
         let mut fine = band.clone();
         fine.screen_source.fine = Some(FineScreen {
             scale: 2,

@@ -24,7 +24,7 @@ use d2ah_agent::actions::{masked_sample, ActionSpace};
 use d2ah_agent::contract::{
     self, aux_width, screen_shape, ScreenView, AUX_COUNT, HUD_DIM, RESOURCE_COLUMNS, WORKER_COUNT,
 };
-use d2ah_agent::contract::{FineScreen, SCREEN_WIDTH};
+use d2ah_agent::contract::{FineScreen, ENEMY_COLUMNS, SCREEN_WIDTH};
 use d2ah_agent::masks::{action_mask, MaskInfo, FIELD_OF_VIEW_DEGREES, MASKED_LOGIT};
 use d2ah_agent::obs::{extend_mirrored, SCREEN_LEN};
 use d2ah_agent::options::{label_option, Worker};
@@ -89,6 +89,10 @@ pub struct DemoConfig {
     /// from before it was a setting).
     #[serde(default)]
     pub student_fire_after: Option<u32>,
+    /// The student sees an enemy only where an enemy column is lit
+    /// (`CardPlay::columns_only`), whatever its card says.
+    #[serde(default)]
+    pub student_columns_only: bool,
     /// The engine's screen, width and height, that the recorded screens are resized from
     /// (160x120, the model card's, in recordings from before it was a setting).
     #[serde(default = "training_screen")]
@@ -107,6 +111,17 @@ pub struct DemoConfig {
     /// targets stay the labels'). None: the labels' own bearings.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub bearing_columns: Option<u32>,
+    /// Only `demos.json` was written: the steps were played and counted, not kept.
+    #[serde(default)]
+    pub summary_only: bool,
+    /// Whether the engine drew the player's weapon (`ScreenSource::weapon`; `demos
+    /// --no-weapon` records without it).
+    #[serde(default = "drawn")]
+    pub weapon: bool,
+}
+
+pub(crate) fn drawn() -> bool {
+    true
 }
 
 fn training_screen() -> [u32; 2] {
@@ -208,32 +223,68 @@ pub struct AimError {
     pub median_degrees: f64,
     /// Share of the steps within 2 degrees: a player's half-width seen from 450 map units.
     pub within_2_degrees: f64,
+    /// Share of the steps more than an enemy column's width (7.5 degrees) off: the aim at
+    /// another place than the enemy's, not a column's rounding of it.
+    #[serde(default)]
+    pub beyond_a_column: f64,
 }
 
 impl AimError {
     /// Over each aim's distance in degrees.
-    fn of(offs: &mut [f32]) -> AimError {
+    pub(crate) fn of(offs: &mut [f32]) -> AimError {
         if offs.is_empty() {
             return AimError::default();
         }
         offs.sort_by(f32::total_cmp);
         let steps = offs.len();
         let sum: f64 = offs.iter().map(|&o| f64::from(o)).sum();
+        let share = |within: &dyn Fn(f32) -> bool| {
+            offs.iter().filter(|&&o| within(o)).count() as f64 / steps as f64
+        };
         AimError {
             steps: steps as u64,
             mean_degrees: sum / steps as f64,
             median_degrees: f64::from(offs[steps / 2]),
-            within_2_degrees: offs.iter().filter(|&&o| o <= 2.0).count() as f64 / steps as f64,
+            within_2_degrees: share(&|o| o <= 2.0),
+            beyond_a_column: share(&|o| o > FIELD_OF_VIEW_DEGREES / ENEMY_COLUMNS as f32),
         }
     }
 }
 
-/// How far an aim at bearing `aimed` is off the nearest of `enemies`, in degrees.
-fn aim_off(aimed: f32, enemies: &[Sighting]) -> Option<f32> {
-    enemies
-        .iter()
-        .map(|e| ((aimed - e.bearing) * FIELD_OF_VIEW_DEGREES).abs())
+/// How far an aim at bearing `aimed` is off the nearest of the labelled `bearings`
+/// ([`Sighting::bearing`]; NaN, a recording's padding, is none), in degrees.
+pub(crate) fn aim_off(aimed: f32, bearings: impl IntoIterator<Item = f32>) -> Option<f32> {
+    bearings
+        .into_iter()
+        .filter(|b| !b.is_nan())
+        .map(|b| ((aimed - b) * FIELD_OF_VIEW_DEGREES).abs())
         .min_by(f32::total_cmp)
+}
+
+/// Removes the file at `path`, if there is one.
+fn remove_if_there(path: &Path) -> Result<()> {
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            Err(e).with_context(|| format!("removing {}", path.display()))
+        }
+        _ => Ok(()),
+    }
+}
+
+/// Labelled enemy bearings a recording keeps per step ([`Demos::enemy_bearings`]): more
+/// than the built-in bots of a match are rarely in view at once.
+pub const KEPT_BEARINGS: usize = 8;
+
+/// A step's [`Demos::enemy_bearings`] row: the bearings of the `enemies` nearest the
+/// crosshair first, NaN-padded to [`KEPT_BEARINGS`].
+pub(crate) fn kept_bearings(enemies: &[Sighting]) -> [f32; KEPT_BEARINGS] {
+    let mut nearest: Vec<f32> = enemies.iter().map(|e| e.bearing).collect();
+    nearest.sort_by(|a, b| a.abs().total_cmp(&b.abs()));
+    let mut row = [f32::NAN; KEPT_BEARINGS];
+    for (kept, bearing) in row.iter_mut().zip(nearest) {
+        *kept = bearing;
+    }
+    row
 }
 
 /// Demonstrations in memory: screens quantised to bytes, one row per step.
@@ -254,6 +305,11 @@ pub struct Demos {
     /// `perception` can tell which enemies the heads miss by their size; recordings from
     /// before session 26 have none.
     pub enemy_pixels: Option<Vec<u32>>,
+    /// Per row, the bearings ([`Sighting::bearing`]) of up to [`KEPT_BEARINGS`] labelled
+    /// enemies, those nearest the crosshair first, NaN where fewer are in view: so that
+    /// `perception` can tell how far off the heads place the enemies they see. Recordings
+    /// from before session 35 have none.
+    pub enemy_bearings: Option<Vec<f32>>,
     /// The band of source rows the screens show (`ScreenSource::rows`); none: the whole
     /// screen. A model must see the same band to learn from or be measured on them.
     pub rows: Option<[u32; 2]>,
@@ -265,6 +321,9 @@ pub struct Demos {
     /// The engine screen, width and height, the screens were resized from (`demos
     /// --screen`, kept in `demos.json`); none where that is unknown.
     pub screen_size: Option<[u32; 2]>,
+    /// Whether the screens show the player's weapon (`demos.json`'s; recordings without
+    /// one, and every one before session 35, do).
+    pub weapon: bool,
     /// Per row, the fine screen (`demos --fine`), quantised to bytes as the screens are.
     pub fine: Option<FineRecording>,
     pub sub_spaces: usize,
@@ -361,6 +420,7 @@ impl Demos {
             size: self.screen_size,
             rows: self.rows,
             fine: self.fine.as_ref().map(|f| f.input.screen),
+            weapon: self.weapon,
         }
     }
 
@@ -397,6 +457,13 @@ impl Demos {
         }
         // The sizes only feed a report, so a pool with some rows unsized keeps none.
         self.enemy_pixels = match (self.enemy_pixels.take(), other.enemy_pixels) {
+            (Some(mut mine), Some(theirs)) => {
+                mine.extend(theirs);
+                Some(mine)
+            }
+            _ => None,
+        };
+        self.enemy_bearings = match (self.enemy_bearings.take(), other.enemy_bearings) {
             (Some(mut mine), Some(theirs)) => {
                 mine.extend(theirs);
                 Some(mine)
@@ -467,6 +534,12 @@ impl Demos {
         if let Some(pixels) = &self.enemy_pixels {
             tensors.insert("enemy_pixels".into(), Tensor::from_slice(pixels, n, dev)?);
         }
+        if let Some(bearings) = &self.enemy_bearings {
+            tensors.insert(
+                "enemy_bearings".into(),
+                Tensor::from_slice(bearings, (n, KEPT_BEARINGS), dev)?,
+            );
+        }
         if let Some(rows) = &self.rows {
             tensors.insert("rows".into(), Tensor::from_slice(rows, 2, dev)?);
         }
@@ -478,12 +551,7 @@ impl Demos {
         let fine_file = path.with_file_name(FINE_FILE);
         match &self.fine {
             Some(fine) => fine.save(n, &fine_file)?,
-            None => match std::fs::remove_file(&fine_file) {
-                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
-                    return Err(e).with_context(|| format!("removing {}", fine_file.display()))
-                }
-                _ => {}
-            },
+            None => remove_if_there(&fine_file)?,
         }
         write_atomically(path, |tmp| {
             Ok(candle_core::safetensors::save(&tensors, tmp)?)
@@ -516,6 +584,7 @@ impl Demos {
         let n = option.dim(0)?;
         let resource = t.remove("resource");
         let enemy_pixels = t.remove("enemy_pixels");
+        let enemy_bearings = t.remove("enemy_bearings");
         let previous: Option<Vec<u32>> = t
             .remove("previous")
             .map(|p| p.to_vec1())
@@ -572,6 +641,13 @@ impl Demos {
             file.display()
         );
         ensure!(
+            enemy_bearings
+                .as_ref()
+                .is_none_or(|b| b.dims() == [n, KEPT_BEARINGS]),
+            "{}: the enemy bearings are not {KEPT_BEARINGS} per step",
+            file.display()
+        );
+        ensure!(
             resource
                 .as_ref()
                 .is_none_or(|r| r.dims() == [n, RESOURCE_COLUMNS]),
@@ -600,6 +676,9 @@ impl Demos {
             aux: aux.flatten_all()?.to_vec1()?,
             resource: resource.map(|r| r.flatten_all()?.to_vec1()).transpose()?,
             enemy_pixels: enemy_pixels.map(|p| p.to_vec1()).transpose()?,
+            enemy_bearings: enemy_bearings
+                .map(|b| b.flatten_all()?.to_vec1())
+                .transpose()?,
             rows,
             previous: previous.or_else(|| {
                 recorded
@@ -607,7 +686,8 @@ impl Demos {
                     .filter(|c| c.envs > 0)
                     .map(|c| previous_rows(n, c.envs))
             }),
-            screen_size: recorded.map(|c| c.screen),
+            screen_size: recorded.as_ref().map(|c| c.screen),
+            weapon: recorded.map_or(true, |c| c.weapon),
             fine,
         })
     }
@@ -838,6 +918,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         card.inputs.screen_source.height,
     ] = config.screen;
     card.inputs.screen_source.rows = config.rows;
+    card.inputs.screen_source.weapon = config.weapon;
     card.set_fine_screen(config.fine);
     card.validate().with_context(|| {
         format!(
@@ -874,16 +955,19 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                     size: Some(config.screen),
                     rows: config.rows,
                     fine: config.fine,
+                    weapon: config.weapon,
                 };
                 ensure!(
                     shows.feeds(&sees),
-                    "student {} sees {sees}, the recording {shows} (--screen, --rows, --fine)",
+                    "student {} sees {sees}, the recording {shows} (--screen, --rows, --fine, \
+                     --no-weapon)",
                     path.display(),
                 );
                 let mut brain = Brain::new(policy, Sampling::Greedy, true);
                 let asked = StyleChoice {
                     aim: config.student_fine_aim.then_some(Aim::Fine),
                     fire_after: config.student_fire_after,
+                    columns_only: config.student_columns_only.then_some(true),
                     ..StyleChoice::default()
                 };
                 brain.set_style(asked.over(brain.style()));
@@ -900,8 +984,13 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
     } else {
         Route::Wander
     };
+    let kept_screens = if config.summary_only {
+        0
+    } else {
+        config.samples
+    };
     let mut demos = Demos {
-        screen: Vec::with_capacity(config.samples * SCREEN_LEN),
+        screen: Vec::with_capacity(kept_screens * SCREEN_LEN),
         hud: Vec::new(),
         option: Vec::new(),
         joint: Vec::new(),
@@ -910,12 +999,14 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         aux_width: aux_width(true),
         resource: Some(Vec::new()),
         enemy_pixels: Some(Vec::new()),
+        enemy_bearings: Some(Vec::new()),
         rows: config.rows,
         previous: Some(Vec::new()),
         screen_size: Some(config.screen),
+        weapon: config.weapon,
         fine: config.fine.map(|screen| FineRecording {
             input: FineInput::of(screen, config.screen[0]),
-            screens: Vec::with_capacity(config.samples * layout.fine),
+            screens: Vec::with_capacity(kept_screens * layout.fine),
         }),
         sub_spaces: space.sub_spaces.len(),
         total,
@@ -959,8 +1050,12 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
             let targets = aux_targets(&labelled, true);
             let resource_targets = resource_targets(&labelled);
             let enemy_pixels = labelled.enemies.iter().map(|e| e.pixels).max().unwrap_or(0);
+            let enemy_bearings = kept_bearings(&labelled.enemies);
             if let Some(aimed) = decision.as_ref().and_then(|d| d.seen.target_enemy()) {
-                aim_offs.extend(aim_off(aimed.bearing, &labelled.enemies));
+                aim_offs.extend(aim_off(
+                    aimed.bearing,
+                    labelled.enemies.iter().map(|e| e.bearing),
+                ));
             }
             if let (Some(d), Some(at)) = (&decision, attack_at) {
                 if d.buttons[at] > 0.0 {
@@ -1002,11 +1097,14 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                 }
             };
             if demos.len() < config.samples {
-                demos
-                    .screen
-                    .extend(quantised(&obs[base..base + SCREEN_LEN]));
-                if let Some(recorded) = demos.fine.as_mut() {
-                    recorded.screens.extend(quantised(fine));
+                // The screens are the bulk of a recording, and a summary needs none.
+                if !config.summary_only {
+                    demos
+                        .screen
+                        .extend(quantised(&obs[base..base + SCREEN_LEN]));
+                    if let Some(recorded) = demos.fine.as_mut() {
+                        recorded.screens.extend(quantised(fine));
+                    }
                 }
                 demos.hud.extend_from_slice(hud_features);
                 demos.option.push(worker.index() as u32);
@@ -1018,6 +1116,9 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                 }
                 if let Some(pixels) = demos.enemy_pixels.as_mut() {
                     pixels.push(enemy_pixels as u32);
+                }
+                if let Some(bearings) = demos.enemy_bearings.as_mut() {
+                    bearings.extend(enemy_bearings);
                 }
                 let row = demos.option.len() as u32 - 1;
                 if let Some(previous) = demos.previous.as_mut() {
@@ -1056,7 +1157,14 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
     }
     bar.finish_and_clear();
     ensure!(!demos.is_empty(), "stopped before any step was recorded");
-    demos.save(&out_dir.join(DEMOS_FILE))?;
+    if config.summary_only {
+        // Tensors left from an earlier recording in the folder must not pass for this one's.
+        for stale in [DEMOS_FILE, FINE_FILE] {
+            remove_if_there(&out_dir.join(stale))?;
+        }
+    } else {
+        demos.save(&out_dir.join(DEMOS_FILE))?;
+    }
     let summary = DemoSummary {
         config: config.clone(),
         samples: demos.len(),
@@ -1321,7 +1429,7 @@ pub fn pretrain(
     let enemy_columns = demos.aux_width == aux_width(true);
     let policy = match &config.init_from {
         Some(path) => {
-            let policy = crate::onnx::load_policy(path)
+            let (policy, _) = crate::onnx::load_policy(path)
                 .with_context(|| format!("--init-from {}", path.display()))?;
             let cfg = policy.config();
             ensure!(
@@ -1821,9 +1929,11 @@ mod tests {
             aux_width: aux_width(true),
             resource: None,
             enemy_pixels: None,
+            enemy_bearings: None,
             rows,
             previous: None,
             screen_size: None,
+            weapon: true,
             fine: None,
             sub_spaces: space.sub_spaces.len(),
             total: space.total(),
@@ -2105,9 +2215,16 @@ mod tests {
     #[test]
     fn the_aim_error_is_to_the_nearest_labelled_enemy() {
         let enemies = [enemy(0.3, 40), enemy(-0.05, 20)];
+        let bearings = kept_bearings(&enemies);
+        assert_eq!(
+            bearings[..2],
+            [-0.05, 0.3],
+            "the nearest the crosshair first"
+        );
+        assert!(bearings[2..].iter().all(|b| b.is_nan()), "padded with NaN");
         // 0.0 is 4.5 degrees from the enemy at -0.05, 27 from the other.
-        assert!((aim_off(0.0, &enemies).unwrap() - 4.5).abs() < 1e-4);
-        assert_eq!(aim_off(0.0, &[]), None, "no enemy, no error");
+        assert!((aim_off(0.0, bearings).unwrap() - 4.5).abs() < 1e-4);
+        assert_eq!(aim_off(0.0, kept_bearings(&[])), None, "no enemy, no error");
         let mut offs = vec![4.5, 0.5, 1.0, 30.0];
         let error = AimError::of(&mut offs);
         assert_eq!(error.steps, 4);
@@ -2117,6 +2234,7 @@ mod tests {
             "the upper median of an even count"
         );
         assert_eq!(error.within_2_degrees, 0.5);
+        assert_eq!(error.beyond_a_column, 0.25, "30 degrees is beyond 7.5");
         assert_eq!(AimError::of(&mut []), AimError::default());
     }
 

@@ -129,6 +129,10 @@ struct RunArgs {
     /// exported card; an `--init-from` model must see the same band.
     #[arg(long, value_parser = screen_rows)]
     rows: Option<[u32; 2]>,
+    /// The engine draws no weapon (`demos --no-weapon`), written into the exported card;
+    /// an `--init-from` model must have been trained so too.
+    #[arg(long)]
+    no_weapon: bool,
     /// Rule-based action masks in a flat `ppo` run.
     #[arg(long)]
     masks: bool,
@@ -208,6 +212,7 @@ impl RunArgs {
             },
             curriculum: self.curriculum.clone(),
             rows: self.rows,
+            weapon: !self.no_weapon,
         })
     }
 
@@ -372,6 +377,10 @@ enum Command {
         /// recordings' `demos --rows`): written into the card.
         #[arg(long, value_parser = screen_rows)]
         rows: Option<[u32; 2]>,
+        /// The model was trained on screens without the weapon drawn (the recordings'
+        /// `demos --no-weapon`): written into the card, so the bot's engine draws none.
+        #[arg(long)]
+        no_weapon: bool,
     },
     /// Record state-option demonstrations: the scripted demonstrator plays deathmatch and
     /// the scripted labeller tags each state with its sub-task (Eq 2's data).
@@ -424,6 +433,10 @@ enum Command {
         /// --fire-after`; its card's by default).
         #[arg(long, requires = "student", value_parser = clap::value_parser!(u32).range(1..))]
         student_fire_after: Option<u32>,
+        /// The student sees an enemy only where an enemy column is lit, not by the enemy
+        /// flag alone (`play --columns-only`), whatever its card says.
+        #[arg(long, requires = "student")]
+        student_columns_only: bool,
         /// The engine's screen, WIDTHxHEIGHT, that recorded screens are resized from (a
         /// resolution the engine has; the model card's 160x120 by default).
         #[arg(long, default_value = "160x120", value_parser = screen_size)]
@@ -447,6 +460,13 @@ enum Command {
         /// targets stay the labels'; the enemy columns are 12).
         #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
         bearing_columns: Option<u32>,
+        /// Write only demos.json, no tensors: for probes that are measured by their frags
+        /// (a 40,000-step recording with a fine screen holds 4.5 GB).
+        #[arg(long)]
+        summary_only: bool,
+        /// The engine draws no weapon (nor its muzzle flash) on the recorded screens.
+        #[arg(long)]
+        no_weapon: bool,
     },
     /// Play the scripted demonstrator in a match, joined to a host (`d2ah-bot match
     /// --agent` fields it), to the match's end: what the imitation rounds' teacher scores
@@ -706,6 +726,7 @@ fn main() -> Result<()> {
                 fine_aim: card_play.aim().map(|aim| aim == d2ah_bot::brain::Aim::Fine),
                 fire_after: card_play.fire_after,
                 run: card_play.run(),
+                columns_only: card_play.columns_only(),
             };
             let bytes = onnx::retuned_bytes(&model, retune)?;
             d2ah_trainer::write_atomically(&out, |tmp| {
@@ -751,14 +772,20 @@ fn main() -> Result<()> {
             out,
             card,
             rows,
+            no_weapon,
         } => {
             let policy = Policy::load(&checkpoint)?;
             let mut card = card_json(card.as_deref(), policy.config().seed)?;
-            if let Some(rows) = rows {
+            if rows.is_some() || no_weapon {
                 let mut parsed = d2ah_agent::contract::ModelCard::from_json(&card)
                     .context("reading the card")?;
-                parsed.inputs.screen_source.rows = Some(rows);
-                parsed.validate().context("the card with --rows")?;
+                if let Some(rows) = rows {
+                    parsed.inputs.screen_source.rows = Some(rows);
+                }
+                parsed.inputs.screen_source.weapon = !no_weapon;
+                parsed
+                    .validate()
+                    .context("the card with --rows and --no-weapon")?;
                 card = parsed.to_json()?;
             }
             onnx::write_model(&policy, &card, &out)?;
@@ -824,11 +851,14 @@ fn main() -> Result<()> {
             roam,
             student_fine_aim,
             student_fire_after,
+            student_columns_only,
             screen,
             rows,
             fine,
             fine_scale,
             bearing_columns,
+            summary_only,
+            no_weapon,
         } => {
             let config = demos::DemoConfig {
                 maps: expand_maps(&maps)?,
@@ -845,6 +875,7 @@ fn main() -> Result<()> {
                 roam,
                 student_fine_aim,
                 student_fire_after,
+                student_columns_only,
                 screen,
                 rows,
                 fine: fine.map(|rows| d2ah_agent::contract::FineScreen {
@@ -852,6 +883,8 @@ fn main() -> Result<()> {
                     rows,
                 }),
                 bearing_columns,
+                summary_only,
+                weapon: !no_weapon,
             };
             let summary = demos::record(&config, &out, stop_on_ctrl_c()?)?;
             let counts: Vec<String> = summary

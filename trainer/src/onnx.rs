@@ -295,6 +295,7 @@ pub struct Retune {
     pub fine_aim: Option<bool>,
     pub fire_after: Option<u32>,
     pub run: Option<bool>,
+    pub columns_only: Option<bool>,
 }
 
 /// The bytes of the ONNX file at `path` with its model card's play-time settings changed as
@@ -312,6 +313,7 @@ pub fn retuned_bytes(path: &Path, retune: Retune) -> Result<Vec<u8>, ExportError
     card.play.fine_aim = retune.fine_aim.unwrap_or(card.play.fine_aim);
     card.play.fire_after = retune.fire_after.unwrap_or(card.play.fire_after);
     card.play.run = retune.run.unwrap_or(card.play.run);
+    card.play.columns_only = retune.columns_only.unwrap_or(card.play.columns_only);
     entry.value = card.to_json().map_err(bad_card)?;
     Ok(model.encode_to_vec())
 }
@@ -347,29 +349,16 @@ fn card_entry<'a>(
 /// A policy rebuilt from an ONNX file this module exported: its sizes read off the
 /// initializers' shapes, every exported weight loaded (the mask's 1x1 conv from its first
 /// replicated filter). The training-only projection g_psi is not in the file; it starts
-/// fresh, seeded by the card's training seed, as in a new run.
-pub fn import_policy(path: &Path) -> Result<Policy, ExportError> {
+/// fresh, seeded by the card's training seed, as in a new run. Returns the model's card
+/// with it, so a caller reads the file once.
+pub fn import_policy(path: &Path) -> Result<(Policy, contract::ModelCard), ExportError> {
     let shown = path.display().to_string();
     let mut model = read_model(path)?;
-    let card = card_entry(&mut model, &shown)?;
-    let card: serde_json::Value = serde_json::from_str(&card.value).map_err(ExportError::Card)?;
-    let seed = card["training"]["seed"]
-        .as_u64()
-        .or_else(|| card["seed"].as_u64())
-        .unwrap_or(0);
-    let source = &card["inputs"]["screen_source"];
-    let fine = match (source["fine"].clone(), source["width"].as_u64()) {
-        (serde_json::Value::Null, _) => None,
-        (fine, Some(width)) => Some(FineInput::of(
-            serde_json::from_value(fine).map_err(ExportError::Card)?,
-            width as u32,
-        )),
-        (_, None) => {
-            return Err(ExportError::FineCard(format!(
-                "{shown}: its card has a fine screen and no screen source width to size it by"
-            )))
-        }
-    };
+    let card: contract::ModelCard =
+        serde_json::from_str(&card_entry(&mut model, &shown)?.value).map_err(ExportError::Card)?;
+    let source = &card.inputs.screen_source;
+    let fine = source.fine.map(|fine| FineInput::of(fine, source.width));
+    let seed = card.training.seed;
     let graph = model.graph.unwrap_or_default();
     let mut found: HashMap<String, Tensor> = HashMap::new();
     for init in &graph.initializer {
@@ -431,7 +420,7 @@ pub fn import_policy(path: &Path) -> Result<Policy, ExportError> {
         tensors.insert(name, tensor);
     }
     policy.set_tensors(&shown, tensors)?;
-    Ok(policy)
+    Ok((policy, card))
 }
 
 /// Whether `path` names an exported model rather than a training checkpoint.
@@ -440,27 +429,14 @@ fn is_exported(path: &Path) -> bool {
 }
 
 /// The policy in `path`: a training checkpoint (safetensors), or an exported model
-/// (`.onnx`, [`import_policy`]).
-pub fn load_policy(path: &Path) -> anyhow::Result<Policy> {
+/// (`.onnx`, [`import_policy`]) with its card, which a checkpoint does not have.
+pub fn load_policy(path: &Path) -> anyhow::Result<(Policy, Option<contract::ModelCard>)> {
     if is_exported(path) {
-        Ok(import_policy(path)?)
+        let (policy, card) = import_policy(path)?;
+        Ok((policy, Some(card)))
     } else {
-        Ok(Policy::load(path)?)
+        Ok((Policy::load(path)?, None))
     }
-}
-
-/// The band of source rows an exported model sees (its card's `ScreenSource::rows`);
-/// `None` for a trainer checkpoint, which has no card.
-pub fn exported_rows(path: &Path) -> anyhow::Result<Option<Option<[u32; 2]>>> {
-    use anyhow::Context as _;
-    if !is_exported(path) {
-        return Ok(None);
-    }
-    let shown = path.display().to_string();
-    let mut model = read_model(path)?;
-    let card = contract::ModelCard::from_json(&card_entry(&mut model, &shown)?.value)
-        .with_context(|| format!("{shown}: its model card"))?;
-    Ok(Some(card.inputs.screen_source.rows))
 }
 
 fn batched_value(name: &str, dims: &[usize]) -> ValueInfoProto {

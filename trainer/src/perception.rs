@@ -17,7 +17,7 @@ use serde::Serialize;
 
 use d2ah_agent::obs::SCREEN_LEN;
 
-use crate::demos::{extend_screen, Demos};
+use crate::demos::{aim_off, extend_screen, AimError, Demos, KEPT_BEARINGS};
 use crate::metrics::BinSeries;
 
 /// Counts behind a hit rate and a false-alarm rate.
@@ -120,13 +120,7 @@ pub fn recall_by_size(steps: &[(u32, bool, f32)], threshold_at_5: f32) -> Vec<Si
         .enumerate()
         .filter_map(|(i, &min)| {
             let below = SIZE_BINS.get(i + 1).copied();
-            let bin: Vec<_> = steps
-                .iter()
-                .filter(|(p, ..)| {
-                    let p = *p as usize;
-                    (i == 0 || p >= min) && below.is_none_or(|b| p < b)
-                })
-                .collect();
+            let bin: Vec<_> = steps.iter().filter(|(p, ..)| size_bin(*p) == i).collect();
             let share = |hit: &dyn Fn(&(u32, bool, f32)) -> bool| {
                 bin.iter().filter(|s| hit(s)).count() as f64 / bin.len() as f64
             };
@@ -136,6 +130,46 @@ pub fn recall_by_size(steps: &[(u32, bool, f32)], threshold_at_5: f32) -> Vec<Si
                 steps: bin.len(),
                 recall: share(&|s| s.1),
                 recall_at_5_percent: share(&|s| s.2 > threshold_at_5),
+            })
+        })
+        .collect()
+}
+
+/// The [`SIZE_BINS`] bin of an enemy of `pixels` source pixels; the first also takes any
+/// smaller one.
+fn size_bin(pixels: u32) -> usize {
+    SIZE_BINS
+        .iter()
+        .rposition(|&min| pixels as usize >= min)
+        .unwrap_or(0)
+}
+
+/// How far off the bot's aim was over the steps whose largest enemy in view is of one
+/// [`SIZE_BINS`] bin.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SizeAim {
+    pub min_pixels: usize,
+    /// The next bin's lower bound; `None` for the last bin.
+    pub below_pixels: Option<usize>,
+    pub aim: AimError,
+}
+
+/// [`SizeAim`] per [`SIZE_BINS`] bin from each aimed step's (pixels, degrees off); bins
+/// without steps are left out.
+pub fn aim_by_size(steps: &[(u32, f32)]) -> Vec<SizeAim> {
+    SIZE_BINS
+        .iter()
+        .enumerate()
+        .filter_map(|(i, &min)| {
+            let mut offs: Vec<f32> = steps
+                .iter()
+                .filter(|(p, _)| size_bin(*p) == i)
+                .map(|&(_, off)| off)
+                .collect();
+            (!offs.is_empty()).then(|| SizeAim {
+                min_pixels: min,
+                below_pixels: SIZE_BINS.get(i + 1).copied(),
+                aim: AimError::of(&mut offs),
             })
         })
         .collect()
@@ -164,6 +198,17 @@ pub struct PerceptionReport {
     /// The enemy recall by the size of the largest enemy in view: which enemies the heads
     /// miss. `None` for recordings that keep no sizes (`demos` keeps them since session 26).
     pub enemy_by_size: Option<Vec<SizeRecall>>,
+    /// How far from the nearest labelled enemy the bot aims, with its card's aim, over the
+    /// steps on which it saw an enemy and the labels had one in view (an enemy seen by the
+    /// flag alone is aimed at straight ahead); what costs the demonstrator most in `demos
+    /// --student-perception enemies` (session 34). `None` for recordings that keep no
+    /// bearings (`demos` keeps them since session 35).
+    pub aim_degrees: Option<AimError>,
+    /// [`PerceptionReport::aim_degrees`] by the size of the largest enemy in view.
+    pub aim_degrees_by_size: Option<Vec<SizeAim>>,
+    /// Of the steps on which the bot saw an enemy that was there, those it saw by the
+    /// enemy flag alone, with no column lit.
+    pub seen_by_the_flag_alone: usize,
 }
 
 /// Pictures of what the heads made of the enemies: up to `per_kind` steps of each
@@ -280,6 +325,8 @@ pub fn measure(
 ) -> Result<(PerceptionReport, Vec<PathBuf>)> {
     let policy = Policy::load(model)?;
     let enemy_threshold = enemy_threshold.unwrap_or(policy.card().enemy_threshold);
+    let play = policy.card().play;
+    let aim = Aim::fine_if(play.fine_aim);
     let recording = Demos::load(demos)?;
     ensure!(!recording.is_empty(), "{}: no steps", demos.display());
     let sees = policy.card().inputs.screen_source.screen_view();
@@ -305,6 +352,7 @@ pub fn measure(
     let mut calls: Vec<Vec<(usize, Vec<bool>)>> = vec![Vec::new(); EnemyCall::ALL.len()];
     let (mut scores_present, mut scores_absent) = (Vec::new(), Vec::new());
     let mut sized = Vec::new();
+    let (mut offs, mut sized_offs) = (Vec::new(), Vec::new());
     let frames = policy.card().inputs.screen_frames;
     let reads_fine = policy.fine_len() > 0;
     let mut fine = Vec::with_capacity(policy.fine_len());
@@ -325,7 +373,13 @@ pub fn measure(
             extend_screen(&mut fine, recorded.row(row));
         }
         let out = policy.run(&screen, &fine, hud)?;
-        let view = pixel_view(&out.aux_logits, None, enemy_threshold, Aim::Coarse);
+        let view = pixel_view(
+            &out.aux_logits,
+            None,
+            enemy_threshold,
+            Aim::Coarse,
+            play.columns_only,
+        );
         let targets = &recording.aux[row * width..(row + 1) * width];
         let (truth, said) = (
             targets[AuxHead::EnemyVisible as usize] > 0.5,
@@ -344,6 +398,26 @@ pub fn measure(
         }
         if let Some(pixels) = recording.enemy_pixels.as_ref().filter(|_| truth) {
             sized.push((pixels[row], said, score));
+        }
+        report.seen_by_the_flag_alone += usize::from(truth && said && view.enemy_bearing.is_none());
+        let aimed = pixel_view(
+            &out.aux_logits,
+            None,
+            enemy_threshold,
+            aim,
+            play.columns_only,
+        )
+        .frame
+        .target_enemy()
+        .map(|e| e.bearing);
+        if let (Some(bearings), Some(aimed)) = (&recording.enemy_bearings, aimed) {
+            let labelled = &bearings[row * KEPT_BEARINGS..(row + 1) * KEPT_BEARINGS];
+            if let Some(off) = aim_off(aimed, labelled.iter().copied()) {
+                offs.push(off);
+                if let Some(pixels) = &recording.enemy_pixels {
+                    sized_offs.push((pixels[row], off));
+                }
+            }
         }
         if let Some(call) = EnemyCall::of(truth, said).filter(|_| pictures.is_some()) {
             let lit = (0..ENEMY_COLUMNS)
@@ -379,6 +453,10 @@ pub fn measure(
             .find(|p| p.false_alarms == SIZE_FALSE_ALARMS);
         report.enemy_by_size =
             Some(at_5.map_or_else(Vec::new, |at| recall_by_size(&sized, at.threshold)));
+    }
+    if recording.enemy_bearings.is_some() {
+        report.aim_degrees = Some(AimError::of(&mut offs));
+        report.aim_degrees_by_size = Some(aim_by_size(&sized_offs));
     }
     let mut written = Vec::new();
     if let Some(Pictures { dir, per_kind }) = pictures {
@@ -456,13 +534,17 @@ pub fn size_chart(report: &PerceptionReport, out: &Path) -> Result<()> {
     Ok(())
 }
 
+/// A size bin's pixels as `20-39`, or `640+` for the last.
+fn bin_range(min_pixels: usize, below_pixels: Option<usize>) -> String {
+    match below_pixels {
+        Some(below) => format!("{min_pixels}-{}", below - 1),
+        None => format!("{min_pixels}+"),
+    }
+}
+
 impl SizeRecall {
-    /// The bin's pixels as `20-39`, or `640+` for the last.
     pub fn range(&self) -> String {
-        match self.below_pixels {
-            Some(below) => format!("{}-{}", self.min_pixels, below - 1),
-            None => format!("{}+", self.min_pixels),
-        }
+        bin_range(self.min_pixels, self.below_pixels)
     }
 }
 
@@ -515,6 +597,30 @@ impl PerceptionReport {
                 aim(self.aim_exact),
                 aim(self.aim_within_one),
                 self.aim_steps
+            ));
+        }
+        let degrees = |e: &AimError| {
+            format!(
+                "mean {:.1}, median {:.1} degrees, {:.0}% within 2, {:.0}% beyond a column ({} steps)",
+                e.mean_degrees,
+                e.median_degrees,
+                100.0 * e.within_2_degrees,
+                100.0 * e.beyond_a_column,
+                e.steps
+            )
+        };
+        if let Some(aim) = &self.aim_degrees {
+            lines.push(format!(
+                "aim off the nearest enemy: {}; {} seen by the flag alone",
+                degrees(aim),
+                self.seen_by_the_flag_alone
+            ));
+        }
+        for bin in self.aim_degrees_by_size.iter().flatten() {
+            lines.push(format!(
+                "aim at enemies of {} source pixels: {}",
+                bin_range(bin.min_pixels, bin.below_pixels),
+                degrees(&bin.aim)
             ));
         }
         lines.join("\n")
@@ -575,6 +681,21 @@ mod tests {
         assert_eq!(bins[2].recall, 0.5);
         assert_eq!(bins[2].recall_at_5_percent, 1.0);
         assert!(recall_by_size(&[], 0.0).is_empty());
+    }
+
+    #[test]
+    fn the_aim_error_is_binned_by_the_largest_enemy_a_smaller_one_in_the_first_bin() {
+        let steps = [(12, 1.0), (30, 3.0), (100, 0.5), (150, 20.0), (90, 1.5)];
+        let bins = aim_by_size(&steps);
+        let got: Vec<_> = bins
+            .iter()
+            .map(|b| (b.min_pixels, b.below_pixels, b.aim.steps))
+            .collect();
+        assert_eq!(got, vec![(20, Some(40), 2), (80, Some(160), 3)]);
+        assert_eq!(bins[0].aim.mean_degrees, 2.0);
+        assert_eq!(bins[1].aim.median_degrees, 1.5);
+        assert_eq!(bins[1].aim.beyond_a_column, 1.0 / 3.0);
+        assert!(aim_by_size(&[]).is_empty());
     }
 
     #[test]

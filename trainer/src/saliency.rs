@@ -42,7 +42,7 @@ pub struct SaliencyConfig {
 /// Plays, and writes `out/frame_NNNN.png` for `frames` frames; returns the paths.
 pub fn write_saliency(config: &SaliencyConfig) -> Result<Vec<PathBuf>> {
     ensure!(config.frames > 0, "--frames must be at least 1");
-    let policy = crate::onnx::load_policy(&config.checkpoint)
+    let (policy, exported) = crate::onnx::load_policy(&config.checkpoint)
         .with_context(|| format!("loading {}", config.checkpoint.display()))?;
     let space = ActionSpace::deathmatch();
     ensure!(
@@ -56,7 +56,7 @@ pub fn write_saliency(config: &SaliencyConfig) -> Result<Vec<PathBuf>> {
         .with_context(|| format!("creating {}", config.out.display()))?;
     let mut card = crate::train::model_card(space.clone(), vec![config.map.clone()], 0, "", 0);
     // An exported model is shown the band of rows its card says it sees.
-    card.inputs.screen_source.rows = crate::onnx::exported_rows(&config.checkpoint)?.flatten();
+    card.inputs.screen_source.rows = exported.and_then(|c| c.inputs.screen_source.rows);
     let arena = deathmatch_arena(std::slice::from_ref(&config.map), config.bots, 10.0, None)?;
     let mut env = vector_env(&card, &arena, 1, true, true, config.seed as u32)?;
     let mut rng = SplitMix64::new(config.seed);

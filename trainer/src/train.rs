@@ -93,6 +93,10 @@ pub struct TrainConfig {
     /// screen. An exported model to start from must see the same band.
     #[serde(default)]
     pub rows: Option<[u32; 2]>,
+    /// Whether the engine draws the player's weapon (`ScreenSource::weapon`). An exported
+    /// model to start from must have seen it so too.
+    #[serde(default = "crate::demos::drawn")]
+    pub weapon: bool,
 }
 
 impl TrainConfig {
@@ -267,6 +271,7 @@ pub fn model_card(
             format: "RGB24".into(),
             rows: None,
             fine: None,
+            weapon: true,
         },
         4,
         TrainingRun {
@@ -373,26 +378,35 @@ pub fn train(
         state.frames,
     );
     card.inputs.screen_source.rows = config.rows;
+    card.inputs.screen_source.weapon = config.weapon;
     card.validate().context("--rows")?;
-    if let Some(init) = &config.init_from {
-        if let Some(rows) = crate::onnx::exported_rows(init)? {
-            ensure!(
-                rows == config.rows,
-                "--init-from {} sees {}, this run {}: give it the same --rows",
-                init.display(),
-                describe_rows(rows),
-                describe_rows(config.rows)
-            );
-        }
-    }
     let policy = if resume && checkpoint.exists() {
         Policy::load(&checkpoint)?
     } else {
         let mut shape = PolicyConfig::new(total, config.seed);
         let given = match &config.init_from {
             Some(init) => {
-                let given = crate::onnx::load_policy(init)
+                let (given, given_card) = crate::onnx::load_policy(init)
                     .with_context(|| format!("reading pre-trained weights {}", init.display()))?;
+                // A checkpoint has no card to say its band; an exported model must see this
+                // run's.
+                if let Some(source) = given_card.map(|c| c.inputs.screen_source) {
+                    ensure!(
+                        source.rows == config.rows,
+                        "--init-from {} sees {}, this run {}: give it the same --rows",
+                        init.display(),
+                        describe_rows(source.rows),
+                        describe_rows(config.rows)
+                    );
+                    ensure!(
+                        source.weapon == config.weapon,
+                        "--init-from {} saw screens {} the weapon drawn, this run {}: give it \
+                         --no-weapon as its recordings were made",
+                        init.display(),
+                        if source.weapon { "with" } else { "without" },
+                        if config.weapon { "with" } else { "without" }
+                    );
+                }
                 ensure!(
                     given.config().screen_frames == 1,
                     "--init-from {} sees {} frames at once; ppo and d2ah runs train policies of \
@@ -819,6 +833,7 @@ pub fn train(
     card.controller = config.hierarchical;
     card.action_masks = config.rbam;
     card.inputs.screen_source.rows = config.rows;
+    card.inputs.screen_source.weapon = config.weapon;
     let model = run_dir.join("model.onnx");
     crate::onnx::write_model(&policy, &card.to_json()?, &model)?;
     // Only the curves this kind of run logs.

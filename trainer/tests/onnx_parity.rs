@@ -227,7 +227,7 @@ fn a_model_of_the_fine_screen_says_so_in_its_card_and_imports_back() {
     assert_eq!(source.fine, Some(fine.screen));
     assert_eq!(source.engine_size(), [320, 240]);
     assert_eq!(bot.fine_len(), 3 * 8 * 320);
-    let back = onnx::import_policy(&path).unwrap();
+    let (back, _) = onnx::import_policy(&path).unwrap();
     assert_eq!(back.config(), policy.config());
     let (screen, hud) = sample_inputs(2, contract::HUD_DIM, 3).unwrap();
     let seen = fine_batch(2, fine.shape, 4);
@@ -319,13 +319,22 @@ fn an_exported_model_imports_back_to_the_same_policy() {
     config.screen_hidden = 96;
     config.mask_hidden = 8;
     let policy = Policy::new(config.clone()).unwrap();
-    let card = r#"{"training":{"seed":5}}"#;
+    let written = d2ah_trainer::train::model_card(
+        d2ah_agent::actions::ActionSpace::deathmatch(),
+        Vec::new(),
+        5,
+        "test",
+        0,
+    );
+    let card = &written.to_json().unwrap();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("p.onnx");
     onnx::write_model(&policy, card, &path).unwrap();
-    let back = onnx::import_policy(&path).unwrap();
-    // The sizes come back from the weights' shapes, the seed from the card.
+    let (back, read) = onnx::import_policy(&path).unwrap();
+    // The sizes come back from the weights' shapes, the seed from the card, which comes
+    // back with them.
     assert_eq!(back.config(), &config);
+    assert_eq!(read, written);
     let (screen, hud) = sample_inputs(2, contract::HUD_DIM, 3).unwrap();
     let (a, b) = (
         policy.forward(&screen, &hud).unwrap(),
@@ -342,8 +351,9 @@ fn an_exported_model_imports_back_to_the_same_policy() {
     let err = other.copy_weights_from("p.onnx", &back).unwrap_err();
     assert!(err.to_string().contains("p.onnx"), "{err}");
     // As a run's --init-from does: the file read once, as exported or as a checkpoint.
-    let given = onnx::load_policy(&path).unwrap();
+    let (given, read) = onnx::load_policy(&path).unwrap();
     assert_eq!(given.config(), &config);
+    assert_eq!(read, Some(written));
     fresh.copy_weights_from("p.onnx", &given).unwrap();
     let err = other.copy_weights_from("p.onnx", &given).unwrap_err();
     assert!(err.to_string().contains("p.onnx"), "{err}");
@@ -354,7 +364,7 @@ fn an_exported_model_imports_back_to_the_same_policy() {
     };
     let policy = with_live_detectors(wide, 4).unwrap();
     onnx::write_model(&policy, card, &path).unwrap();
-    let back = onnx::import_policy(&path).unwrap();
+    let (back, _) = onnx::import_policy(&path).unwrap();
     assert!(back.config().column_detector);
     assert_eq!(back.config().detector_channels, 12);
     let (a, b) = (

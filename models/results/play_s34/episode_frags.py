@@ -3,7 +3,8 @@
 Recordings of one seed play the same maps against the same bots episode by episode, so
 episode k of one is paired with episode k of another. Usage, from the repository root:
   python models/results/play_s34/episode_frags.py BASE PROBE [PROBE...]
-with names as in demos_NAME.json; prints one line per recording and writes nothing.
+with names as in demos_NAME.json (play_sNN/NAME for another session's folder of results);
+prints one line per recording and writes nothing.
 """
 import json
 import math
@@ -14,7 +15,10 @@ HERE = Path(__file__).parent
 
 
 def frags(name):
-    return json.loads((HERE / f"demos_{name}.json").read_text())["episode_frags"]
+    # A name of another session's folder: play_s35/NAME for play_s35/demos_NAME.json.
+    folder, _, name = name.rpartition("/")
+    path = (HERE.parent / folder if folder else HERE) / f"demos_{name}.json"
+    return json.loads(path.read_text())["episode_frags"]
 
 
 def mean_and_error(values):
