@@ -170,10 +170,6 @@ pub struct CardPlay {
     /// Always run (the engine's `cl_run`): every move and strafe at twice the walking
     /// speed, as ZDoom's built-in bots move. The demonstrations were recorded walking.
     pub run: bool,
-    /// Take an enemy to be in view only where an enemy column is lit: the enemy flag
-    /// alone, with no column, sees none (on the band model's held-out states four in five
-    /// of its sightings were phantoms, and a real one is aimed at straight ahead).
-    pub columns_only: bool,
 }
 
 impl Default for CardPlay {
@@ -182,7 +178,6 @@ impl Default for CardPlay {
             fine_aim: false,
             fire_after: 1,
             run: false,
-            columns_only: false,
         }
     }
 }
@@ -761,8 +756,6 @@ mod tests {
         let bare_json = bare.to_json().unwrap();
         assert!(bare_json.contains("\"weapon\": false"), "{bare_json}");
         assert_eq!(ModelCard::from_json(&bare_json).unwrap(), bare);
-        // A card with no columns-only setting sees by the enemy flag too.
-        assert!(!old.play.columns_only);
         // A card of one frame says nothing of frames; one of two says so, and its shape.
         assert!(!json.contains("screen_frames"));
         assert_eq!(old.inputs.screen_frames, 1);

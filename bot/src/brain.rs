@@ -76,8 +76,6 @@ pub struct PlayStyle {
     /// Always runs (`cl_run`), which the game is started with. A `demos` student walks
     /// whatever its card says: it shares its games with the demonstrator, which walks.
     pub run: bool,
-    /// Sees an enemy only where an enemy column is lit ([`CardPlay::columns_only`]).
-    pub columns_only: bool,
 }
 
 impl Default for PlayStyle {
@@ -96,7 +94,6 @@ impl PlayStyle {
             attack_on_sight: false,
             collect_on_sight: false,
             run: play.run,
-            columns_only: play.columns_only,
         }
     }
 }
@@ -110,7 +107,6 @@ pub struct StyleChoice {
     pub run: Option<bool>,
     pub attack_on_sight: bool,
     pub collect_on_sight: bool,
-    pub columns_only: Option<bool>,
 }
 
 impl StyleChoice {
@@ -122,7 +118,6 @@ impl StyleChoice {
             attack_on_sight: self.attack_on_sight,
             collect_on_sight: self.collect_on_sight,
             run: self.run.unwrap_or(card.run),
-            columns_only: self.columns_only.unwrap_or(card.columns_only),
         }
     }
 }
@@ -147,12 +142,6 @@ pub struct CardPlayArgs {
     /// Walk, as the demonstrations were recorded.
     #[arg(long)]
     pub walk: bool,
-    /// See an enemy only where an enemy column is lit, not by the enemy flag alone.
-    #[arg(long, conflicts_with = "flag_sees")]
-    pub columns_only: bool,
-    /// See an enemy by the enemy flag alone too, aimed at straight ahead.
-    #[arg(long)]
-    pub flag_sees: bool,
 }
 
 /// A pair of opposite flags (clap lets only one be given): `Some(true)` for the first,
@@ -170,11 +159,6 @@ impl CardPlayArgs {
     /// Running or walking, if asked for.
     pub fn run(&self) -> Option<bool> {
         flag_pair(self.run, self.walk)
-    }
-
-    /// Whether the enemy flag alone sees no enemy, if asked.
-    pub fn columns_only(&self) -> Option<bool> {
-        flag_pair(self.columns_only, self.flag_sees)
     }
 }
 
@@ -214,9 +198,8 @@ pub struct PixelView {
 }
 
 /// Reads the aux heads' logits (flags, then enemy columns if the model has them): an enemy
-/// is in view when the enemy-visible flag (unless `columns_only`) or an enemy column is
-/// above `enemy_threshold` (0: likelier than not, or than none for a column); `aim` says
-/// where in its column. A
+/// is in view when the enemy-visible flag or an enemy column is above `enemy_threshold`
+/// (0: likelier than not, or than none for a column); `aim` says where in its column. A
 /// pickup is in view when a resource column (`resource_logits`, from a model that has
 /// them) is above its softmax's "none" logit 0.
 pub fn pixel_view(
@@ -224,7 +207,6 @@ pub fn pixel_view(
     resource_logits: Option<&[f32]>,
     enemy_threshold: f32,
     aim: Aim,
-    columns_only: bool,
 ) -> PixelView {
     let said = |head: AuxHead| aux_logits[head as usize] > 0.0;
     let columns = &aux_logits[AUX_COUNT..];
@@ -232,7 +214,7 @@ pub fn pixel_view(
         Aim::Fine => aim_bearing(columns, enemy_threshold),
         Aim::Coarse => aim_column(columns, enemy_threshold).map(column_bearing),
     };
-    let enemy_flag = !columns_only && aux_logits[AuxHead::EnemyVisible as usize] > enemy_threshold;
+    let enemy_flag = aux_logits[AuxHead::EnemyVisible as usize] > enemy_threshold;
     let enemies = match enemy_bearing {
         Some(bearing) => vec![enemy_at(bearing)],
         None if enemy_flag => vec![enemy_at(0.0)],
@@ -595,7 +577,6 @@ impl Brain {
             out.resource_logits.as_deref(),
             self.enemy_threshold,
             self.style.aim,
-            self.style.columns_only,
         );
         // A view that came back is an obstacle ahead, whatever the heads say, and
         // holds no live enemy: what they take for one there is a lamp or a pattern on the
@@ -855,10 +836,8 @@ mod tests {
             fine_aim: true,
             fire_after: 2,
             run: true,
-            columns_only: true,
         });
         assert_eq!((card.aim, card.fire_after, card.run), (Aim::Fine, 2, true));
-        assert!(card.columns_only);
         assert!(!card.attack_on_sight && !card.collect_on_sight);
         // A card without them plays as every bot before them did.
         assert_eq!(
@@ -880,14 +859,13 @@ mod tests {
             run: Some(false),
             attack_on_sight: true,
             collect_on_sight: false,
-            columns_only: Some(false),
         };
         let played = asked.over(card);
         assert_eq!(
             (played.aim, played.fire_after, played.run),
             (Aim::Coarse, 2, false)
         );
-        assert!(played.attack_on_sight && !played.columns_only);
+        assert!(played.attack_on_sight);
     }
 
     #[test]
@@ -969,17 +947,14 @@ mod tests {
     #[test]
     fn pixel_view_reads_flags_and_aims_at_the_lit_column_nearest_the_crosshair() {
         // Flags alone (a model from before the enemy columns): no bearing to aim by.
-        let old = pixel_view(&[2.0, -1.0], None, 0.0, Aim::Fine, false);
+        let old = pixel_view(&[2.0, -1.0], None, 0.0, Aim::Fine);
         assert!(old.frame.enemy_visible());
         assert!(!old.frame.obstacle_ahead);
         assert_eq!(old.enemy_bearing, None);
-        // Seeing by the columns alone, the flag sees nothing.
-        let blind = pixel_view(&[2.0, -1.0], None, 0.0, Aim::Fine, true);
-        assert!(!blind.frame.enemy_visible());
 
         let mut logits = vec![-4.0; AUX_COUNT + ENEMY_COLUMNS];
         logits[AuxHead::ObstacleAhead as usize] = 1.0;
-        let none = pixel_view(&logits, None, 0.0, Aim::Coarse, false);
+        let none = pixel_view(&logits, None, 0.0, Aim::Coarse);
         assert!(!none.frame.enemy_visible() && none.frame.obstacle_ahead);
         assert_eq!(none.enemy_bearing, None);
 
@@ -987,11 +962,9 @@ mod tests {
         // an enemy in view even when the flag says no.
         logits[AUX_COUNT + 1] = 3.0;
         logits[AUX_COUNT + 8] = 0.2;
-        let view = pixel_view(&logits, None, 0.0, Aim::Coarse, false);
+        let view = pixel_view(&logits, None, 0.0, Aim::Coarse);
         assert_eq!(view.enemy_bearing, Some(column_bearing(1)));
         assert!(view.frame.enemy_visible());
-        let by_columns = pixel_view(&logits, None, 0.0, Aim::Coarse, true);
-        assert_eq!(by_columns.frame, view.frame, "a lit column sees as before");
         assert_eq!(
             view.frame.target_enemy().unwrap().bearing,
             column_bearing(1)
@@ -1001,11 +974,11 @@ mod tests {
         logits[AUX_COUNT + 1] = -4.0;
         logits[AUX_COUNT + 5] = 2.0;
         logits[AUX_COUNT + 6] = 2.0;
-        let fine = pixel_view(&logits, None, 0.0, Aim::Fine, false)
+        let fine = pixel_view(&logits, None, 0.0, Aim::Fine)
             .enemy_bearing
             .unwrap();
         assert!(fine.abs() < 1e-3, "{fine}");
-        let coarse = pixel_view(&logits, None, 0.0, Aim::Coarse, false)
+        let coarse = pixel_view(&logits, None, 0.0, Aim::Coarse)
             .enemy_bearing
             .unwrap();
         assert_eq!(coarse.abs(), column_bearing(6));
@@ -1015,14 +988,14 @@ mod tests {
     fn resource_columns_place_the_pickup_or_see_none() {
         let aux = vec![-4.0; AUX_COUNT + ENEMY_COLUMNS];
         // Without resource columns one pickup is assumed, somewhere ahead.
-        let old = pixel_view(&aux, None, 0.0, Aim::Coarse, false);
+        let old = pixel_view(&aux, None, 0.0, Aim::Coarse);
         assert_eq!(old.frame.resources.len(), 1);
         assert_eq!(old.resource_bearing, None);
         let mut resources = vec![-2.0; RESOURCE_COLUMNS];
-        let none = pixel_view(&aux, Some(&resources), 0.0, Aim::Coarse, false);
+        let none = pixel_view(&aux, Some(&resources), 0.0, Aim::Coarse);
         assert!(none.frame.resources.is_empty() && none.resource_bearing.is_none());
         resources[10] = 1.0;
-        let seen = pixel_view(&aux, Some(&resources), 0.0, Aim::Coarse, false);
+        let seen = pixel_view(&aux, Some(&resources), 0.0, Aim::Coarse);
         assert_eq!(seen.resource_bearing, Some(column_bearing(10)));
         assert_eq!(seen.frame.resources[0].bearing, column_bearing(10));
         assert!(!seen.frame.enemy_visible());
@@ -1032,28 +1005,28 @@ mod tests {
     fn a_lower_enemy_threshold_sees_the_doubtful_enemies_too() {
         let mut logits = vec![-4.0; AUX_COUNT + ENEMY_COLUMNS];
         logits[AUX_COUNT + 3] = -1.0;
-        assert!(!pixel_view(&logits, None, 0.0, Aim::Coarse, false)
+        assert!(!pixel_view(&logits, None, 0.0, Aim::Coarse)
             .frame
             .enemy_visible());
-        let view = pixel_view(&logits, None, -1.5, Aim::Coarse, false);
+        let view = pixel_view(&logits, None, -1.5, Aim::Coarse);
         assert_eq!(view.enemy_bearing, Some(column_bearing(3)));
         // Of two doubtful columns the likelier is aimed at, as above the default.
         logits[AUX_COUNT + 9] = -0.5;
         assert_eq!(
-            pixel_view(&logits, None, -1.5, Aim::Coarse, false).enemy_bearing,
+            pixel_view(&logits, None, -1.5, Aim::Coarse).enemy_bearing,
             Some(column_bearing(9))
         );
         // The flag alone, below 0 but above the threshold, is an enemy ahead.
         let flags = [-1.0, -3.0];
-        assert!(!pixel_view(&flags, None, 0.0, Aim::Coarse, false)
+        assert!(!pixel_view(&flags, None, 0.0, Aim::Coarse)
             .frame
             .enemy_visible());
-        assert!(pixel_view(&flags, None, -1.5, Aim::Coarse, false)
+        assert!(pixel_view(&flags, None, -1.5, Aim::Coarse)
             .frame
             .enemy_visible());
         // A higher threshold ignores what is only slightly likelier than not.
         logits[AUX_COUNT + 9] = 0.5;
-        assert!(!pixel_view(&logits, None, 1.0, Aim::Coarse, false)
+        assert!(!pixel_view(&logits, None, 1.0, Aim::Coarse)
             .frame
             .enemy_visible());
     }

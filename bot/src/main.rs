@@ -137,7 +137,6 @@ impl StyleArgs {
             aim: self.card_play.aim(),
             fire_after: self.card_play.fire_after,
             run: self.card_play.run(),
-            columns_only: self.card_play.columns_only(),
             attack_on_sight: self.attack_on_sight,
             collect_on_sight: self.collect_on_sight,
         }

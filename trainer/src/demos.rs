@@ -89,10 +89,6 @@ pub struct DemoConfig {
     /// from before it was a setting).
     #[serde(default)]
     pub student_fire_after: Option<u32>,
-    /// The student sees an enemy only where an enemy column is lit
-    /// (`CardPlay::columns_only`), whatever its card says.
-    #[serde(default)]
-    pub student_columns_only: bool,
     /// The engine's screen, width and height, that the recorded screens are resized from
     /// (160x120, the model card's, in recordings from before it was a setting).
     #[serde(default = "training_screen")]
@@ -967,7 +963,6 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                 let asked = StyleChoice {
                     aim: config.student_fine_aim.then_some(Aim::Fine),
                     fire_after: config.student_fire_after,
-                    columns_only: config.student_columns_only.then_some(true),
                     ..StyleChoice::default()
                 };
                 brain.set_style(asked.over(brain.style()));

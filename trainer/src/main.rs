@@ -433,10 +433,6 @@ enum Command {
         /// --fire-after`; its card's by default).
         #[arg(long, requires = "student", value_parser = clap::value_parser!(u32).range(1..))]
         student_fire_after: Option<u32>,
-        /// The student sees an enemy only where an enemy column is lit, not by the enemy
-        /// flag alone (`play --columns-only`), whatever its card says.
-        #[arg(long, requires = "student")]
-        student_columns_only: bool,
         /// The engine's screen, WIDTHxHEIGHT, that recorded screens are resized from (a
         /// resolution the engine has; the model card's 160x120 by default).
         #[arg(long, default_value = "160x120", value_parser = screen_size)]
@@ -726,7 +722,6 @@ fn main() -> Result<()> {
                 fine_aim: card_play.aim().map(|aim| aim == d2ah_bot::brain::Aim::Fine),
                 fire_after: card_play.fire_after,
                 run: card_play.run(),
-                columns_only: card_play.columns_only(),
             };
             let bytes = onnx::retuned_bytes(&model, retune)?;
             d2ah_trainer::write_atomically(&out, |tmp| {
@@ -851,7 +846,6 @@ fn main() -> Result<()> {
             roam,
             student_fine_aim,
             student_fire_after,
-            student_columns_only,
             screen,
             rows,
             fine,
@@ -875,7 +869,6 @@ fn main() -> Result<()> {
                 roam,
                 student_fine_aim,
                 student_fire_after,
-                student_columns_only,
                 screen,
                 rows,
                 fine: fine.map(|rows| d2ah_agent::contract::FineScreen {

@@ -295,7 +295,6 @@ pub struct Retune {
     pub fine_aim: Option<bool>,
     pub fire_after: Option<u32>,
     pub run: Option<bool>,
-    pub columns_only: Option<bool>,
 }
 
 /// The bytes of the ONNX file at `path` with its model card's play-time settings changed as
@@ -313,7 +312,6 @@ pub fn retuned_bytes(path: &Path, retune: Retune) -> Result<Vec<u8>, ExportError
     card.play.fine_aim = retune.fine_aim.unwrap_or(card.play.fine_aim);
     card.play.fire_after = retune.fire_after.unwrap_or(card.play.fire_after);
     card.play.run = retune.run.unwrap_or(card.play.run);
-    card.play.columns_only = retune.columns_only.unwrap_or(card.play.columns_only);
     entry.value = card.to_json().map_err(bad_card)?;
     Ok(model.encode_to_vec())
 }

@@ -325,8 +325,7 @@ pub fn measure(
 ) -> Result<(PerceptionReport, Vec<PathBuf>)> {
     let policy = Policy::load(model)?;
     let enemy_threshold = enemy_threshold.unwrap_or(policy.card().enemy_threshold);
-    let play = policy.card().play;
-    let aim = Aim::fine_if(play.fine_aim);
+    let aim = Aim::fine_if(policy.card().play.fine_aim);
     let recording = Demos::load(demos)?;
     ensure!(!recording.is_empty(), "{}: no steps", demos.display());
     let sees = policy.card().inputs.screen_source.screen_view();
@@ -373,13 +372,7 @@ pub fn measure(
             extend_screen(&mut fine, recorded.row(row));
         }
         let out = policy.run(&screen, &fine, hud)?;
-        let view = pixel_view(
-            &out.aux_logits,
-            None,
-            enemy_threshold,
-            Aim::Coarse,
-            play.columns_only,
-        );
+        let view = pixel_view(&out.aux_logits, None, enemy_threshold, Aim::Coarse);
         let targets = &recording.aux[row * width..(row + 1) * width];
         let (truth, said) = (
             targets[AuxHead::EnemyVisible as usize] > 0.5,
@@ -400,16 +393,10 @@ pub fn measure(
             sized.push((pixels[row], said, score));
         }
         report.seen_by_the_flag_alone += usize::from(truth && said && view.enemy_bearing.is_none());
-        let aimed = pixel_view(
-            &out.aux_logits,
-            None,
-            enemy_threshold,
-            aim,
-            play.columns_only,
-        )
-        .frame
-        .target_enemy()
-        .map(|e| e.bearing);
+        let aimed = pixel_view(&out.aux_logits, None, enemy_threshold, aim)
+            .frame
+            .target_enemy()
+            .map(|e| e.bearing);
         if let (Some(bearings), Some(aimed)) = (&recording.enemy_bearings, aimed) {
             let labelled = &bearings[row * KEPT_BEARINGS..(row + 1) * KEPT_BEARINGS];
             if let Some(off) = aim_off(aimed, labelled.iter().copied()) {
