@@ -683,7 +683,7 @@ impl Demos {
                     .map(|c| previous_rows(n, c.envs))
             }),
             screen_size: recorded.as_ref().map(|c| c.screen),
-            weapon: recorded.map_or(true, |c| c.weapon),
+            weapon: recorded.is_none_or(|c| c.weapon),
             fine,
         })
     }
