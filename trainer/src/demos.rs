@@ -271,8 +271,8 @@ fn remove_if_there(path: &Path) -> Result<()> {
 /// than the built-in bots of a match are rarely in view at once.
 pub const KEPT_BEARINGS: usize = 8;
 
-/// A step's [`Demos::enemy_bearings`] row: the bearings of the `enemies` nearest the
-/// crosshair first, NaN-padded to [`KEPT_BEARINGS`].
+/// A step's [`Demos::enemy_bearings`] row: the bearings of the `enemies`, the smallest
+/// turn away first, NaN-padded to [`KEPT_BEARINGS`].
 pub(crate) fn kept_bearings(enemies: &[Sighting]) -> [f32; KEPT_BEARINGS] {
     let mut nearest: Vec<f32> = enemies.iter().map(|e| e.bearing).collect();
     nearest.sort_by(|a, b| a.abs().total_cmp(&b.abs()));
@@ -302,7 +302,7 @@ pub struct Demos {
     /// before session 26 have none.
     pub enemy_pixels: Option<Vec<u32>>,
     /// Per row, the bearings ([`Sighting::bearing`]) of up to [`KEPT_BEARINGS`] labelled
-    /// enemies, those nearest the crosshair first, NaN where fewer are in view: so that
+    /// enemies, the smallest turn away first, NaN where fewer are in view: so that
     /// `perception` can tell how far off the heads place the enemies they see. Recordings
     /// from before session 35 have none.
     pub enemy_bearings: Option<Vec<f32>>,
@@ -2211,11 +2211,7 @@ mod tests {
     fn the_aim_error_is_to_the_nearest_labelled_enemy() {
         let enemies = [enemy(0.3, 40), enemy(-0.05, 20)];
         let bearings = kept_bearings(&enemies);
-        assert_eq!(
-            bearings[..2],
-            [-0.05, 0.3],
-            "the nearest the crosshair first"
-        );
+        assert_eq!(bearings[..2], [-0.05, 0.3], "the smallest turn away first");
         assert!(bearings[2..].iter().all(|b| b.is_nan()), "padded with NaN");
         // 0.0 is 4.5 degrees from the enemy at -0.05, 27 from the other.
         assert!((aim_off(0.0, bearings).unwrap() - 4.5).abs() < 1e-4);
