@@ -182,7 +182,8 @@ impl Default for CardPlay {
     }
 }
 
-fn yes() -> bool {
+/// `true`, for serde's `default` of a setting that was on before it was written down.
+pub fn yes() -> bool {
     true
 }
 

@@ -112,12 +112,8 @@ pub struct DemoConfig {
     pub summary_only: bool,
     /// Whether the engine drew the player's weapon (`ScreenSource::weapon`; `demos
     /// --no-weapon` records without it).
-    #[serde(default = "drawn")]
+    #[serde(default = "contract::yes")]
     pub weapon: bool,
-}
-
-pub(crate) fn drawn() -> bool {
-    true
 }
 
 fn training_screen() -> [u32; 2] {

@@ -777,7 +777,9 @@ fn main() -> Result<()> {
                 if let Some(rows) = rows {
                     parsed.inputs.screen_source.rows = Some(rows);
                 }
-                parsed.inputs.screen_source.weapon = !no_weapon;
+                if no_weapon {
+                    parsed.inputs.screen_source.weapon = false;
+                }
                 parsed
                     .validate()
                     .context("the card with --rows and --no-weapon")?;

@@ -352,8 +352,12 @@ fn card_entry<'a>(
 pub fn import_policy(path: &Path) -> Result<(Policy, contract::ModelCard), ExportError> {
     let shown = path.display().to_string();
     let mut model = read_model(path)?;
-    let card: contract::ModelCard =
-        serde_json::from_str(&card_entry(&mut model, &shown)?.value).map_err(ExportError::Card)?;
+    let card = contract::ModelCard::from_json(&card_entry(&mut model, &shown)?.value).map_err(
+        |source| ExportError::BadCard {
+            path: shown.clone(),
+            source,
+        },
+    )?;
     let source = &card.inputs.screen_source;
     let fine = source.fine.map(|fine| FineInput::of(fine, source.width));
     let seed = card.training.seed;

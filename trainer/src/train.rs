@@ -95,7 +95,7 @@ pub struct TrainConfig {
     pub rows: Option<[u32; 2]>,
     /// Whether the engine draws the player's weapon (`ScreenSource::weapon`). An exported
     /// model to start from must have seen it so too.
-    #[serde(default = "crate::demos::drawn")]
+    #[serde(default = "d2ah_agent::contract::yes")]
     pub weapon: bool,
 }
 
@@ -400,8 +400,8 @@ pub fn train(
                     );
                     ensure!(
                         source.weapon == config.weapon,
-                        "--init-from {} saw screens {} the weapon drawn, this run {}: give it \
-                         --no-weapon as its recordings were made",
+                        "--init-from {} saw screens {} the weapon drawn, this run {}: a run \
+                         takes --no-weapon exactly when its --init-from model saw no weapon",
                         init.display(),
                         if source.weapon { "with" } else { "without" },
                         if config.weapon { "with" } else { "without" }
