@@ -146,7 +146,9 @@ fn an_engine_killed_mid_run_is_replaced_and_the_run_goes_on() {
         engines[0],
         Duration::from_secs(2)
     ));
-    let (code, out, err) = trainer.finish(Duration::from_secs(300));
+    // A guard against a hung run, not a speed check: the restart and the run's 6,144
+    // frames took up to 300 s beside other CI work.
+    let (code, out, err) = trainer.finish(Duration::from_secs(900));
     assert_eq!(code, Some(0), "{out} {err}");
     let restarts = scalar(&run, "charts/engine_restarts");
     assert!(
@@ -704,6 +706,7 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
     for (alone, part) in [
         ("--resources-only", "--resource-columns"),
         ("--detector-only", "--column-detector"),
+        ("--detector-fit=apart", "--detector-only"),
     ] {
         let stderr = refused_pretrain(&dagger, &detected, &[alone]);
         assert!(stderr.contains(part), "{alone}: {stderr}");

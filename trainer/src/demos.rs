@@ -1279,19 +1279,29 @@ pub struct PretrainConfig {
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     #[arg(long, requires = "column_detector")]
     pub fine_detector: bool,
-    /// With --detector-only: the aux head's own logits are silenced (set to zero) first,
-    /// so the fitted detector alone gives the aux logits, the enemy flag, the enemy
-    /// columns and the obstacle flag: what its input lets it see by itself.
-    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
-    #[arg(long, requires = "detector_only", conflicts_with = "detector_apart")]
-    pub detector_alone: bool,
-    /// With --detector-only: the detector is fitted as with --detector-alone, then the aux
-    /// head gets its weights back, so the model's aux logits are the two detectors' sum,
-    /// each fitted apart from the other (the epochs' held-out numbers are the detector's
-    /// alone; `with_head_restored` in the report is the sum's).
-    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
-    #[arg(long, requires = "detector_only")]
-    pub detector_apart: bool,
+    /// With --detector-only: how the detector is fitted beside the aux head (unset:
+    /// `joint`, on top of the head's logits).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[arg(long, value_enum, requires = "detector_only")]
+    pub detector_fit: Option<DetectorFit>,
+}
+
+/// How `pretrain --detector-only` fits the detector beside the aux head, which keeps its
+/// weights in every case.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum DetectorFit {
+    /// To what the head's logits miss: the model's aux logits are their sum.
+    #[default]
+    Joint,
+    /// With the head silenced (its logits set to zero) for good, so the detector alone
+    /// gives the aux logits, the enemy flag, the enemy columns and the obstacle flag: what
+    /// its input lets it see by itself.
+    Alone,
+    /// As `alone`, then the head gets its weights back, so the model's aux logits are the
+    /// two detectors' sum, each fitted apart from the other (the epochs' held-out numbers
+    /// are the detector's alone; `with_head_restored` in the report is the sum's).
+    Apart,
 }
 
 impl PretrainConfig {
@@ -1361,7 +1371,7 @@ pub struct PretrainReport {
     /// Accuracy of always answering the most frequent option of the training split.
     pub majority_baseline_accuracy: f32,
     pub epochs: Vec<EpochReport>,
-    /// With --detector-apart: the held-out numbers of the head and the detector summed,
+    /// With `--detector-fit apart`: the held-out numbers of the head and the detector summed,
     /// after the last epoch (whose epoch number and train loss it repeats).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub with_head_restored: Option<EpochReport>,
@@ -1514,10 +1524,10 @@ pub fn pretrain(
     } else {
         policy
     };
-    let held_head = if config.detector_alone || config.detector_apart {
-        Some(policy.silence_aux_head()?)
-    } else {
-        None
+    let detector_fit = config.detector_fit.unwrap_or_default();
+    let held_head = match detector_fit {
+        DetectorFit::Joint => None,
+        DetectorFit::Alone | DetectorFit::Apart => Some(policy.silence_aux_head()?),
     };
     let trained = policy.fitted_vars(config.fit());
     let mut adam = Adam::new(
@@ -1604,7 +1614,7 @@ pub fn pretrain(
         }
     }
     bar.finish_and_clear();
-    if let Some(held) = held_head.filter(|_| config.detector_apart) {
+    if let Some(held) = held_head.filter(|_| detector_fit == DetectorFit::Apart) {
         policy.restore_aux_head(held)?;
         let last = report
             .epochs
