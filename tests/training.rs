@@ -614,6 +614,51 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         summary["config"]["student_perception"],
         serde_json::json!(["enemies", "obstacle"])
     );
+    // The student's side of the probe: it drives with the labels for eyes and hands the
+    // play to its Attacker on sight, so what it aims at is a labelled enemy itself.
+    let eyes = dir.path().join("eyes");
+    let perfect = [
+        "--student",
+        student[1],
+        "--student-share",
+        "1",
+        "--student-eyes",
+        "labels",
+        "--student-attack-on-sight",
+    ];
+    record_demos(&map, "200", &eyes, &perfect);
+    let summary = read_json(&eyes.join("demos.json"));
+    assert_eq!(summary["config"]["student_eyes"], "labels", "{summary}");
+    assert_eq!(
+        summary["config"]["student_attack_on_sight"], true,
+        "{summary}"
+    );
+    let aim = &summary["student_aim"];
+    if aim["steps"].as_u64().unwrap() > 0 {
+        assert_eq!(aim["median_degrees"].as_f64().unwrap(), 0.0, "{summary}");
+    }
+    // Eyes for a student that never drives would change nothing, and are refused.
+    let args = [
+        "demos",
+        "--maps",
+        &map,
+        "--samples",
+        "10",
+        "--student",
+        student[1],
+        "--student-share",
+        "0",
+        "--student-eyes",
+        "no-phantoms",
+        "--out",
+        eyes.to_str().unwrap(),
+    ];
+    let (code, _, stderr) = run_bin("d2ah-train", &args, Duration::from_secs(60));
+    assert_ne!(code, Some(0));
+    assert!(
+        stderr.contains("--student-eyes") && stderr.contains("--student-share"),
+        "{stderr}"
+    );
     let pooled = dir.path().join("pooled.safetensors");
     pretrain(&[&demos, &dagger], &pooled, &["--epochs", "1"]);
     let report = read_json(&pooled.with_extension("json"));

@@ -564,6 +564,20 @@ impl Brain {
         hud_features: &[f32],
         hud: Hud,
     ) -> Result<Decision> {
+        self.decide_seeing(screen, fine, hud_features, hud, |view| view)
+    }
+
+    /// [`Brain::decide`], with what the heads saw passed through `sees` before the
+    /// play-time rules act on it: how the trainer's probes give the policy other eyes
+    /// (`demos --student-eyes`). The bot itself only ever calls [`Brain::decide`].
+    pub fn decide_seeing(
+        &mut self,
+        screen: &[f32],
+        fine: &[f32],
+        hud_features: &[f32],
+        hud: Hud,
+        sees: impl FnOnce(PixelView) -> PixelView,
+    ) -> Result<Decision> {
         let out = self
             .policy
             .run(self.frames.push(screen)?, fine, hud_features)?;
@@ -572,12 +586,12 @@ impl Brain {
             mut frame,
             enemy_bearing,
             resource_bearing,
-        } = pixel_view(
+        } = sees(pixel_view(
             &out.aux_logits,
             out.resource_logits.as_deref(),
             self.enemy_threshold,
             self.style.aim,
-        );
+        ));
         // A view that came back is an obstacle ahead, whatever the heads say, and
         // holds no live enemy: what they take for one there is a lamp or a pattern on the
         // wall (a real one moves, or shoots back), and aiming at it would hold the bot still.

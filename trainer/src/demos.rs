@@ -33,7 +33,7 @@ use d2ah_agent::perception::{
 };
 use d2ah_agent::rng::SplitMix64;
 use d2ah_agent::scripted::{scripted_action, Route};
-use d2ah_bot::brain::{Aim, Brain, Sampling, StyleChoice};
+use d2ah_bot::brain::{Aim, Brain, PixelView, Sampling, StyleChoice};
 use indicatif::{ProgressBar, ProgressStyle};
 use safetensors::tensor::{serialize_to_file, Dtype, SafeTensors, TensorView};
 use serde::{Deserialize, Serialize};
@@ -77,6 +77,10 @@ pub struct DemoConfig {
     /// recorded choices are then the handicapped demonstrator's).
     #[serde(default)]
     pub student_perception: Vec<Percept>,
+    /// What the driving student sees enemies with besides its heads (none: its heads
+    /// alone, as the bot plays).
+    #[serde(default)]
+    pub student_eyes: Option<StudentEyes>,
     /// The demonstrator's [`Route`]: [`Route::Roam`] when set, else [`Route::Wander`], as in
     /// every recording before session 16 (the shipped recipes).
     #[serde(default)]
@@ -89,6 +93,10 @@ pub struct DemoConfig {
     /// from before it was a setting).
     #[serde(default)]
     pub student_fire_after: Option<u32>,
+    /// The student hands the play to its Attacker whenever it sees an enemy
+    /// (`PlayStyle::attack_on_sight`), as the demonstrator's labeller does.
+    #[serde(default)]
+    pub student_attack_on_sight: bool,
     /// The engine's screen, width and height, that the recorded screens are resized from
     /// (160x120, the model card's, in recordings from before it was a setting).
     #[serde(default = "training_screen")]
@@ -162,6 +170,41 @@ pub(crate) fn perceived_with(
         frame.obstacle_ahead = seen.obstacle_ahead;
     }
     frame
+}
+
+/// What a driving student sees enemies with instead of its heads alone: the student-side
+/// twin of [`Percept`], a probe of what better eyes would be worth to its policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum StudentEyes {
+    /// The labels' enemies, where they are: perfect sight, the policy and rules its own.
+    Labels,
+    /// Its heads' sightings only while a labelled enemy is in view: its phantoms gone,
+    /// its misses kept.
+    NoPhantoms,
+    /// Its heads' sightings, and the labels' enemies where the heads see none: its misses
+    /// gone, its phantoms kept.
+    NoMisses,
+}
+
+/// `view`, a student's pixel reading of a frame, with `eyes` applied from the frame's
+/// `labelled` perception.
+pub(crate) fn seen_with_eyes(
+    mut view: PixelView,
+    labelled: &FrameInfo,
+    eyes: StudentEyes,
+) -> PixelView {
+    let labels = |view: &mut PixelView| {
+        view.frame.enemies = labelled.enemies.clone();
+        view.enemy_bearing = labelled.target_enemy().map(|e| e.bearing);
+    };
+    match eyes {
+        StudentEyes::Labels => labels(&mut view),
+        StudentEyes::NoPhantoms if labelled.enemies.is_empty() => labels(&mut view),
+        StudentEyes::NoMisses if view.frame.enemies.is_empty() => labels(&mut view),
+        StudentEyes::NoPhantoms | StudentEyes::NoMisses => {}
+    }
+    view
 }
 
 /// `frame` with each enemy's bearing moved to the centre of the one of `columns` equal
@@ -933,6 +976,10 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
         config.student_perception.is_empty() || config.student.is_some(),
         "--student-perception needs a --student whose heads to see with"
     );
+    ensure!(
+        config.student_eyes.is_none() || config.student_share > 0.0,
+        "--student-eyes changes only what a driving student sees; give --student-share above 0"
+    );
     let mut students = match &config.student {
         Some(path) => (0..config.envs)
             .map(|_| {
@@ -959,6 +1006,7 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                 let asked = StyleChoice {
                     aim: config.student_fine_aim.then_some(Aim::Fine),
                     fire_after: config.student_fire_after,
+                    attack_on_sight: config.student_attack_on_sight,
                     ..StyleChoice::default()
                 };
                 brain.set_style(asked.over(brain.style()));
@@ -1033,7 +1081,14 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                         &[]
                     };
                     let screen = &obs[base..base + SCREEN_LEN];
-                    Some(brain.decide(screen, sees, hud_features, extra.hud)?)
+                    Some(match config.student_eyes {
+                        Some(eyes) => {
+                            brain.decide_seeing(screen, sees, hud_features, extra.hud, |view| {
+                                seen_with_eyes(view, &labelled, eyes)
+                            })?
+                        }
+                        None => brain.decide(screen, sees, hud_features, extra.hud)?,
+                    })
                 }
                 None => None,
             };
@@ -2286,6 +2341,54 @@ mod tests {
         // With the enemies asked for too, the student's bearings are taken.
         let both = perceived_with(labelled.clone(), &seen, &[Percept::Sight, Percept::Enemies]);
         assert_eq!(both.enemies[0].bearing, 0.125);
+    }
+
+    #[test]
+    fn student_eyes_take_the_labels_where_the_probe_says() {
+        let labelled = FrameInfo {
+            enemies: vec![enemy(-0.2, 30), enemy(0.05, 20)],
+            ..FrameInfo::default()
+        };
+        let view = |bearing: Option<f32>| PixelView {
+            frame: FrameInfo {
+                enemies: bearing.map(|b| enemy(b, 0)).into_iter().collect(),
+                obstacle_ahead: true,
+                ..FrameInfo::default()
+            },
+            enemy_bearing: bearing,
+            resource_bearing: None,
+        };
+        let none = FrameInfo::default();
+        let phantom = view(Some(0.3));
+        // Perfect eyes: the labels' enemies, aimed at the one nearest the crosshair; the
+        // rest of the reading (walls) stays the heads'.
+        let perfect = seen_with_eyes(phantom.clone(), &labelled, StudentEyes::Labels);
+        assert_eq!(perfect.frame.enemies, labelled.enemies);
+        assert_eq!(perfect.enemy_bearing, Some(0.05));
+        assert!(perfect.frame.obstacle_ahead);
+        assert_eq!(
+            seen_with_eyes(phantom.clone(), &none, StudentEyes::Labels).enemy_bearing,
+            None
+        );
+        // No phantoms: a sighting with nothing labelled goes; one with an enemy in view,
+        // wherever the heads put it, stays.
+        let cleared = seen_with_eyes(phantom.clone(), &none, StudentEyes::NoPhantoms);
+        assert!(cleared.frame.enemies.is_empty() && cleared.enemy_bearing.is_none());
+        assert_eq!(
+            seen_with_eyes(phantom.clone(), &labelled, StudentEyes::NoPhantoms),
+            phantom
+        );
+        // No misses: a miss takes the labels, a sighting (even a phantom) stays.
+        let filled = seen_with_eyes(view(None), &labelled, StudentEyes::NoMisses);
+        assert_eq!(filled.enemy_bearing, Some(0.05));
+        assert_eq!(
+            seen_with_eyes(phantom.clone(), &none, StudentEyes::NoMisses),
+            phantom
+        );
+        assert_eq!(
+            seen_with_eyes(view(None), &none, StudentEyes::NoMisses),
+            view(None)
+        );
     }
 
     #[test]

@@ -420,6 +420,11 @@ enum Command {
         /// measure.
         #[arg(long, value_delimiter = ',', requires = "student")]
         student_perception: Vec<demos::Percept>,
+        /// A probe of what better eyes are worth to the student's policy: the driving
+        /// student (--student-share 1) sees enemies with the labels' help, its rules and
+        /// choices its own; its frags per episode are the measure.
+        #[arg(long, value_enum, requires = "student")]
+        student_eyes: Option<demos::StudentEyes>,
         /// The demonstrator's Navigator roams along the way the depth buffer shows open
         /// farthest, and walls are turned off toward the open side (without: it wanders,
         /// and a coin picks the side, as in the shipped models' recordings).
@@ -433,6 +438,10 @@ enum Command {
         /// --fire-after`; its card's by default).
         #[arg(long, requires = "student", value_parser = clap::value_parser!(u32).range(1..))]
         student_fire_after: Option<u32>,
+        /// The student hands the play to its Attacker whenever it sees an enemy (`play
+        /// --attack-on-sight`), as the demonstrator's labeller does.
+        #[arg(long, requires = "student")]
+        student_attack_on_sight: bool,
         /// The engine's screen, WIDTHxHEIGHT, that recorded screens are resized from (a
         /// resolution the engine has; the model card's 160x120 by default).
         #[arg(long, default_value = "160x120", value_parser = screen_size)]
@@ -845,9 +854,11 @@ fn main() -> Result<()> {
             student,
             student_share,
             student_perception,
+            student_eyes,
             roam,
             student_fine_aim,
             student_fire_after,
+            student_attack_on_sight,
             screen,
             rows,
             fine,
@@ -868,9 +879,11 @@ fn main() -> Result<()> {
                 student,
                 student_share,
                 student_perception,
+                student_eyes,
                 roam,
                 student_fine_aim,
                 student_fire_after,
+                student_attack_on_sight,
                 screen,
                 rows,
                 fine: fine.map(|rows| d2ah_agent::contract::FineScreen {
