@@ -1081,14 +1081,11 @@ pub fn record(config: &DemoConfig, out_dir: &Path, stop: Arc<AtomicBool>) -> Res
                         &[]
                     };
                     let screen = &obs[base..base + SCREEN_LEN];
-                    Some(match config.student_eyes {
-                        Some(eyes) => {
-                            brain.decide_seeing(screen, sees, hud_features, extra.hud, |view| {
-                                seen_with_eyes(view, &labelled, eyes)
-                            })?
-                        }
-                        None => brain.decide(screen, sees, hud_features, extra.hud)?,
-                    })
+                    let eyes = |view| match config.student_eyes {
+                        Some(eyes) => seen_with_eyes(view, &labelled, eyes),
+                        None => view,
+                    };
+                    Some(brain.decide_seeing(screen, sees, hud_features, extra.hud, eyes)?)
                 }
                 None => None,
             };
