@@ -615,7 +615,8 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         serde_json::json!(["enemies", "obstacle"])
     );
     // The student's side of the probe: it drives with the labels for eyes and hands the
-    // play to its Attacker on sight, so what it aims at is a labelled enemy itself.
+    // play to its Attacker on sight, so what it aims at is a labelled enemy itself. Two
+    // games' worth of steps, as in the first 200 it met no enemy.
     let eyes = dir.path().join("eyes");
     let perfect = [
         "--student",
@@ -626,7 +627,7 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         "labels",
         "--student-attack-on-sight",
     ];
-    record_demos(&map, "200", &eyes, &perfect);
+    record_demos(&map, "1000", &eyes, &perfect);
     let summary = read_json(&eyes.join("demos.json"));
     assert_eq!(summary["config"]["student_eyes"], "labels", "{summary}");
     assert_eq!(
@@ -634,9 +635,11 @@ fn demonstrations_pretrain_the_controller_which_seeds_a_run_and_shows_its_salien
         "{summary}"
     );
     let aim = &summary["student_aim"];
-    if aim["steps"].as_u64().unwrap() > 0 {
-        assert_eq!(aim["median_degrees"].as_f64().unwrap(), 0.0, "{summary}");
-    }
+    assert!(
+        aim["steps"].as_u64().unwrap() > 0,
+        "the student met an enemy to aim at: {summary}"
+    );
+    assert_eq!(aim["median_degrees"].as_f64().unwrap(), 0.0, "{summary}");
     // Eyes for a student that never drives would change nothing, and are refused.
     let args = [
         "demos",
