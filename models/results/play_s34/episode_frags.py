@@ -4,7 +4,9 @@ Recordings of one seed play the same maps against the same bots episode by episo
 episode k of one is paired with episode k of another. Usage, from the repository root:
   python models/results/play_s34/episode_frags.py BASE PROBE [PROBE...]
 with names as in demos_NAME.json (play_sNN/NAME for another session's folder of results);
-prints one line per recording and writes nothing.
+prints one line per recording and writes nothing. Recordings of several seeds pool as one
+name joined by commas (play_s38/plain82,play_s38/plain83), each paired seed by seed with
+the same place in the base's list, so give the seeds in the same order on both sides.
 """
 import json
 import math
@@ -14,11 +16,20 @@ from pathlib import Path
 HERE = Path(__file__).parent
 
 
-def frags(name):
-    # A name of another session's folder: play_s35/NAME for play_s35/demos_NAME.json.
-    folder, _, name = name.rpartition("/")
-    path = (HERE.parent / folder if folder else HERE) / f"demos_{name}.json"
-    return json.loads(path.read_text())["episode_frags"]
+def frags(names):
+    # A name of another session's folder: play_s35/NAME for play_s35/demos_NAME.json;
+    # several, comma-joined, are their episodes one after the other.
+    episodes = []
+    for name in names.split(","):
+        folder, _, name = name.rpartition("/")
+        path = (HERE.parent / folder if folder else HERE) / f"demos_{name}.json"
+        episodes.append(json.loads(path.read_text())["episode_frags"])
+    return episodes
+
+
+def paired(base, probe):
+    # Episode k of a seed's probe with episode k of the same seed's base.
+    return [p - b for bs, ps in zip(base, probe) for b, p in zip(bs, ps)]
 
 
 def mean_and_error(values):
@@ -30,14 +41,17 @@ def mean_and_error(values):
 
 def main(base, *probes):
     b = frags(base)
-    m, e = mean_and_error(b)
-    print(f"{base}: {len(b)} episodes, {m:.3f} ± {e:.3f} frags an episode")
+    flat = sum(b, [])
+    m, e = mean_and_error(flat)
+    print(f"{base}: {len(flat)} episodes, {m:.3f} ± {e:.3f} frags an episode")
     for probe in probes:
         p = frags(probe)
-        k = min(len(b), len(p))
-        m, e = mean_and_error(p)
-        dm, de = mean_and_error([p[i] - b[i] for i in range(k)])
-        print(f"{probe}: {len(p)} episodes, {m:.3f} ± {e:.3f}; paired with {base}: {dm:+.3f} ± {de:.3f} over {k}")
+        if len(p) != len(b):
+            sys.exit(f"{probe} names {len(p)} recordings and {base} {len(b)}: pair them seed by seed")
+        m, e = mean_and_error(sum(p, []))
+        d = paired(b, p)
+        dm, de = mean_and_error(d)
+        print(f"{probe}: {len(sum(p, []))} episodes, {m:.3f} ± {e:.3f}; paired with {base}: {dm:+.3f} ± {de:.3f} over {len(d)}")
 
 
 if __name__ == "__main__":
