@@ -48,10 +48,11 @@ def main(base, *probes):
         p = frags(probe)
         if len(p) != len(b):
             sys.exit(f"{probe} names {len(p)} recordings and {base} {len(b)}: pair them seed by seed")
-        m, e = mean_and_error(sum(p, []))
+        flat = sum(p, [])
+        m, e = mean_and_error(flat)
         d = paired(b, p)
         dm, de = mean_and_error(d)
-        print(f"{probe}: {len(sum(p, []))} episodes, {m:.3f} ± {e:.3f}; paired with {base}: {dm:+.3f} ± {de:.3f} over {len(d)}")
+        print(f"{probe}: {len(flat)} episodes, {m:.3f} ± {e:.3f}; paired with {base}: {dm:+.3f} ± {de:.3f} over {len(d)}")
 
 
 if __name__ == "__main__":
